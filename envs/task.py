@@ -1,0 +1,530 @@
+"""The DensePhys slide / collide task as a ManiSkill3 environment.
+
+A table (the plane z = 0) holds 1 to ``max_objects`` procedurally generated objects of unknown
+mass and friction inside a square workspace watched by one top-down depth + segmentation camera.
+There is no robot arm: the task drives its own kinematic pusher (a 12 mm sphere) and a striker
+cylinder (r 2 cm, length 4 cm) that rolls down one of two ramps placed beyond the camera's view
+on the left (-x) and right (+x). One ``step`` is one whole interaction: the physics runs until
+every object is at rest (or ``max_interaction_time``), then the camera renders.
+
+**Task**: none (no reward, never terminates): it is a data source for learning physics.
+
+**Randomizations** (per episode, from the reset seed): which shapes (from the train or the test
+split), the objects' positions (non-overlapping, inside the start region) and yaw, and their
+mass and friction (``property_sampler``, see :mod:`densephys.envs.properties`).
+
+**Interactions** (the action is ``[type, object, direction, speed, side]``, see
+:mod:`densephys.envs.actions`):
+
+- *slide*: the pusher starts behind the object on the side opposite to ``direction``, moves
+  through the object's centroid at ``slide_speeds[speed]`` m/s, keeps going for
+  ``slide_contact_stroke`` after first contact and stops; the object slides on.
+- *slow push*: the same at ``slow_push_speed`` for ``slow_push_distance`` after contact: the
+  object moves with the pusher and stops with it (quasi-static).
+- *collide*: the striker is released at rest near the top of the left (side 0) or right
+  (side 1) ramp at the object's y, rolls down and along the table, and hits the object.
+
+**Physics notes** (SAPIEN / PhysX): friction between two shapes is the average of their two
+materials, so an object of nominal friction ``mu`` against the table gets the material value
+``2 mu - table_friction``; masses are set together with the inertia (``set_mass`` alone keeps
+the old inertia); restitution is 0 (inelastic impacts).
+
+Use it from gymnasium with ``gym.make("DensePhys-SlideCollide-v1", obs_mode="depth+segmentation",
+render_backend="cpu")`` (any ManiSkill observation mode), or through the torchrl wrapper
+:func:`densephys.envs.make_env`, which adds metric depth and the exact ground-truth flow.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+import gymnasium as gym
+import numpy as np
+import sapien
+import torch
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.types import SceneConfig, SimConfig
+
+from densephys.envs import actions as A
+from densephys.envs.properties import SAMPLERS, Properties, sample_properties
+from densephys.envs.shapes import make_shape, mesh_file, shape_ids
+
+ENV_ID = "DensePhys-SlideCollide-v1"
+INTERACTION_SETS = {
+    "slide_collide": ("slide", "collide"),
+    "slide": ("slide",),
+    "collide": ("collide",),
+    "slow_push": ("slow_push",),
+    "slow_push_collide": ("slow_push", "collide"),
+}
+"""Named interaction sets (the ``env=`` configs)."""
+
+MIN_RESOLUTION = 16
+_PARK = np.array([5.0, 5.0, 0.0])
+
+
+@dataclass
+class TaskConfig:
+    """Every parameter of the task (the fields of ``conf/env/*.yaml`` except ``name``).
+
+    Lengths in metres, speeds in m/s, masses in kg, times in s.
+    """
+
+    interactions: tuple[str, ...] = ("slide", "collide")
+    num_objects: int = 1
+    max_objects: int = 4
+    resolution: int = 64
+    property_sampler: str = "uniform"
+    shape_split: str = "train"
+    num_train_shapes: int = 24
+    num_test_shapes: int = 8
+    workspace_half: float = 0.15
+    """Objects must stay inside |x|, |y| <= workspace_half (the camera sees 15% more)."""
+    start_half: float = 0.08
+    """Objects start inside |x|, |y| <= start_half."""
+    camera_height: float = 0.7
+    table_friction: float = 0.5
+    slide_speeds: tuple[float, ...] = (0.4, 0.55, 0.7, 0.85)
+    slide_contact_stroke: float = 0.005
+    slow_push_speed: float = 0.05
+    slow_push_distance: float = 0.04
+    pusher_radius: float = 0.012
+    striker_mass: float = 0.4
+    striker_radius: float = 0.02
+    striker_length: float = 0.04
+    ramp_height: float = 0.04
+    ramp_angle_deg: float = 25.0
+    ramp_start: float = 0.2
+    """|x| where each ramp meets the table (beyond the camera's view)."""
+    sim_freq: int = 240
+    max_interaction_time: float = 4.0
+    rest_speed: float = 0.003
+    """An object is at rest when its speed is below this (m/s) and its spin below 10x (rad/s)."""
+
+    def __post_init__(self):
+        self.interactions = tuple(self.interactions)
+        self.slide_speeds = tuple(float(s) for s in self.slide_speeds)
+        for name in self.interactions:
+            if name not in A.INTERACTIONS:
+                raise ValueError(f"interactions: unknown interaction {name!r}; expected a subset of {A.INTERACTIONS}")
+        if not self.interactions:
+            raise ValueError("interactions: must name at least one interaction")
+        if self.max_objects < 1:
+            raise ValueError(f"max_objects must be >= 1, got {self.max_objects}")
+        if not 1 <= self.num_objects <= self.max_objects:
+            raise ValueError(f"num_objects must be in 1..max_objects={self.max_objects}, got {self.num_objects}")
+        if self.resolution < MIN_RESOLUTION:
+            raise ValueError(f"resolution must be >= {MIN_RESOLUTION} pixels, got {self.resolution}")
+        if self.property_sampler not in SAMPLERS:
+            raise ValueError(f"property_sampler must be one of {sorted(SAMPLERS)}, got {self.property_sampler!r}")
+        if self.shape_split not in ("train", "test"):
+            raise ValueError(f"shape_split must be 'train' or 'test', got {self.shape_split!r}")
+        if self.num_train_shapes < self.max_objects or self.num_test_shapes < self.max_objects:
+            raise ValueError(
+                f"num_train_shapes ({self.num_train_shapes}) and num_test_shapes ({self.num_test_shapes}) "
+                f"must each be >= max_objects ({self.max_objects})"
+            )
+        if len(self.slide_speeds) != A.NUM_SPEEDS or min(self.slide_speeds) <= 0:
+            raise ValueError(f"slide_speeds must be {A.NUM_SPEEDS} positive speeds, got {self.slide_speeds}")
+        for name in ("workspace_half", "start_half", "camera_height", "striker_mass", "ramp_height", "sim_freq",
+                     "max_interaction_time", "slow_push_speed", "slow_push_distance"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.start_half >= self.workspace_half:
+            raise ValueError(f"start_half ({self.start_half}) must be < workspace_half ({self.workspace_half})")
+        if self.ramp_start <= self.workspace_half:
+            raise ValueError(f"ramp_start ({self.ramp_start}) must be > workspace_half ({self.workspace_half})")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TaskConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown env config field(s) {unknown}; expected some of {sorted(names)}")
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["interactions"] = list(self.interactions)
+        d["slide_speeds"] = list(self.slide_speeds)
+        return d
+
+    @property
+    def num_shapes(self) -> int:
+        return self.num_train_shapes + self.num_test_shapes
+
+    @property
+    def camera_fov(self) -> float:
+        """Vertical (= horizontal) field of view in radians: the workspace plus a 15% margin."""
+        return 2 * math.atan(1.15 * self.workspace_half / self.camera_height)
+
+
+def _quat_z(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def _quat_y(angle: float) -> list[float]:
+    return [math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0]
+
+
+@register_env(ENV_ID, max_episode_steps=1000)
+class DensePhysTask(BaseEnv):
+    """ManiSkill3 task: objects of unknown mass and friction, slid and collided (module docs)."""
+
+    SUPPORTED_ROBOTS = ["none"]
+    SUPPORTED_OBS_MODES = ("none", "state_dict", "state", "sensor_data", "any_textures")
+    SUPPORTED_REWARD_MODES = ("none",)
+
+    def __init__(self, *args, task_config: TaskConfig | dict | None = None, robot_uids="none", **kwargs):
+        if task_config is None:
+            task_config = TaskConfig()
+        elif isinstance(task_config, dict):
+            task_config = TaskConfig.from_dict(task_config)
+        self.cfg: TaskConfig = task_config
+        kwargs.setdefault("sim_backend", "physx_cpu")
+        kwargs.setdefault("render_backend", "cpu")
+        kwargs.setdefault("enhanced_determinism", True)
+        if kwargs.get("num_envs", 1) != 1:
+            raise ValueError("DensePhysTask runs one env per process (CPU physics); vectorise with processes")
+        self._props = Properties(np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
+        self._active: list[int] = []  # shape index of the object in each slot
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+        m = self.cfg.max_objects
+        self.single_action_space = gym.spaces.MultiDiscrete([A.NUM_TYPES, m, A.NUM_DIRECTIONS, A.NUM_SPEEDS, A.NUM_SIDES])
+        self.action_space = self.single_action_space
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def _default_sim_config(self):
+        return SimConfig(
+            sim_freq=self.cfg.sim_freq,
+            control_freq=self.cfg.sim_freq,
+            scene_config=SceneConfig(bounce_threshold=0.2, enable_enhanced_determinism=True),
+        )
+
+    @property
+    def _default_sensor_configs(self):
+        c = self.cfg
+        pose = sapien_utils.look_at(eye=[0, 0, c.camera_height], target=[0, 0, 0], up=[0, 1, 0])
+        return [CameraConfig("cam", pose=pose, width=c.resolution, height=c.resolution, fov=c.camera_fov,
+                             near=0.05, far=2 * c.camera_height, shader_pack="default")]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at([0.35, -0.45, 0.45], [0.0, 0.0, 0.0])
+        return CameraConfig("render_camera", pose=pose, width=256, height=256, fov=1.0, shader_pack="default")
+
+    # ------------------------------------------------------------------ scene
+    def _load_scene(self, options: dict):
+        c = self.cfg
+        scene = self.scene
+        self._materials = []
+        # table: an infinite plane at z = 0
+        b = scene.create_actor_builder()
+        table_mat = sapien.physx.PhysxMaterial(c.table_friction, c.table_friction, 0.0)
+        b.add_plane_collision(sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]), material=table_mat)
+        b.add_plane_visual(sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]), scale=[4, 4, 4])
+        self.table = b.build_static("table")
+        # objects: one actor per shape (its own material), parked off camera when unused
+        self.shapes = [make_shape(k) for k in range(c.num_shapes)]
+        self.objects = []
+        for k, shape in enumerate(self.shapes):
+            mat = sapien.physx.PhysxMaterial(0.5, 0.5, 0.0)
+            b = scene.create_actor_builder()
+            path = mesh_file(shape)
+            b.add_convex_collision_from_file(path, material=mat, density=1000.0)
+            b.add_visual_from_file(path, material=sapien.render.RenderMaterial(base_color=[0.6, 0.6, 0.6, 1]))
+            b.initial_pose = sapien.Pose(self._park_position(k))
+            actor = b.build(f"shape_{k}")
+            self.objects.append(actor)
+            self._materials.append(mat)
+        self._base_mass = [o._bodies[0].mass for o in self.objects]
+        self._base_inertia = [np.array(o._bodies[0].inertia) for o in self.objects]
+        # pusher (kinematic sphere)
+        b = scene.create_actor_builder()
+        b.add_sphere_collision(radius=c.pusher_radius, material=sapien.physx.PhysxMaterial(0.3, 0.3, 0.0))
+        b.add_sphere_visual(radius=c.pusher_radius)
+        b.initial_pose = sapien.Pose(_PARK + [0, -1, c.pusher_radius])
+        self.pusher = b.build_kinematic("pusher")
+        # striker (dynamic cylinder, axis along world y)
+        # PhysX's cylinder is a faceted convex mesh that loses ~60% of its speed in 0.5 s of
+        # rolling; an analytic capsule of the same radius rolls without loss. The striker's
+        # collision shape is therefore a capsule (a sphere for the paper's 4 cm x r 2 cm) with the
+        # mass and inertia of the solid cylinder, and it renders as the cylinder.
+        b = scene.create_actor_builder()
+        r, L, m = c.striker_radius, c.striker_length, c.striker_mass
+        b.add_capsule_collision(radius=r, half_length=max(0.0, L / 2 - r), material=sapien.physx.PhysxMaterial(0.8, 0.8, 0.0))
+        b.add_cylinder_visual(radius=r, half_length=L / 2)
+        b.initial_pose = sapien.Pose(_PARK + [0, -2, r], _quat_z(math.pi / 2))
+        self.striker = b.build("striker")
+        sb = self.striker._bodies[0]
+        sb.set_mass(m)
+        sb.set_inertia([0.5 * m * r * r, m * (3 * r * r + L * L) / 12, m * (3 * r * r + L * L) / 12])
+        # ramps (static, beyond the camera's view)
+        th = math.radians(c.ramp_angle_deg)
+        run = c.ramp_height / math.tan(th)
+        half_len = 0.5 * math.hypot(run, c.ramp_height) + 0.02
+        thick = 0.01
+        self._ramp_geom = []
+        for d in (-1, 1):
+            # surface line from (d*ramp_start, 0) up to (d*(ramp_start+run), ramp_height)
+            mid = np.array([d * (c.ramp_start + run / 2), 0.0, c.ramp_height / 2])
+            up_dir = np.array([d * math.cos(th), 0.0, math.sin(th)])
+            normal = np.array([-d * math.sin(th), 0.0, math.cos(th)])
+            centre = mid + up_dir * 0.02 - normal * thick
+            b = scene.create_actor_builder()
+            q = _quat_y(-d * th)
+            b.add_box_collision(half_size=[half_len, 0.25, thick], material=sapien.physx.PhysxMaterial(0.8, 0.8, 0.0))
+            b.add_box_visual(half_size=[half_len, 0.25, thick])
+            b.initial_pose = sapien.Pose(centre, q)
+            b.build_static(f"ramp_{'left' if d < 0 else 'right'}")
+            self._ramp_geom.append((mid, up_dir, normal, run))
+        self._seg_lut = None
+
+    def _park_position(self, k: int) -> np.ndarray:
+        return _PARK + np.array([0.15 * (k % 10), 0.15 * (k // 10), 0.0])
+
+    # ------------------------------------------------------------------ episodes
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        c = self.cfg
+        rng = np.random.default_rng(int(self._episode_seed[0]))
+        pool = shape_ids(c.shape_split, c.num_train_shapes, c.num_test_shapes)
+        chosen = [int(k) for k in rng.choice(pool, size=c.num_objects, replace=False)]
+        self._props = sample_properties(c.property_sampler, rng, c.num_objects)
+        # park every object, then place the chosen ones
+        for k, o in enumerate(self.objects):
+            self._set_body(o, self._park_position(k), [1, 0, 0, 0])
+        placed: list[tuple[np.ndarray, float]] = []
+        for slot, k in enumerate(chosen):
+            r = self.shapes[k].radius
+            for _ in range(1000):
+                p = rng.uniform(-c.start_half, c.start_half, size=2)
+                if all(np.linalg.norm(p - q) > r + rq + 0.01 for q, rq in placed):
+                    break
+            else:
+                raise RuntimeError("could not place objects without overlap; lower num_objects or raise start_half")
+            placed.append((p, r))
+            self._set_body(self.objects[k], [p[0], p[1], 0.0], _quat_z(rng.uniform(0, 2 * math.pi)))
+            self._set_physics(k, self._props.mass[slot], self._props.friction[slot])
+        self._active = chosen
+        self._set_body(self.striker, _PARK + [0, -2, c.striker_radius], _quat_z(math.pi / 2))
+        self._set_body(self.pusher, _PARK + [0, -1, c.pusher_radius], [1, 0, 0, 0])
+        self._seg_lut = None
+
+    def _set_body(self, actor, p, q):
+        ent = actor._objs[0]
+        ent.set_pose(sapien.Pose(np.asarray(p, dtype=np.float32), np.asarray(q, dtype=np.float32)))
+        body = actor._bodies[0]
+        if isinstance(body, sapien.physx.PhysxRigidDynamicComponent) and not body.kinematic:
+            body.set_linear_velocity([0, 0, 0])
+            body.set_angular_velocity([0, 0, 0])
+
+    def _set_physics(self, k: int, mass: float, friction: float):
+        body = self.objects[k]._bodies[0]
+        body.set_mass(float(mass))
+        body.set_inertia(self._base_inertia[k] * (float(mass) / self._base_mass[k]))
+        mu = 2 * float(friction) - self.cfg.table_friction  # PhysX averages the two materials
+        self._materials[k].set_static_friction(mu)
+        self._materials[k].set_dynamic_friction(mu)
+
+    # ------------------------------------------------------------------ stepping
+    def parse_action(self, action) -> dict[str, int]:
+        """Turn a ``[type, object, direction, speed, side]`` array or a dict into checked ints."""
+        names = ("type", "object", "direction", "speed", "side")
+        if isinstance(action, dict):
+            a = {n: int(np.asarray(action.get(n, 0)).reshape(-1)[0]) for n in names}
+        else:
+            arr = np.asarray(action.cpu() if isinstance(action, torch.Tensor) else action).reshape(-1)
+            if arr.size != 5:
+                raise ValueError(f"action must have 5 entries [type, object, direction, speed, side], got {arr.size}")
+            a = dict(zip(names, (int(x) for x in arr)))
+        if not 0 <= a["type"] < A.NUM_TYPES or A.INTERACTIONS[a["type"]] not in self.cfg.interactions:
+            allowed = [f"{A.INTERACTIONS.index(n)} ({n})" for n in self.cfg.interactions]
+            raise ValueError(f"action type {a['type']} is not offered by this env; expected one of {allowed}")
+        if not 0 <= a["object"] < self.cfg.num_objects:
+            raise ValueError(f"action object {a['object']} out of range: this scene has {self.cfg.num_objects} object(s)")
+        for n, size in (("direction", A.NUM_DIRECTIONS), ("speed", A.NUM_SPEEDS), ("side", A.NUM_SIDES)):
+            if not 0 <= a[n] < size:
+                raise ValueError(f"action {n} must be in 0..{size - 1}, got {a[n]}")
+        return a
+
+    def _step_action(self, action):
+        a = self.parse_action(action)
+        self.last_interaction_steps = self.run_interaction(a)
+        return action
+
+    def run_interaction(self, a: dict[str, int]) -> int:
+        """Run one interaction to rest; returns the number of physics steps taken."""
+        t = a["type"]
+        if t == A.COLLIDE:
+            return self._collide(a["object"], a["side"])
+        speed = self.cfg.slide_speeds[a["speed"]] if t == A.SLIDE else self.cfg.slow_push_speed
+        stroke = self.cfg.slide_contact_stroke if t == A.SLIDE else self.cfg.slow_push_distance
+        return self._push(a["object"], a["direction"], speed, stroke)
+
+    def _obj_body(self, slot):
+        return self.objects[self._active[slot]]._bodies[0]
+
+    def _at_rest(self) -> bool:
+        lim = self.cfg.rest_speed
+        for slot in range(len(self._active)):
+            b = self._obj_body(slot)
+            if np.linalg.norm(b.linear_velocity) > lim or np.linalg.norm(b.angular_velocity) > 10 * lim:
+                return False
+        return True
+
+    def _settle(self, steps: int, max_steps: int, extra_moving=None) -> int:
+        """Step until all objects (and ``extra_moving()`` if given) are at rest for 4 checks."""
+        calm = 0
+        px = self.scene.px
+        while steps < max_steps:
+            for _ in range(4):
+                px.step()
+            steps += 4
+            moving = not self._at_rest() or (extra_moving is not None and extra_moving())
+            calm = 0 if moving else calm + 1
+            if calm >= 4:
+                break
+        return steps
+
+    def _push(self, slot: int, direction: int, speed: float, stroke: float) -> int:
+        c = self.cfg
+        dt = 1.0 / c.sim_freq
+        max_steps = int(c.max_interaction_time * c.sim_freq)
+        obj = self._obj_body(slot)
+        centre = np.array(obj.entity_pose.p, dtype=np.float64)
+        ang = float(A.direction_angle(direction))
+        u = np.array([math.cos(ang), math.sin(ang), 0.0])
+        r_obj = self.shapes[self._active[slot]].radius
+        z = c.pusher_radius + 0.002
+        start = np.array([centre[0], centre[1], z]) - u * (r_obj + c.pusher_radius + 0.01)
+        pusher = self.pusher._bodies[0]
+        self.pusher._objs[0].set_pose(sapien.Pose(start))
+        pusher.set_kinematic_target(sapien.Pose(start))
+        px = self.scene.px
+        travelled, contact_at, steps = 0.0, None, 0
+        max_travel = 2 * r_obj + c.pusher_radius + 0.02 + stroke
+        while steps < max_steps:
+            travelled += speed * dt
+            pusher.set_kinematic_target(sapien.Pose(start + u * travelled))
+            px.step()
+            steps += 1
+            if contact_at is None and np.linalg.norm(np.array(obj.entity_pose.p) - centre) > 5e-4:
+                contact_at = travelled
+            if (contact_at is not None and travelled - contact_at >= stroke) or travelled >= max_travel:
+                break
+        # stop the pusher; let the object separate (slide) or settle (slow push), then park it
+        stop = start + u * travelled
+        pusher.set_kinematic_target(sapien.Pose(stop))
+        px.step()
+        steps += 1
+        steps = self._settle(steps, max_steps)
+        self.pusher._objs[0].set_pose(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
+        pusher.set_kinematic_target(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
+        return steps
+
+    def _collide(self, slot: int, side: int) -> int:
+        c = self.cfg
+        max_steps = int(c.max_interaction_time * c.sim_freq)
+        y = float(self._obj_body(slot).entity_pose.p[1])
+        mid, up_dir, normal, run = self._ramp_geom[side]
+        # release point: near the top of the ramp, resting on its surface
+        s = 0.5 * math.hypot(run, c.ramp_height) - 1.5 * c.striker_radius
+        p = mid + up_dir * s + normal * (c.striker_radius + 1e-3)
+        p[1] = y
+        self._set_body(self.striker, p, _quat_z(math.pi / 2))
+        striker = self.striker._bodies[0]
+        striker.wake_up()
+        steps = 0
+        px = self.scene.px
+        # roll until the striker has reached the workspace, then until everything rests
+        while steps < max_steps and abs(float(striker.entity_pose.p[0])) > c.workspace_half + 0.02:
+            for _ in range(4):
+                px.step()
+            steps += 4
+            if np.linalg.norm(striker.linear_velocity) < 1e-3 and steps > 40:
+                break  # stuck on the ramp
+        steps = self._settle(steps, max_steps, extra_moving=lambda: (
+            np.linalg.norm(striker.linear_velocity) > 0.05 and abs(float(striker.entity_pose.p[0])) < c.workspace_half + 0.03))
+        self._set_body(self.striker, _PARK + [0, -2, c.striker_radius], _quat_z(math.pi / 2))
+        return steps
+
+    def get_state_dict(self):
+        """Simulation state (poses and velocities of every actor); there is no agent."""
+        return self.scene.get_sim_state()
+
+    # ------------------------------------------------------------------ observations
+    def evaluate(self) -> dict:
+        return {"out_of_workspace": torch.tensor([self.out_of_workspace()])}
+
+    def out_of_workspace(self) -> bool:
+        """True if an object's centroid left |x|, |y| <= workspace_half or fell below the table."""
+        for slot in range(len(self._active)):
+            p = np.asarray(self._obj_body(slot).entity_pose.p)
+            if abs(p[0]) > self.cfg.workspace_half or abs(p[1]) > self.cfg.workspace_half or p[2] < -0.01:
+                return True
+        return False
+
+    def _get_obs_extra(self, info: dict):
+        return dict(object_pose=torch.as_tensor(self.object_poses())[None],
+                    mass=torch.as_tensor(self.physics()["mass"])[None],
+                    friction=torch.as_tensor(self.physics()["friction"])[None])
+
+    def object_poses(self) -> np.ndarray:
+        """``[max_objects, 7]`` float32 world poses (position, quaternion wxyz); zeros for empty slots."""
+        out = np.zeros((self.cfg.max_objects, 7), dtype=np.float32)
+        for slot in range(len(self._active)):
+            pose = self._obj_body(slot).entity_pose
+            out[slot, :3] = pose.p
+            out[slot, 3:] = pose.q
+        return out
+
+    def physics(self) -> dict[str, np.ndarray]:
+        """Ground truth per object slot, padded with 0 (floats) or -1 (labels) for empty slots."""
+        m, n = self.cfg.max_objects, len(self._active)
+        out = dict(
+            mass=np.zeros(m, np.float32), friction=np.zeros(m, np.float32),
+            material=np.full(m, -1, np.int64), mass_bin=np.full(m, -1, np.int64),
+            friction_bin=np.full(m, -1, np.int64), shape_id=np.full(m, -1, np.int64),
+            present=np.zeros(m, bool),
+        )
+        if n:
+            out["mass"][:n] = self._props.mass
+            out["friction"][:n] = self._props.friction
+            out["material"][:n] = self._props.material
+            out["mass_bin"][:n] = self._props.mass_bin
+            out["friction_bin"][:n] = self._props.friction_bin
+            out["shape_id"][:n] = self._active
+            out["present"][:n] = True
+        return out
+
+    @property
+    def camera(self):
+        """The ManiSkill camera sensor (``.get_params()`` gives intrinsic_cv, extrinsic_cv, cam2world_gl)."""
+        return self.scene.sensors["cam"]
+
+    def render_camera(self) -> tuple[np.ndarray, np.ndarray]:
+        """Render the top-down camera.
+
+        Returns:
+            position ``[H, W, 3]`` float32: the hit point of each pixel in the camera's OpenGL
+            frame (x right, y up, z backwards; metres), and segmentation ``[H, W]`` uint8
+            (0 background, k for object slot k-1).
+        """
+        self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        cam = self.camera
+        cam.capture()
+        pics = cam.get_obs(rgb=False, depth=True, position=True, segmentation=True, apply_texture_transforms=False)
+        pos = pics["Position"][0, ..., :3].numpy()
+        seg_ids = pics["Segmentation"][0, ..., 1].numpy().astype(np.int64)
+        if self._seg_lut is None:
+            lut = np.zeros(max(int(seg_ids.max()), max(o.per_scene_id[0].item() for o in self.objects)) + 1, np.uint8)
+            for slot, k in enumerate(self._active):
+                lut[int(self.objects[k].per_scene_id[0])] = slot + 1
+            self._seg_lut = lut
+        seg = self._seg_lut[np.clip(seg_ids, 0, len(self._seg_lut) - 1)]
+        return pos, seg

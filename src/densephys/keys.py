@@ -1,0 +1,69 @@
+"""Every TensorDict key densephys reads or writes, in one place.
+
+Import these names; never retype the strings. Shapes are per environment step, with the
+environment's batch size in front (``[]`` for one env, ``[B]`` for a ParallelEnv, and
+``[num_sequences, steps]`` in a collected dataset).
+
+Observations (written by :class:`densephys.envs.DensePhysEnv` at reset and in ``"next"``):
+
+- ``DEPTH``          ``[1, H, W]`` float32, metres along the camera axis, 0 where nothing is hit.
+- ``SEGMENTATION``   ``[H, W]`` uint8, 0 background, ``k`` for object slot ``k - 1``.
+- ``FLOW``           ``[2, H, W]`` float32, only in ``"next"``: displacement in pixels of each
+                     object pixel visible at t to where its material point is at t+1
+                     (channel 0 along columns / x, channel 1 along rows / y); 0 elsewhere.
+- ``OBJECT_POSE``    ``[max_objects, 7]`` float32, world position (m) + quaternion (wxyz) per slot.
+- ``PHYSICS``        nested ground truth (never read by models): ``MASS`` and ``FRICTION``
+                     ``[max_objects]`` float32 (kg, nominal coefficient against the table),
+                     ``MATERIAL`` / ``MASS_BIN`` / ``FRICTION_BIN`` / ``SHAPE_ID``
+                     ``[max_objects]`` int64 (-1 where absent or not defined), ``PRESENT`` bool.
+- ``IS_INIT``        ``[1]`` bool, True on the first observation of a sequence.
+
+Action (the env's action spec is the composite ``ACTION``; see :mod:`densephys.envs.actions`):
+
+- ``ACTION_TYPE``, ``ACTION_OBJECT``, ``ACTION_DIRECTION``, ``ACTION_SPEED``, ``ACTION_SIDE``:
+  int64 scalars.
+- ``ACTION_VECTOR``  ``[ACTION_VECTOR_DIM]`` float32, the encoded action the model reads; written
+  by policies with :func:`densephys.envs.actions.encode_action`.
+
+Model outputs (:mod:`densephys.models`): ``PRED_FLOW`` ``[2, H, W]``, ``R_V`` / ``R_P`` / ``R_A``
+``[C, H', W']`` and the recurrent state ``MODEL_STATE`` (R_a of the previous step), which is read
+at the root and written to ``("next", MODEL_STATE)``.
+"""
+
+# observations
+DEPTH = "depth"
+SEGMENTATION = "segmentation"
+FLOW = "flow"
+OBJECT_POSE = "object_pose"
+IS_INIT = "is_init"
+PHYSICS = "physics"
+MASS = "mass"
+FRICTION = "friction"
+MATERIAL = "material"
+MASS_BIN = "mass_bin"
+FRICTION_BIN = "friction_bin"
+SHAPE_ID = "shape_id"
+PRESENT = "present"
+
+# torchrl standard keys
+NEXT = "next"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+REWARD = "reward"
+
+# action
+ACTION = "action"
+ACTION_TYPE = (ACTION, "type")
+ACTION_OBJECT = (ACTION, "object")
+ACTION_DIRECTION = (ACTION, "direction")
+ACTION_SPEED = (ACTION, "speed")
+ACTION_SIDE = (ACTION, "side")
+ACTION_VECTOR = "action_vector"
+
+# model
+PRED_FLOW = "flow_pred"
+R_V = "R_v"
+R_P = "R_p"
+R_A = "R_a"
+MODEL_STATE = "densephys_state"

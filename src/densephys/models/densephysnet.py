@@ -1,0 +1,721 @@
+"""DensePhysNet (Xu, Wu, Zeng, Tenenbaum, Song, RSS 2019) as a stateful tensordict module.
+
+The model predicts the optical flow an interaction will cause from the current depth image, the
+encoded action and a recurrent memory of the previous interaction. Five parts, as in the paper:
+
+1. image encoder: conv 11x11, 5x5, 3x3, 3x3 (BN + ReLU between) -> ``R_v`` ``[C, H', W']``;
+2. multi-step aggregator: ``C = S(g(R_v)) f(R_v) + (1 - S(g(R_v))) M`` (``f``, ``g`` 1x1 convs,
+   ``S`` the sigmoid, ``M`` the memory of the previous step), then ``num_res_blocks`` residual
+   blocks -> ``R_p`` ``[C, H', W']``;
+3. action encoder: an MLP mapping the action vector to ``C`` kernels of ``k x k``;
+4. cross-convolution: each channel of ``R_p`` convolved with its own per-sample kernel
+   (depthwise) -> ``R_a`` ``[C, H', W']``;
+5. motion predictor: four 3x3 convs (32, 32, 32, 2; BN + ReLU between) -> flow ``[2, H, W]``
+   in pixels (channel 0 along columns / x, channel 1 along rows / y, as ``keys.FLOW``).
+
+``H' = ceil(H / downsample)``: with ``downsample > 1`` the first conv is strided, the whole
+network runs at the lower resolution and the predicted flow is upsampled bilinearly to the
+input resolution, its values rescaled from feature pixels to input pixels.
+
+Memory (``DensePhysNetConfig.memory``). The recurrent state ``keys.MODEL_STATE`` is the map the
+*next* step's aggregator reads, ``[C, H', W']`` in both modes:
+
+- ``"paper"``: ``R_a`` of the step, unmoved (the paper's form).
+- ``"warp"``: ``R_a`` of the step forward-warped by the step's own predicted flow (detached), so
+  that at step t+1 the memory lies where the objects are in image t+1. Warping is done at the end
+  of step t rather than at the start of step t+1, so the state needs no extra flow channels;
+  the two are the same computation. See :func:`forward_splat` for the warp itself.
+
+At the start of a sequence (``is_init`` True) the memory is zeros, whatever the state key holds.
+
+Execution modes, following torchrl's :class:`~torchrl.modules.GRUModule`:
+
+- step mode (default): the input tensordict has any batch shape (``[]`` or ``[B]`` ...), each
+  element is one interaction; the state is read from ``MODEL_STATE`` (zeros if absent) and the
+  new one written to ``("next", MODEL_STATE)``. This is what a collector or planner calls.
+- sequence (recurrent) mode: batch shape ``[..., T]``, time the last batch dim; the module loops
+  over time inside ``forward``, using ``MODEL_STATE[..., 0]`` (or zeros) as the initial state,
+  carrying its own state afterwards and resetting it wherever ``is_init`` is True. Every step runs
+  exactly the computation of step mode, so the numbers are identical to T step-mode calls (in
+  train mode too: batch-norm statistics are per time step, over the batch, in both modes).
+
+The mode is chosen by, in order: :meth:`DensePhysNet.set_recurrent_mode` (a context manager on
+this module), torchrl's global :class:`torchrl.modules.set_recurrent_mode` context manager (which
+torchrl's losses enable), then the constructor's ``default_recurrent_mode``.
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from densephys import keys
+    >>> from densephys.models import DensePhysNet, DensePhysNetConfig
+    >>> cfg = DensePhysNetConfig(channels=8, num_res_blocks=2, image_size=(32, 32))
+    >>> net = DensePhysNet(cfg)
+    >>> td = TensorDict({keys.DEPTH: torch.rand(4, 3, 1, 32, 32),
+    ...                  keys.ACTION_VECTOR: torch.rand(4, 3, 27),
+    ...                  keys.IS_INIT: torch.zeros(4, 3, 1, dtype=torch.bool)}, [4, 3])
+    >>> with net.set_recurrent_mode(True):
+    ...     out = net(td)
+    >>> out[keys.PRED_FLOW].shape, out["next", keys.MODEL_STATE].shape
+    (torch.Size([4, 3, 2, 32, 32]), torch.Size([4, 3, 8, 32, 32]))
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+from collections.abc import Iterator
+from typing import Literal, NamedTuple
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+
+from densephys import keys
+from densephys.envs.actions import ACTION_VECTOR_DIM
+
+__all__ = [
+    "DensePhysNet",
+    "DensePhysNetConfig",
+    "DensePhysNetOutput",
+    "cross_convolution",
+    "flops_per_frame",
+    "forward_splat",
+    "normalize_depth",
+]
+
+MEMORY_MODES = ("paper", "warp")
+
+_SPLAT_MAX_IMPORTANCE = 20.0
+"""Cap of the splatting importance ``|flow|`` (feature pixels); ``exp(20)`` is safe in fp32."""
+_SPLAT_EPS = 1e-6
+
+
+# --------------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class DensePhysNetConfig:
+    """Sizes and options of :class:`DensePhysNet`; the defaults are the paper's.
+
+    Attributes:
+        channels: channels of R_v, R_p and R_a (paper: 32); also the number of action kernels.
+        encoder_kernels: kernel sizes of the image encoder's convs (paper: 11, 5, 3, 3); odd.
+        downsample: stride of the first encoder conv; features are ``ceil(H / downsample)`` x
+            ``ceil(W / downsample)``. 1 is the paper (full 160x160 features).
+        num_res_blocks: residual blocks after the gate of the aggregator (paper: 50).
+        action_dim: length of the action vector (``ACTION_VECTOR_DIM`` of
+            :mod:`densephys.envs.actions`).
+        action_hidden: hidden widths of the action encoder MLP (paper: 64, 128, 256, 256, 256,
+            512; its output layer has ``channels * kernel_size**2`` units, 800 in the paper).
+        kernel_size: size of the action kernels of the cross-convolution (paper: 5); odd.
+        predictor_channels: widths of the motion predictor's hidden convs (paper: 32, 32, 32);
+            a final 3x3 conv to 2 channels follows.
+        memory: ``"paper"`` (R_a of the previous step as is) or ``"warp"`` (R_a forward-warped
+            by the previous step's predicted flow, detached).
+        depth_scale: metres per unit of the normalised depth (see :func:`normalize_depth`).
+        image_size: ``(H, W)`` of the depth images, in pixels; used for the state's shape in
+            :meth:`DensePhysNet.make_tensordict_primer` (the network itself is fully
+            convolutional).
+        channels_last: run the convolutions in ``torch.channels_last`` memory format.
+    """
+
+    channels: int = 32
+    encoder_kernels: tuple[int, ...] = (11, 5, 3, 3)
+    downsample: int = 1
+    num_res_blocks: int = 50
+    action_dim: int = ACTION_VECTOR_DIM
+    action_hidden: tuple[int, ...] = (64, 128, 256, 256, 256, 512)
+    kernel_size: int = 5
+    predictor_channels: tuple[int, ...] = (32, 32, 32)
+    memory: Literal["paper", "warp"] = "paper"
+    depth_scale: float = 0.05
+    image_size: tuple[int, int] = (160, 160)
+    channels_last: bool = False
+
+    def __post_init__(self) -> None:
+        # hydra / yaml give lists: store tuples so the config stays hashable and frozen
+        for name in ("encoder_kernels", "action_hidden", "predictor_channels", "image_size"):
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)):
+                object.__setattr__(self, name, tuple(value))
+        for name in ("channels", "downsample", "action_dim", "kernel_size"):
+            _check_int(name, getattr(self, name), minimum=1)
+        _check_int("num_res_blocks", self.num_res_blocks, minimum=0)
+        _check_int_tuple("encoder_kernels", self.encoder_kernels, odd=True, min_len=1)
+        _check_int_tuple("action_hidden", self.action_hidden, odd=False, min_len=0)
+        _check_int_tuple("predictor_channels", self.predictor_channels, odd=False, min_len=0)
+        _check_int_tuple("image_size", self.image_size, odd=False, min_len=2, max_len=2)
+        if self.kernel_size % 2 == 0:
+            raise ValueError(
+                f"DensePhysNetConfig.kernel_size must be odd (so 'same' padding is symmetric), "
+                f"got {self.kernel_size!r}"
+            )
+        if self.memory not in MEMORY_MODES:
+            raise ValueError(
+                f"DensePhysNetConfig.memory must be one of {MEMORY_MODES}, got {self.memory!r}"
+            )
+        if (
+            isinstance(self.depth_scale, bool)
+            or not isinstance(self.depth_scale, (int, float))
+            or not math.isfinite(self.depth_scale)
+            or self.depth_scale <= 0
+        ):
+            raise ValueError(
+                f"DensePhysNetConfig.depth_scale must be a positive finite number of metres, "
+                f"got {self.depth_scale!r}"
+            )
+        if not isinstance(self.channels_last, bool):
+            raise ValueError(
+                f"DensePhysNetConfig.channels_last must be a bool, got {self.channels_last!r}"
+            )
+
+    def feature_size(self, height: int | None = None, width: int | None = None) -> tuple[int, int]:
+        """Feature-map size ``(H', W')`` for an image of ``height x width`` (default: image_size)."""
+        h = self.image_size[0] if height is None else height
+        w = self.image_size[1] if width is None else width
+        return -(-h // self.downsample), -(-w // self.downsample)
+
+
+def _check_int(name: str, value: object, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"DensePhysNetConfig.{name} must be an int >= {minimum}, got {value!r}")
+
+
+def _check_int_tuple(
+    name: str, value: object, odd: bool, min_len: int, max_len: int | None = None
+) -> None:
+    what = "odd positive ints" if odd else "positive ints"
+    length = f"at least {min_len}" if max_len is None else f"exactly {min_len}"
+    ok = isinstance(value, tuple) and min_len <= len(value) <= (max_len or len(value))
+    ok = ok and all(
+        isinstance(v, int) and not isinstance(v, bool) and v > 0 and (not odd or v % 2 == 1)
+        for v in value  # type: ignore[union-attr]
+    )
+    if not ok:
+        raise ValueError(
+            f"DensePhysNetConfig.{name} must be a tuple of {length} {what}, got {value!r}"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# functional pieces
+# --------------------------------------------------------------------------------------------
+
+
+def normalize_depth(depth: torch.Tensor, scale: float) -> torch.Tensor:
+    """Height above the background, from a depth image in metres.
+
+    Each image's background depth is the median of its valid pixels (depth > 0 and finite; the
+    table fills most of the view, so this is the table's depth near the centre). The output is
+    ``(median - depth) / scale``: 0 on the table, positive on objects (closer to the camera than
+    the table), in units of ``scale`` metres (default 5 cm, so an object a few cm tall is ~1).
+    Pixels without a hit (depth 0) map to 0, i.e. they are treated as background. An image with
+    no valid pixel maps to zeros.
+
+    Args:
+        depth: ``[N, 1, H, W]`` depth in metres along the camera axis, 0 where nothing is hit.
+        scale: metres per output unit.
+
+    Returns:
+        ``[N, 1, H, W]`` normalised depth, same dtype and memory format as ``depth``.
+    """
+    valid = (depth > 0) & torch.isfinite(depth)
+    flat = torch.where(valid, depth, torch.nan).flatten(1)  # [N, H*W]
+    median = torch.nanmedian(flat, dim=1).values.nan_to_num(0.0)  # [N]
+    height = (median.view(-1, 1, 1, 1) - depth) / scale  # [N, 1, H, W]
+    return torch.where(valid, height, torch.zeros_like(height))
+
+
+def cross_convolution(features: torch.Tensor, kernels: torch.Tensor) -> torch.Tensor:
+    """Convolve each channel of each sample with its own kernel ('same' padding, stride 1).
+
+    Implemented as one grouped convolution with the batch folded into the channels, so it works
+    for any batch size (1 included) in one call.
+
+    Args:
+        features: ``[N, C, H, W]``.
+        kernels: ``[N, C, k, k]`` with ``k`` odd.
+
+    Returns:
+        ``[N, C, H, W]``: ``out[n, c] = conv2d(features[n, c], kernels[n, c])`` (cross-correlation,
+        as :func:`torch.nn.functional.conv2d`).
+    """
+    n, c, h, w = features.shape
+    if kernels.shape[:2] != (n, c) or kernels.shape[-1] != kernels.shape[-2]:
+        raise ValueError(
+            f"cross_convolution: kernels must be [N, C, k, k] = [{n}, {c}, k, k], "
+            f"got {tuple(kernels.shape)}"
+        )
+    k = kernels.shape[-1]
+    out = F.conv2d(
+        features.reshape(1, n * c, h, w),  # [1, N*C, H, W]
+        kernels.reshape(n * c, 1, k, k),  # [N*C, 1, k, k]
+        padding=k // 2,
+        groups=n * c,
+    )  # [1, N*C, H, W]
+    return out.view(n, c, h, w)
+
+
+def forward_splat(features: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
+    """Forward-warp ``features`` by ``flow`` with bilinear softmax splatting.
+
+    Every source pixel ``p`` is moved to ``p + flow(p)`` and its features are distributed over
+    the four surrounding target pixels with bilinear weights, each multiplied by the importance
+    ``exp(min(|flow(p)|, 20))`` so that moving pixels win over the static ones they land on (a
+    moving object occludes the table it slides over). Each target pixel is the weighted mean of
+    what lands on it; a pixel nothing lands on (where an object moved away from) is 0.
+    Contributions landing outside the image are dropped.
+
+    The weights depend only on ``flow`` and are not differentiated (``flow`` is detached); the
+    output is linear in, and differentiable with respect to, ``features``.
+
+    Args:
+        features: ``[N, C, H, W]``.
+        flow: ``[N, 2, H, W]`` displacement in pixels of the same grid (channel 0 along columns
+            / x, channel 1 along rows / y).
+
+    Returns:
+        ``[N, C, H, W]`` warped features.
+    """
+    n, c, h, w = features.shape
+    flow = flow.detach().to(features.dtype)
+    rows = torch.arange(h, device=features.device, dtype=features.dtype).view(1, h, 1)
+    cols = torch.arange(w, device=features.device, dtype=features.dtype).view(1, 1, w)
+    tx = cols + flow[:, 0]  # [N, H, W] target column
+    ty = rows + flow[:, 1]  # [N, H, W] target row
+    importance = torch.exp(flow.norm(dim=1).clamp(max=_SPLAT_MAX_IMPORTANCE))  # [N, H, W]
+    x0 = torch.floor(tx)
+    y0 = torch.floor(ty)
+    fx = tx - x0
+    fy = ty - y0
+    src = features.reshape(n, c, h * w)  # [N, C, H*W]
+    num = torch.zeros_like(src)  # [N, C, H*W]
+    den = src.new_zeros(n, 1, h * w)  # [N, 1, H*W]
+    for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        xi = x0 + dx
+        yi = y0 + dy
+        bilinear = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)  # [N, H, W]
+        inside = (xi >= 0) & (xi <= w - 1) & (yi >= 0) & (yi <= h - 1)
+        weight = torch.where(inside, bilinear * importance, 0.0).reshape(n, 1, h * w)
+        index = (yi.clamp(0, h - 1) * w + xi.clamp(0, w - 1)).long().reshape(n, 1, h * w)
+        num = num.scatter_add(2, index.expand(n, c, h * w), src * weight)
+        den = den.scatter_add(2, index, weight)
+    return (num / den.clamp_min(_SPLAT_EPS)).view(n, c, h, w)
+
+
+def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
+    """Multiply-accumulates (MACs) of one forward step of one frame, computed analytically.
+
+    Counts the weights of every convolution and linear layer applied at every output position
+    (the cross-convolution included); batch norm, activations, the gate's element-wise products,
+    depth normalisation, warping and the flow upsampling are not counted (they are O(C H' W')
+    and a few percent at most). Despite the name this is a MAC count: FLOPs ~= 2 x MACs.
+
+    Args:
+        cfg: model configuration.
+        height: image height in pixels.
+        width: image width in pixels.
+
+    Returns:
+        MACs per frame (int).
+    """
+    h, w = cfg.feature_size(height, width)
+    hw = h * w
+    c = cfg.channels
+    macs = 0
+    c_in = 1
+    for k in cfg.encoder_kernels:  # image encoder
+        macs += c_in * c * k * k * hw
+        c_in = c
+    macs += 2 * c * c * hw  # gate: f and g, 1x1
+    macs += cfg.num_res_blocks * 2 * c * c * 9 * hw  # residual blocks
+    dims = (cfg.action_dim, *cfg.action_hidden, c * cfg.kernel_size**2)
+    macs += sum(a * b for a, b in zip(dims[:-1], dims[1:]))  # action encoder
+    macs += c * cfg.kernel_size**2 * hw  # cross-convolution (depthwise)
+    c_in = c
+    for c_out in (*cfg.predictor_channels, 2):  # motion predictor
+        macs += c_in * c_out * 9 * hw
+        c_in = c_out
+    return int(macs)
+
+
+# --------------------------------------------------------------------------------------------
+# sub-networks
+# --------------------------------------------------------------------------------------------
+
+
+def _conv_stack(
+    widths: tuple[int, ...], kernels: tuple[int, ...], first_stride: int = 1
+) -> nn.Sequential:
+    """Convs ``widths[i] -> widths[i+1]`` ('same' padding) with BN + ReLU between them."""
+    layers: list[nn.Module] = []
+    n = len(kernels)
+    for i, k in enumerate(kernels):
+        last = i == n - 1
+        layers.append(
+            nn.Conv2d(
+                widths[i],
+                widths[i + 1],
+                k,
+                stride=first_stride if i == 0 else 1,
+                padding=k // 2,
+                bias=last,  # a BN follows every conv but the last
+            )
+        )
+        if not last:
+            layers += [nn.BatchNorm2d(widths[i + 1]), nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+class ResidualBlock(nn.Module):
+    """ResNet basic block ``relu(x + bn(conv(relu(bn(conv(x))))))``, 3x3 convs, C channels.
+
+    The second BN's scale starts at zero so each block starts as the identity (then ReLU), which
+    keeps a 50-block stack trainable from the first step.
+    """
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(channels)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(channels)
+        nn.init.zeros_(self.bn2.weight)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``[N, C, H, W] -> [N, C, H, W]``."""
+        y = F.relu(self.bn1(self.conv1(x)), inplace=True)
+        return F.relu(x + self.bn2(self.conv2(y)))
+
+
+class Aggregator(nn.Module):
+    """Gate ``C = S(g(R_v)) f(R_v) + (1 - S(g(R_v))) M`` then residual blocks -> R_p."""
+
+    def __init__(self, channels: int, num_res_blocks: int) -> None:
+        super().__init__()
+        self.f = nn.Conv2d(channels, channels, 1)
+        self.g = nn.Conv2d(channels, channels, 1)
+        self.blocks = nn.Sequential(*(ResidualBlock(channels) for _ in range(num_res_blocks)))
+
+    def forward(self, r_v: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        """``R_v`` and memory ``[N, C, H', W']`` -> ``R_p`` ``[N, C, H', W']``."""
+        gate = torch.sigmoid(self.g(r_v))
+        combined = gate * self.f(r_v) + (1 - gate) * memory
+        return self.blocks(combined)
+
+
+class ActionEncoder(nn.Module):
+    """MLP (ReLU between layers) from the action vector to ``C`` kernels of ``k x k``."""
+
+    def __init__(self, action_dim: int, hidden: tuple[int, ...], channels: int, kernel_size: int):
+        super().__init__()
+        dims = (action_dim, *hidden, channels * kernel_size**2)
+        layers: list[nn.Module] = []
+        for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+            layers.append(nn.Linear(a, b))
+            if i < len(dims) - 2:
+                layers.append(nn.ReLU(inplace=True))
+        self.mlp = nn.Sequential(*layers)
+        self.channels = channels
+        self.kernel_size = kernel_size
+
+    def forward(self, action: torch.Tensor) -> torch.Tensor:
+        """``[N, action_dim]`` -> kernels ``[N, C, k, k]``."""
+        k = self.kernel_size
+        return self.mlp(action).view(-1, self.channels, k, k)
+
+
+# --------------------------------------------------------------------------------------------
+# the module
+# --------------------------------------------------------------------------------------------
+
+
+class DensePhysNetOutput(NamedTuple):
+    """Tensors of one step (``N`` frames).
+
+    Attributes:
+        flow: ``[N, 2, H, W]`` predicted flow in input pixels.
+        r_v: ``[N, C, H', W']`` visual representation.
+        r_p: ``[N, C, H', W']`` physical representation.
+        r_a: ``[N, C, H', W']`` action-state representation.
+        next_state: ``[N, C, H', W']`` memory for the next step (R_a, warped in "warp" mode).
+    """
+
+    flow: torch.Tensor
+    r_v: torch.Tensor
+    r_p: torch.Tensor
+    r_a: torch.Tensor
+    next_state: torch.Tensor
+
+
+class DensePhysNet(TensorDictModuleBase):
+    """DensePhysNet as a recurrent tensordict module (see the module docstring).
+
+    Keys read (shapes after the tensordict's batch shape ``*B``):
+
+    - ``keys.DEPTH`` ``[1, H, W]`` float, metres (0 where nothing is hit); normalised inside
+      with :func:`normalize_depth`.
+    - ``keys.ACTION_VECTOR`` ``[action_dim]`` float (:func:`densephys.envs.actions.encode_action`).
+    - ``keys.IS_INIT`` ``[1]`` bool, optional (False if absent): True zeroes the memory.
+    - ``keys.MODEL_STATE`` ``[C, H', W']`` float, optional (zeros if absent): the memory written
+      by the previous step. In sequence mode only time index 0 is read.
+
+    Keys written: ``keys.PRED_FLOW`` ``[2, H, W]`` (pixels), ``keys.R_V``, ``keys.R_P``,
+    ``keys.R_A`` ``[C, H', W']`` and ``("next", keys.MODEL_STATE)`` ``[C, H', W']``.
+
+    Inputs are moved to the module's device and dtype; with ``channels_last`` they are also
+    converted to that memory format.
+
+    Args:
+        config: a :class:`DensePhysNetConfig` (default: the paper's).
+        default_recurrent_mode: the mode when neither :meth:`set_recurrent_mode` nor torchrl's
+            ``set_recurrent_mode`` context says otherwise; False is step mode.
+        **overrides: config fields replacing those of ``config``
+            (``DensePhysNet(channels=8, num_res_blocks=2)``).
+
+    Examples:
+        >>> net = DensePhysNet(channels=8, num_res_blocks=2, image_size=(32, 32))
+        >>> td = TensorDict({keys.DEPTH: torch.rand(2, 1, 32, 32),
+        ...                  keys.ACTION_VECTOR: torch.rand(2, 27),
+        ...                  keys.IS_INIT: torch.ones(2, 1, dtype=torch.bool)}, [2])
+        >>> net(td)[keys.R_P].shape
+        torch.Size([2, 8, 32, 32])
+    """
+
+    in_keys = [keys.DEPTH, keys.ACTION_VECTOR, keys.IS_INIT, keys.MODEL_STATE]
+    out_keys = [keys.PRED_FLOW, keys.R_V, keys.R_P, keys.R_A, (keys.NEXT, keys.MODEL_STATE)]
+
+    def __init__(
+        self,
+        config: DensePhysNetConfig | None = None,
+        *,
+        default_recurrent_mode: bool = False,
+        **overrides: object,
+    ) -> None:
+        super().__init__()
+        cfg = config if config is not None else DensePhysNetConfig()
+        if not isinstance(cfg, DensePhysNetConfig):
+            raise ValueError(f"config must be a DensePhysNetConfig or None, got {type(cfg)!r}")
+        if overrides:
+            names = {f.name for f in dataclasses.fields(DensePhysNetConfig)}
+            unknown = sorted(set(overrides) - names)
+            if unknown:
+                raise ValueError(
+                    f"unknown DensePhysNetConfig field(s) {unknown}; expected some of {sorted(names)}"
+                )
+            cfg = dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
+        self.config = cfg
+        self._default_recurrent_mode = bool(default_recurrent_mode)
+        self._recurrent_override: bool | None = None
+        c = cfg.channels
+        self.image_encoder = _conv_stack(
+            (1,) + (c,) * len(cfg.encoder_kernels), cfg.encoder_kernels, first_stride=cfg.downsample
+        )
+        self.aggregator = Aggregator(c, cfg.num_res_blocks)
+        self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
+        widths = (c, *cfg.predictor_channels, 2)
+        self.motion_predictor = _conv_stack(widths, (3,) * (len(widths) - 1))
+        if cfg.channels_last:
+            self.to(memory_format=torch.channels_last)
+
+    # ---- mode -----------------------------------------------------------------------------
+
+    @property
+    def recurrent_mode(self) -> bool:
+        """Whether ``forward`` treats the last batch dim as time (see the module docstring)."""
+        if self._recurrent_override is not None:
+            return self._recurrent_override
+        from torchrl.modules.tensordict_module.rnn import recurrent_mode
+
+        mode = recurrent_mode()
+        return self._default_recurrent_mode if mode is None else bool(mode)
+
+    @contextlib.contextmanager
+    def set_recurrent_mode(self, mode: bool = True) -> Iterator[DensePhysNet]:
+        """Context manager setting this module's mode (True: sequence, False: step).
+
+        Takes precedence over torchrl's global ``set_recurrent_mode``; restores the previous
+        setting on exit.
+
+        Example:
+            >>> with net.set_recurrent_mode(True):
+            ...     net(sequences)  # [B, T] tensordict
+        """
+        previous = self._recurrent_override
+        self._recurrent_override = bool(mode)
+        try:
+            yield self
+        finally:
+            self._recurrent_override = previous
+
+    # ---- helpers --------------------------------------------------------------------------
+
+    def state_shape(self, height: int | None = None, width: int | None = None) -> torch.Size:
+        """Shape ``[C, H', W']`` of the state for images of ``height x width`` (default: config)."""
+        return torch.Size((self.config.channels, *self.config.feature_size(height, width)))
+
+    def make_tensordict_primer(self, height: int | None = None, width: int | None = None):
+        """A torchrl ``TensorDictPrimer`` for ``keys.MODEL_STATE`` (zeros, ``[C, H', W']``).
+
+        Append it to the environment so that collectors carry the state from ``("next", key)``
+        to the root (``env.append_transform(net.make_tensordict_primer())``); add an
+        ``InitTracker`` too, for ``is_init``.
+
+        Args:
+            height: image height (default: ``config.image_size[0]``).
+            width: image width (default: ``config.image_size[1]``).
+        """
+        from torchrl.data import Unbounded
+        from torchrl.envs import TensorDictPrimer
+
+        return TensorDictPrimer(
+            {keys.MODEL_STATE: Unbounded(shape=self.state_shape(height, width))},
+            expand_specs=True,
+        )
+
+    def _param(self) -> torch.Tensor:
+        return next(self.parameters())
+
+    def _prepare_image(self, x: torch.Tensor) -> torch.Tensor:
+        p = self._param()
+        x = x.to(device=p.device, dtype=p.dtype)
+        if self.config.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return x
+
+    # ---- one step on tensors --------------------------------------------------------------
+
+    def step(
+        self,
+        depth: torch.Tensor,
+        action_vector: torch.Tensor,
+        state: torch.Tensor | None = None,
+        is_init: torch.Tensor | None = None,
+    ) -> DensePhysNetOutput:
+        """One interaction for ``N`` frames, on plain tensors.
+
+        Args:
+            depth: ``[N, 1, H, W]`` metres, 0 where nothing is hit.
+            action_vector: ``[N, action_dim]``.
+            state: ``[N, C, H', W']`` memory of the previous step, or None for zeros.
+            is_init: ``[N]`` or ``[N, 1]`` bool, or None; True zeroes that sample's memory.
+
+        Returns:
+            :class:`DensePhysNetOutput`.
+        """
+        cfg = self.config
+        p = self._param()
+        depth = self._prepare_image(depth)
+        n, _, h, w = depth.shape
+        action_vector = action_vector.to(device=p.device, dtype=p.dtype)
+        if state is None:
+            state = depth.new_zeros(n, *self.state_shape(h, w))
+        else:
+            state = self._prepare_image(state)
+        if is_init is not None:
+            reset = is_init.to(device=p.device, dtype=torch.bool).reshape(n, 1, 1, 1)
+            state = torch.where(reset, torch.zeros_like(state), state)
+
+        x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
+        r_v = self.image_encoder(x)  # [N, C, H', W']
+        if r_v.shape[1:] != state.shape[1:]:
+            raise ValueError(
+                f"state has shape {tuple(state.shape[1:])} per sample, expected "
+                f"{tuple(r_v.shape[1:])} for {h}x{w} images"
+            )
+        r_p = self.aggregator(r_v, state)  # [N, C, H', W']
+        kernels = self.action_encoder(action_vector)  # [N, C, k, k]
+        r_a = cross_convolution(r_p, kernels)  # [N, C, H', W']
+        if cfg.channels_last:
+            r_a = r_a.contiguous(memory_format=torch.channels_last)
+        flow_feat = self.motion_predictor(r_a)  # [N, 2, H', W'] feature pixels
+        hf, wf = flow_feat.shape[-2:]
+        if (hf, wf) != (h, w):
+            flow = F.interpolate(flow_feat, size=(h, w), mode="bilinear", align_corners=False)
+            scale = flow.new_tensor([w / wf, h / hf]).view(1, 2, 1, 1)
+            flow = flow * scale  # [N, 2, H, W] input pixels
+        else:
+            flow = flow_feat
+        if cfg.memory == "warp":
+            next_state = forward_splat(r_a, flow_feat)  # flow detached inside
+        else:
+            next_state = r_a
+        return DensePhysNetOutput(flow, r_v, r_p, r_a, next_state)
+
+    # ---- tensordict forward ---------------------------------------------------------------
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Run step or sequence mode (see :attr:`recurrent_mode`) and write the outputs.
+
+        Args:
+            tensordict: batch ``*B`` (step mode) or ``[*B, T]`` (sequence mode) with the keys in
+                :attr:`in_keys`.
+
+        Returns:
+            The same tensordict, with :attr:`out_keys` written.
+        """
+        if self.recurrent_mode:
+            return self._forward_sequence(tensordict)
+        return self._forward_step(tensordict)
+
+    def _read(self, td: TensorDictBase, lead: int):
+        """Inputs with the ``lead`` leading batch dims flattened into one."""
+        depth = td.get(keys.DEPTH)
+        action = td.get(keys.ACTION_VECTOR)
+        is_init = td.get(keys.IS_INIT, None)
+        state = td.get(keys.MODEL_STATE, None)
+
+        def flat(x: torch.Tensor | None) -> torch.Tensor | None:
+            return None if x is None else x.reshape(-1, *x.shape[lead:])
+
+        return flat(depth), flat(action), flat(is_init), flat(state)
+
+    def _write(self, td: TensorDictBase, out: DensePhysNetOutput, batch: torch.Size) -> None:
+        for key, value in (
+            (keys.PRED_FLOW, out.flow),
+            (keys.R_V, out.r_v),
+            (keys.R_P, out.r_p),
+            (keys.R_A, out.r_a),
+            ((keys.NEXT, keys.MODEL_STATE), out.next_state),
+        ):
+            td.set(key, value.reshape(*batch, *value.shape[1:]))
+
+    def _forward_step(self, td: TensorDictBase) -> TensorDictBase:
+        batch = td.batch_size
+        depth, action, is_init, state = self._read(td, len(batch))
+        self._write(td, self.step(depth, action, state, is_init), batch)
+        return td
+
+    def _forward_sequence(self, td: TensorDictBase) -> TensorDictBase:
+        batch = td.batch_size
+        if len(batch) == 0:
+            raise ValueError(
+                "DensePhysNet in sequence mode needs a tensordict with at least one batch dim "
+                "(time, the last one); got batch size []"
+            )
+        steps = batch[-1]
+        # [N, T, ...] with N the leading batch dims flattened (1 if the input is [T])
+        depth = td.get(keys.DEPTH).reshape(-1, steps, *td.get(keys.DEPTH).shape[len(batch) :])
+        action = td.get(keys.ACTION_VECTOR)
+        action = action.reshape(-1, steps, *action.shape[len(batch) :])
+        is_init = td.get(keys.IS_INIT, None)
+        if is_init is not None:
+            is_init = is_init.reshape(-1, steps)  # [N, T]
+        state = td.get(keys.MODEL_STATE, None)
+        if state is not None:
+            state = state.reshape(-1, steps, *state.shape[len(batch) :])[:, 0]  # [N, C, H', W']
+        outputs = []
+        for t in range(steps):
+            out = self.step(
+                depth[:, t], action[:, t], state, None if is_init is None else is_init[:, t]
+            )
+            outputs.append(out)
+            state = out.next_state
+        stacked = DensePhysNetOutput(*(torch.stack(seq, 1).flatten(0, 1) for seq in zip(*outputs)))
+        self._write(td, stacked, batch)
+        return td

@@ -1,0 +1,393 @@
+"""Tests of :mod:`densephys.models.densephysnet` on tiny configs (each well under a few seconds)."""
+
+from __future__ import annotations
+
+import copy
+import re
+import dataclasses
+
+import pytest
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+
+from densephys import keys
+from densephys.envs.actions import ACTION_VECTOR_DIM
+from densephys.models import (
+    DensePhysNet,
+    DensePhysNetConfig,
+    cross_convolution,
+    flops_per_frame,
+    forward_splat,
+    normalize_depth,
+)
+
+H = W = 32
+TINY = DensePhysNetConfig(
+    channels=8,
+    num_res_blocks=2,
+    action_hidden=(16, 16),
+    predictor_channels=(8, 8, 8),
+    image_size=(H, W),
+)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread_and_rng():
+    threads = torch.get_num_threads()
+    rng = torch.get_rng_state()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    yield
+    torch.set_rng_state(rng)
+    torch.set_num_threads(threads)
+
+
+def _randomise_bn(net: torch.nn.Module) -> None:
+    """Non-trivial BN parameters and running stats, so that eval mode is not near-identity."""
+    g = torch.Generator().manual_seed(123)
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.weight.data = 0.5 + torch.rand(m.num_features, generator=g)
+            m.bias.data = 0.1 * torch.randn(m.num_features, generator=g)
+            m.running_mean = 0.1 * torch.randn(m.num_features, generator=g)
+            m.running_var = 0.5 + torch.rand(m.num_features, generator=g)
+
+
+def _make_net(cfg: DensePhysNetConfig = TINY, **kw) -> DensePhysNet:
+    net = DensePhysNet(cfg, **kw)
+    _randomise_bn(net)
+    return net
+
+
+def _inputs(batch: tuple[int, ...], h: int = H, w: int = W, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    depth = 1.0 - 0.08 * torch.rand(*batch, 1, h, w, generator=g)
+    depth[..., :2, :] = 0.0  # a band with no hit
+    return TensorDict(
+        {
+            keys.DEPTH: depth,
+            keys.ACTION_VECTOR: torch.rand(*batch, ACTION_VECTOR_DIM, generator=g),
+            keys.IS_INIT: torch.zeros(*batch, 1, dtype=torch.bool),
+        },
+        batch_size=list(batch),
+    )
+
+
+OUT_FIELDS = [keys.PRED_FLOW, keys.R_V, keys.R_P, keys.R_A, (keys.NEXT, keys.MODEL_STATE)]
+
+
+# --------------------------------------------------------------------------------------------
+# shapes and keys
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_step_mode_keys_shapes_dtypes(batch):
+    net = _make_net()
+    td = net(_inputs(batch))
+    c, fh, fw = net.state_shape()
+    assert (c, fh, fw) == (8, H, W)
+    assert td[keys.PRED_FLOW].shape == (*batch, 2, H, W)
+    for key in (keys.R_V, keys.R_P, keys.R_A, (keys.NEXT, keys.MODEL_STATE)):
+        assert td[key].shape == (*batch, c, fh, fw), key
+    for key in OUT_FIELDS:
+        assert td[key].dtype == torch.float32, key
+        assert torch.isfinite(td[key]).all(), key
+    assert set(net.out_keys) == set(OUT_FIELDS)
+    assert keys.MODEL_STATE in net.in_keys and keys.IS_INIT in net.in_keys
+
+
+def test_sequence_mode_shapes_and_downsample_rescales_flow():
+    cfg = dataclasses.replace(TINY, downsample=2, image_size=(30, 30))
+    net = _make_net(cfg)
+    with net.set_recurrent_mode(True):
+        td = net(_inputs((2, 3), 30, 30))
+    assert net.state_shape() == (8, 15, 15)
+    assert td[keys.PRED_FLOW].shape == (2, 3, 2, 30, 30)
+    assert td[keys.R_P].shape == (2, 3, 8, 15, 15)
+    assert td[keys.NEXT, keys.MODEL_STATE].shape == (2, 3, 8, 15, 15)
+
+    # flow is upsampled and its values scaled from feature pixels to input pixels (x2)
+    net.eval()
+    one = _inputs((1,), 30, 30)
+    out = net.step(one[keys.DEPTH], one[keys.ACTION_VECTOR])
+    flow_feat = net.motion_predictor(out.r_a)
+    expected = 2.0 * F.interpolate(flow_feat, size=(30, 30), mode="bilinear", align_corners=False)
+    torch.testing.assert_close(out.flow, expected)
+
+
+# --------------------------------------------------------------------------------------------
+# recurrence
+# --------------------------------------------------------------------------------------------
+
+
+def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
+    """Call step mode T times, carrying ("next", state) to the root as torchrl's step_mdp does."""
+    outs = {k: [] for k in OUT_FIELDS}
+    state = td[keys.MODEL_STATE][:, 0] if keys.MODEL_STATE in td.keys() else None
+    for t in range(td.batch_size[1]):
+        step_td = td[:, t].select(keys.DEPTH, keys.ACTION_VECTOR, keys.IS_INIT).clone()
+        if state is not None:
+            step_td[keys.MODEL_STATE] = state
+        step_td = net(step_td)
+        for k in OUT_FIELDS:
+            outs[k].append(step_td[k])
+        state = step_td[keys.NEXT, keys.MODEL_STATE]
+    return {k: torch.stack(v, 1) for k, v in outs.items()}
+
+
+@pytest.mark.parametrize("memory", ["paper", "warp"])
+@pytest.mark.parametrize("train", [False, True])
+def test_step_mode_equals_sequence_mode(memory, train):
+    net = _make_net(dataclasses.replace(TINY, memory=memory))
+    net.train(train)
+    steps = 4
+    td = _inputs((2, steps))
+    td[keys.IS_INIT][0, 0] = True
+    td[keys.IS_INIT][0, 2] = True  # a reset in the middle of sample 0's row
+    # sample 1 starts from a non-zero state (not an episode start): it must be used
+    td[keys.MODEL_STATE] = torch.randn(2, steps, *net.state_shape())
+
+    net_seq = copy.deepcopy(net)
+    with net_seq.set_recurrent_mode(True):
+        seq = net_seq(td.clone())
+    ref = _run_steps(net, td)
+    for k in OUT_FIELDS:
+        torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
+    # the same batch-norm running statistics were accumulated
+    for b_seq, b_ref in zip(net_seq.buffers(), net.buffers()):
+        torch.testing.assert_close(b_seq, b_ref)
+
+    # the mid-sequence reset matters: without it the outputs from t=2 on differ
+    td2 = td.clone()
+    td2[keys.IS_INIT][0, 2] = False
+    with net_seq.set_recurrent_mode(True):
+        seq2 = copy.deepcopy(net_seq)(td2)
+    torch.testing.assert_close(seq2[keys.PRED_FLOW][:, :2], seq[keys.PRED_FLOW][:, :2])
+    assert not torch.allclose(seq2[keys.PRED_FLOW][0, 2], seq[keys.PRED_FLOW][0, 2])
+
+
+def test_recurrent_mode_selection():
+    from torchrl.modules import set_recurrent_mode
+
+    net = _make_net()
+    net.eval()
+    assert not net.recurrent_mode
+    with set_recurrent_mode(True):
+        assert net.recurrent_mode
+        with net.set_recurrent_mode(False):
+            assert not net.recurrent_mode  # the module's own setting wins
+        assert net.recurrent_mode
+    assert not net.recurrent_mode
+    assert DensePhysNet(TINY, default_recurrent_mode=True).recurrent_mode
+
+    # sequence mode on a [T] tensordict is one sequence; step mode treats T as a batch
+    td = _inputs((3,))
+    td[keys.IS_INIT][0] = True
+    with net.set_recurrent_mode(True):
+        seq = net(td.clone())
+    step = net(td.clone())
+    torch.testing.assert_close(seq[keys.PRED_FLOW][0], step[keys.PRED_FLOW][0])
+    assert not torch.allclose(seq[keys.PRED_FLOW][1], step[keys.PRED_FLOW][1])
+    with net.set_recurrent_mode(True), pytest.raises(ValueError, match="batch dim"):
+        net(_inputs(()))
+
+
+@pytest.mark.parametrize("memory", ["paper", "warp"])
+def test_is_init_zeroes_state(memory):
+    net = _make_net(dataclasses.replace(TINY, memory=memory))
+    net.eval()
+    td = _inputs((2,))
+    state = 3.0 * torch.randn(2, *net.state_shape())
+
+    def run(is_init: bool, s: torch.Tensor | None) -> torch.Tensor:
+        x = td.clone()
+        x[keys.IS_INIT] = torch.full((2, 1), is_init)
+        if s is not None:
+            x[keys.MODEL_STATE] = s
+        return net(x)[keys.PRED_FLOW]
+
+    zero = run(False, None)  # no state given: zeros
+    torch.testing.assert_close(run(True, state), zero)
+    torch.testing.assert_close(run(False, torch.zeros_like(state)), zero)
+    assert not torch.allclose(run(False, state), zero)  # the state is used when not init
+
+
+def test_paper_memory_is_r_a():
+    net = _make_net()
+    td = net(_inputs((2,)))
+    torch.testing.assert_close(td[keys.NEXT, keys.MODEL_STATE], td[keys.R_A])
+
+
+# --------------------------------------------------------------------------------------------
+# functional pieces
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_cross_convolution_matches_per_sample_loop(n):
+    x = torch.randn(n, 4, 9, 11)
+    k = torch.randn(n, 4, 5, 5)
+    out = cross_convolution(x, k)
+    ref = torch.stack(
+        [
+            torch.cat([F.conv2d(x[i, c][None, None], k[i, c][None, None], padding=2) for c in range(4)], 1)[0]
+            for i in range(n)
+        ]
+    )
+    torch.testing.assert_close(out, ref)
+    with pytest.raises(ValueError, match="kernels"):
+        cross_convolution(x, k[:, :3])
+
+
+def test_forward_splat_moves_features_with_flow():
+    x = torch.zeros(1, 2, 8, 8)
+    x[0, :, 2, 3] = torch.tensor([1.0, -2.0])  # an "object" pixel at row 2, col 3
+    x[0, :, 3, 5] = 7.0  # a static "table" pixel where the object lands
+    x[0, :, 6, 6] = 5.0  # another static pixel, alone
+    flow = torch.zeros(1, 2, 8, 8)
+    flow[0, 0, 2, 3] = 2.0  # 2 px along columns
+    flow[0, 1, 2, 3] = 1.0  # 1 px along rows -> lands on (3, 5)
+    x.requires_grad_(True)
+    out = forward_splat(x, flow)
+    # weighted mean of what lands there, the mover weighted by exp(|flow|)
+    imp = torch.exp(torch.tensor(5.0).sqrt())
+    expected = (imp * torch.tensor([1.0, -2.0]) + 7.0) / (imp + 1.0)
+    torch.testing.assert_close(out[0, :, 3, 5], expected)
+    assert out[0, :, 2, 3].abs().max() == 0  # where it came from nothing lands: a hole
+    torch.testing.assert_close(out[0, :, 6, 6], torch.tensor([5.0, 5.0]))  # static: unmoved
+    # half-pixel motion splits the value over two pixels, each normalised by what lands there
+    y = torch.zeros(1, 1, 4, 4)
+    y[0, 0, 1, 0] = 4.0
+    f = torch.zeros(1, 2, 4, 4)
+    f[0, 0, 1, 0] = 0.5
+    z = forward_splat(y, f)
+    assert 0 < z[0, 0, 1, 0] < 4.0 and 0 < z[0, 0, 1, 1] < 4.0
+    # moving out of the image drops the contribution
+    f[0, 0, 1, 0] = -3.0
+    assert forward_splat(y, f).abs().max() == 0
+    # differentiable w.r.t. the features only
+    out.sum().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+    # zero flow is the identity
+    r = torch.randn(2, 3, 5, 6)
+    torch.testing.assert_close(forward_splat(r, torch.zeros(2, 2, 5, 6)), r)
+
+
+def test_normalize_depth():
+    d = torch.full((2, 1, 6, 6), 1.0)
+    d[0, 0, 1, 1] = 0.95  # an object 5 cm above the table
+    d[0, 0, 0, :] = 0.0  # no hit
+    d[1] = 0.0  # nothing at all
+    out = normalize_depth(d, scale=0.05)
+    torch.testing.assert_close(out[0, 0, 1, 1], torch.tensor(1.0))
+    assert out[0, 0, 0].abs().max() == 0 and out[0, 0, 3, 3] == 0
+    assert out[1].abs().max() == 0
+    # a constant offset of the camera does not change the normalised image
+    torch.testing.assert_close(normalize_depth(d[:1] + 0.3 * (d[:1] > 0), 0.05), out[:1])
+
+
+def test_channels_last_matches_default():
+    net = _make_net()
+    net_cl = DensePhysNet(dataclasses.replace(TINY, channels_last=True))
+    net_cl.load_state_dict(net.state_dict())
+    net.eval()
+    net_cl.eval()
+    assert net_cl.image_encoder[0].weight.is_contiguous(memory_format=torch.channels_last)
+    td = _inputs((2, 3))
+    with net.set_recurrent_mode(True), net_cl.set_recurrent_mode(True):
+        a = net(td.clone())
+        b = net_cl(td.clone())
+    for k in OUT_FIELDS:
+        torch.testing.assert_close(a[k], b[k], atol=1e-5, rtol=1e-4)
+
+
+# --------------------------------------------------------------------------------------------
+# training, primer, config, flops
+# --------------------------------------------------------------------------------------------
+
+
+def test_overfits_a_fixed_batch():
+    cfg = dataclasses.replace(TINY, image_size=(16, 16))
+    net = DensePhysNet(cfg, default_recurrent_mode=True)
+    g = torch.Generator().manual_seed(1)
+    td = _inputs((2, 3), 16, 16, seed=1)
+    td[keys.IS_INIT][:, 0] = True
+    target = torch.randn(2, 3, 2, 16, 16, generator=g)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2, betas=(0.9, 0.95))
+    losses = []
+    for _ in range(200):
+        loss = F.mse_loss(net(td.clone())[keys.PRED_FLOW], target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
+
+
+def test_primer_spec():
+    from torchrl.envs import TensorDictPrimer
+
+    cfg = dataclasses.replace(TINY, downsample=2, image_size=(32, 24))
+    net = DensePhysNet(cfg)
+    primer = net.make_tensordict_primer()
+    assert isinstance(primer, TensorDictPrimer)
+    spec = primer.primers[keys.MODEL_STATE]
+    assert spec.shape == (8, 16, 12) and spec.dtype == torch.float32
+    assert net.make_tensordict_primer(64, 64).primers[keys.MODEL_STATE].shape == (8, 32, 32)
+    # what the primer writes at reset is a zero state the module accepts
+    reset = primer._reset(TensorDict({}, []), TensorDict({}, []))
+    state = reset[keys.MODEL_STATE]
+    assert state.shape == (8, 16, 12) and state.abs().max() == 0
+    td = _inputs((), 32, 24)
+    td[keys.MODEL_STATE] = state
+    assert net(td)[keys.NEXT, keys.MODEL_STATE].shape == state.shape
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("channels", 0),
+        ("channels", 2.5),
+        ("num_res_blocks", -1),
+        ("downsample", 0),
+        ("encoder_kernels", (11, 4)),
+        ("encoder_kernels", ()),
+        ("kernel_size", 4),
+        ("action_hidden", (64, 0)),
+        ("predictor_channels", (32, -1)),
+        ("memory", "lstm"),
+        ("depth_scale", 0.0),
+        ("image_size", (160,)),
+        ("channels_last", "yes"),
+    ],
+)
+def test_config_validation_names_the_field(field, value):
+    with pytest.raises(ValueError, match=rf"DensePhysNetConfig\.{field} .*{re.escape(repr(value))}"):
+        DensePhysNetConfig(**{field: value})
+
+
+def test_config_defaults_and_overrides():
+    cfg = DensePhysNetConfig()
+    assert cfg.channels == 32 and cfg.num_res_blocks == 50 and cfg.kernel_size == 5
+    assert cfg.action_dim == ACTION_VECTOR_DIM and cfg.image_size == (160, 160)
+    assert DensePhysNetConfig(action_hidden=[8, 8]).action_hidden == (8, 8)  # lists from yaml
+    net = DensePhysNet(TINY, num_res_blocks=1)
+    assert net.config.num_res_blocks == 1 and len(net.aggregator.blocks) == 1
+    last = net.action_encoder.mlp[-1]
+    assert last.out_features == 8 * 5 * 5 and net.action_encoder.mlp[0].in_features == ACTION_VECTOR_DIM
+    with pytest.raises(ValueError, match="unknown DensePhysNetConfig field"):
+        DensePhysNet(TINY, chanels=4)
+
+
+def test_flops_per_frame():
+    cfg = DensePhysNetConfig()
+    f160 = flops_per_frame(cfg, 160, 160)
+    assert f160 > 0
+    # residual blocks dominate: 50 * 2 * 32*32*9 MACs per pixel
+    assert f160 > 50 * 2 * 32 * 32 * 9 * 160 * 160
+    ratio = flops_per_frame(TINY, 64, 64) / flops_per_frame(TINY, 32, 32)
+    assert 3.9 < ratio <= 4.0
+    down = dataclasses.replace(cfg, downsample=2)
+    assert 3.5 < f160 / flops_per_frame(down, 160, 160) < 4.5
