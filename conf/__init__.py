@@ -1,0 +1,1 @@
+"""Hydra configs of densephys, shipped as package data (``pkg://densephys.conf``)."""

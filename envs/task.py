@@ -353,18 +353,20 @@ class DensePhysTask(BaseEnv):
         return a
 
     def _step_action(self, action):
-        a = self.parse_action(action)
-        self.last_interaction_steps = self.run_interaction(a)
+        self.run_interaction(self.parse_action(action))
         return action
 
     def run_interaction(self, a: dict[str, int]) -> int:
-        """Run one interaction to rest; returns the number of physics steps taken."""
+        """Run one (checked) interaction to rest; returns and records the physics steps taken."""
         t = a["type"]
         if t == A.COLLIDE:
-            return self._collide(a["object"], a["side"])
-        speed = self.cfg.slide_speeds[a["speed"]] if t == A.SLIDE else self.cfg.slow_push_speed
-        stroke = self.cfg.slide_contact_stroke if t == A.SLIDE else self.cfg.slow_push_distance
-        return self._push(a["object"], a["direction"], speed, stroke)
+            steps = self._collide(a["object"], a["side"])
+        else:
+            speed = self.cfg.slide_speeds[a["speed"]] if t == A.SLIDE else self.cfg.slow_push_speed
+            stroke = self.cfg.slide_contact_stroke if t == A.SLIDE else self.cfg.slow_push_distance
+            steps = self._push(a["object"], a["direction"], speed, stroke)
+        self.last_interaction_steps = steps
+        return steps
 
     def _obj_body(self, slot):
         return self.objects[self._active[slot]]._bodies[0]

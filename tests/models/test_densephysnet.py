@@ -162,8 +162,9 @@ def test_step_mode_equals_sequence_mode(memory, train):
     # the mid-sequence reset matters: without it the outputs from t=2 on differ
     td2 = td.clone()
     td2[keys.IS_INIT][0, 2] = False
-    with net_seq.set_recurrent_mode(True):
-        seq2 = copy.deepcopy(net_seq)(td2)
+    net_seq2 = copy.deepcopy(net)
+    with net_seq2.set_recurrent_mode(True):
+        seq2 = net_seq2(td2)
     torch.testing.assert_close(seq2[keys.PRED_FLOW][:, :2], seq[keys.PRED_FLOW][:, :2])
     assert not torch.allclose(seq2[keys.PRED_FLOW][0, 2], seq[keys.PRED_FLOW][0, 2])
 
@@ -257,13 +258,15 @@ def test_forward_splat_moves_features_with_flow():
     torch.testing.assert_close(out[0, :, 3, 5], expected)
     assert out[0, :, 2, 3].abs().max() == 0  # where it came from nothing lands: a hole
     torch.testing.assert_close(out[0, :, 6, 6], torch.tensor([5.0, 5.0]))  # static: unmoved
-    # half-pixel motion splits the value over two pixels, each normalised by what lands there
+    # half-pixel motion splits the value over two pixels, each the mean of what lands there
     y = torch.zeros(1, 1, 4, 4)
     y[0, 0, 1, 0] = 4.0
     f = torch.zeros(1, 2, 4, 4)
     f[0, 0, 1, 0] = 0.5
     z = forward_splat(y, f)
-    assert 0 < z[0, 0, 1, 0] < 4.0 and 0 < z[0, 0, 1, 1] < 4.0
+    w = 0.5 * torch.exp(torch.tensor(0.5))  # bilinear 1/2 times importance
+    torch.testing.assert_close(z[0, 0, 1, 0], torch.tensor(4.0))  # only the mover lands there
+    torch.testing.assert_close(z[0, 0, 1, 1], 4.0 * w / (w + 1.0))  # mover and a static 0
     # moving out of the image drops the contribution
     f[0, 0, 1, 0] = -3.0
     assert forward_splat(y, f).abs().max() == 0
@@ -336,13 +339,71 @@ def test_primer_spec():
     spec = primer.primers[keys.MODEL_STATE]
     assert spec.shape == (8, 16, 12) and spec.dtype == torch.float32
     assert net.make_tensordict_primer(64, 64).primers[keys.MODEL_STATE].shape == (8, 32, 32)
-    # what the primer writes at reset is a zero state the module accepts
-    reset = primer._reset(TensorDict({}, []), TensorDict({}, []))
-    state = reset[keys.MODEL_STATE]
-    assert state.shape == (8, 16, 12) and state.abs().max() == 0
-    td = _inputs((), 32, 24)
-    td[keys.MODEL_STATE] = state
-    assert net(td)[keys.NEXT, keys.MODEL_STATE].shape == state.shape
+
+
+class _ToyDepthEnv:
+    """A minimal torchrl env emitting random depth images and taking an action vector."""
+
+    @staticmethod
+    def make(h: int, w: int):
+        from torchrl.data import Composite, Unbounded
+        from torchrl.envs import EnvBase
+
+        class Env(EnvBase):
+            def __init__(self):
+                super().__init__(batch_size=[])
+                self.observation_spec = Composite({keys.DEPTH: Unbounded(shape=(1, h, w))})
+                self.action_spec = Unbounded(shape=(ACTION_VECTOR_DIM,))
+                self.full_action_spec = Composite({keys.ACTION_VECTOR: self.action_spec})
+                self.reward_spec = Unbounded(shape=(1,))
+
+            def _obs(self):
+                return 1.0 - 0.05 * torch.rand(1, h, w)
+
+            def _reset(self, td):
+                return TensorDict({keys.DEPTH: self._obs()}, [])
+
+            def _step(self, td):
+                return TensorDict(
+                    {
+                        keys.DEPTH: self._obs(),
+                        keys.REWARD: torch.zeros(1),
+                        keys.DONE: torch.zeros(1, dtype=torch.bool),
+                        keys.TERMINATED: torch.zeros(1, dtype=torch.bool),
+                    },
+                    [],
+                )
+
+            def _set_seed(self, seed):
+                return seed
+
+        return Env()
+
+
+def test_primer_carries_state_in_a_torchrl_rollout():
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torchrl.envs import Compose, InitTracker, TransformedEnv
+
+    net = DensePhysNet(TINY)
+    net.eval()
+    env = TransformedEnv(_ToyDepthEnv.make(H, W), Compose(InitTracker(), net.make_tensordict_primer()))
+    assert env.observation_spec[keys.MODEL_STATE].shape == net.state_shape()
+    actor = TensorDictModule(
+        lambda d: torch.rand(*d.shape[:-3], ACTION_VECTOR_DIM), [keys.DEPTH], [keys.ACTION_VECTOR]
+    )
+    policy = TensorDictSequential(actor, net)
+    with torch.no_grad():
+        roll = env.rollout(3, policy)
+    assert roll.batch_size == (3,)
+    state = roll[keys.MODEL_STATE]
+    assert state[0].abs().max() == 0 and roll[keys.IS_INIT][0].all()
+    torch.testing.assert_close(state[1:], roll[keys.NEXT, keys.MODEL_STATE][:-1])
+    torch.testing.assert_close(roll[keys.NEXT, keys.MODEL_STATE], roll[keys.R_A])
+    # replaying the rollout in sequence mode gives the same predictions
+    replay = roll.select(keys.DEPTH, keys.ACTION_VECTOR, keys.IS_INIT).clone()
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        replay = net(replay)
+    torch.testing.assert_close(replay[keys.PRED_FLOW], roll[keys.PRED_FLOW])
 
 
 @pytest.mark.parametrize(

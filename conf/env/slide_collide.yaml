@@ -1,0 +1,7 @@
+# Interactions: [slide, collide]. Fields under task: are densephys.envs.task.TaskConfig fields (defaults there).
+name: slide_collide
+steps_per_sequence: 9
+task:
+  interactions: [slide, collide]
+  property_sampler: grid
+  num_objects: 1

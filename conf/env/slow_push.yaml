@@ -1,0 +1,7 @@
+# Interactions: [slow_push]. Fields under task: are densephys.envs.task.TaskConfig fields (defaults there).
+name: slow_push
+steps_per_sequence: 9
+task:
+  interactions: [slow_push]
+  property_sampler: grid
+  num_objects: 1

@@ -1,0 +1,7 @@
+# More-objects generalisation: train with 2 objects (19 interactions); test with num_objects=3 or 4.
+name: two_objects
+steps_per_sequence: 19
+task:
+  interactions: [slide, collide]
+  property_sampler: uniform
+  num_objects: 2
