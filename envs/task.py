@@ -323,6 +323,16 @@ class DensePhysTask(BaseEnv):
             body.set_linear_velocity([0, 0, 0])
             body.set_angular_velocity([0, 0, 0])
 
+    def set_properties(self, slot: int, mass: float | None = None, friction: float | None = None) -> None:
+        """Override the mass (kg) and / or nominal friction of the object in ``slot`` (tests, planners)."""
+        if not 0 <= slot < len(self._active):
+            raise ValueError(f"slot must be in 0..{len(self._active) - 1}, got {slot}")
+        if mass is not None:
+            self._props.mass[slot] = mass
+        if friction is not None:
+            self._props.friction[slot] = friction
+        self._set_physics(self._active[slot], self._props.mass[slot], self._props.friction[slot])
+
     def _set_physics(self, k: int, mass: float, friction: float):
         body = self.objects[k]._bodies[0]
         body.set_mass(float(mass))

@@ -1,0 +1,5 @@
+"""densephys.policies: exploration and planning policies (torchrl-style tensordict modules)."""
+
+from densephys.policies.exploration import BalancedRandomPolicy
+
+__all__ = ["BalancedRandomPolicy"]

@@ -479,6 +479,9 @@ class DensePhysNet(TensorDictModuleBase):
             (``DensePhysNet(channels=8, num_res_blocks=2)``).
 
     Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from densephys import keys
         >>> net = DensePhysNet(channels=8, num_res_blocks=2, image_size=(32, 32))
         >>> td = TensorDict({keys.DEPTH: torch.rand(2, 1, 32, 32),
         ...                  keys.ACTION_VECTOR: torch.rand(2, 27),
@@ -542,9 +545,10 @@ class DensePhysNet(TensorDictModuleBase):
         Takes precedence over torchrl's global ``set_recurrent_mode``; restores the previous
         setting on exit.
 
-        Example:
-            >>> with net.set_recurrent_mode(True):
-            ...     net(sequences)  # [B, T] tensordict
+        Example::
+
+            with net.set_recurrent_mode(True):
+                net(sequences)  # a [B, T] tensordict
         """
         previous = self._recurrent_override
         self._recurrent_override = bool(mode)
@@ -664,7 +668,7 @@ class DensePhysNet(TensorDictModuleBase):
         return self._forward_step(tensordict)
 
     def _read(self, td: TensorDictBase, lead: int):
-        """Inputs with the ``lead`` leading batch dims flattened into one."""
+        """Inputs with the ``lead`` leading batch dims flattened into one (None if absent)."""
         depth = td.get(keys.DEPTH)
         action = td.get(keys.ACTION_VECTOR)
         is_init = td.get(keys.IS_INIT, None)

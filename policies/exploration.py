@@ -1,0 +1,125 @@
+"""The paper's balanced-random exploration policy, as a torchrl policy.
+
+At each step it picks (interaction i, object j) with probability
+``(1/2)^{a_ij} / sum_{n,m} (1/2)^{a_nm}``, where ``a_ij`` counts how often interaction i was
+applied to object j so far in this sequence (counts restart where ``is_init`` is True), then
+draws the interaction's parameters uniformly among those that keep the object inside the
+workspace:
+
+- slide / slow push: a speed uniformly, then a direction uniformly among those whose
+  conservative end point (object centroid + the longest slide any object in the property range
+  could make at that speed, ``v^2 / (2 mu_min g)`` + the contact stroke + a margin) stays
+  inside ``|x|, |y| <= workspace_half - margin``; if no direction fits, a lower speed is tried;
+- collide: a side uniformly among those whose push (``collide_reach``) keeps the object inside.
+
+This is a *conservative* guard computed from the object's true position (``object_pose``, the
+position a robot would read off its depth image). Objects knocked into each other can still go
+further, so :func:`densephys.data.collect` also rejects (and deterministically re-draws) any
+sequence in which an object left the workspace.
+
+The policy writes ``("action", field)`` and the encoded ``action_vector``
+(:func:`densephys.envs.actions.encode_action`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from densephys import keys
+from densephys.envs import actions as A
+from densephys.envs.properties import FRICTION_MIN
+from densephys.envs.task import TaskConfig
+
+G = 9.81
+
+
+class BalancedRandomPolicy(TensorDictModuleBase):
+    """Balanced-random exploration (module docs).
+
+    Args:
+        config: the env's :class:`TaskConfig` (interactions, speeds, workspace).
+        seed: seed of the policy's own random generator (see :meth:`set_seed`).
+        margin: distance (m) kept from the workspace border.
+        collide_reach: conservative distance (m) a collision can push an object.
+    """
+
+    def __init__(self, config: TaskConfig, seed: int = 0, margin: float = 0.01, collide_reach: float = 0.12):
+        super().__init__()
+        self.config = config
+        self.in_keys = [keys.SEGMENTATION, keys.OBJECT_POSE, keys.IS_INIT]
+        self.out_keys = [keys.ACTION_TYPE, keys.ACTION_OBJECT, keys.ACTION_DIRECTION, keys.ACTION_SPEED,
+                         keys.ACTION_SIDE, keys.ACTION_VECTOR]
+        self.types = [A.INTERACTIONS.index(n) for n in config.interactions]
+        self.margin = margin
+        self.collide_reach = collide_reach
+        self.generator = torch.Generator().manual_seed(seed)
+        self.counts: torch.Tensor | None = None  # [*B, num_types, num_objects]
+
+    def set_seed(self, seed: int) -> None:
+        """Reseed the generator (the collector does this per sequence)."""
+        self.generator.manual_seed(int(seed))
+
+    def reach(self, type_idx: int, speed_idx: int) -> float:
+        """Conservative distance (m) that a push of this type and speed can move an object."""
+        c = self.config
+        if type_idx == A.SLIDE:
+            v = c.slide_speeds[speed_idx]
+            return v * v / (2 * FRICTION_MIN * G) + c.slide_contact_stroke + 0.02
+        if type_idx == A.SLOW_PUSH:
+            return c.slow_push_distance + 0.01
+        return self.collide_reach
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch = tensordict.batch_size
+        flat = tensordict.reshape(-1)
+        n = flat.shape[0]
+        nt, no = len(self.types), self.config.num_objects
+        is_init = flat.get(keys.IS_INIT).reshape(n)
+        if self.counts is None or self.counts.shape[0] != n:
+            self.counts = torch.zeros(n, nt, no)
+        self.counts[is_init] = 0
+        poses = flat.get(keys.OBJECT_POSE)[:, :no, :2].double()
+        out = {k: torch.zeros(n, dtype=torch.int64) for k in ("type", "object", "direction", "speed", "side")}
+        for b in range(n):
+            w = (0.5 ** self.counts[b]).flatten()
+            pick = int(torch.multinomial(w, 1, generator=self.generator))
+            ti, obj = divmod(pick, no)
+            t = self.types[ti]
+            self.counts[b, ti, obj] += 1
+            out["type"][b], out["object"][b] = t, obj
+            d, s, side = self._draw_parameters(t, poses[b, obj])
+            out["direction"][b], out["speed"][b], out["side"][b] = d, s, side
+        for name, val in out.items():
+            tensordict.set((keys.ACTION, name), val.reshape(batch))
+        act = tensordict.get(keys.ACTION)
+        tensordict.set(keys.ACTION_VECTOR, A.encode_action(act, tensordict.get(keys.SEGMENTATION), self.config.max_objects))
+        return tensordict
+
+    def _rand(self, k: int) -> int:
+        return int(torch.randint(k, (1,), generator=self.generator))
+
+    def _inside(self, p: torch.Tensor, u: tuple[float, float], dist: float) -> bool:
+        lim = self.config.workspace_half - self.margin
+        x, y = float(p[0]) + u[0] * dist, float(p[1]) + u[1] * dist
+        return abs(x) <= lim and abs(y) <= lim
+
+    def _draw_parameters(self, t: int, p: torch.Tensor) -> tuple[int, int, int]:
+        if t == A.COLLIDE:
+            # side 0: striker from -x, pushes the object towards +x; side 1 the opposite
+            ok = [s for s in range(A.NUM_SIDES) if self._inside(p, (1.0 if s == 0 else -1.0, 0.0), self.collide_reach)]
+            ok = ok or list(range(A.NUM_SIDES))
+            return 0, 0, ok[self._rand(len(ok))]
+        speed = self._rand(A.NUM_SPEEDS) if t == A.SLIDE else 0
+        for s in range(speed, -1, -1):
+            dist = self.reach(t, s)
+            dirs = [d for d in range(A.NUM_DIRECTIONS)
+                    if self._inside(p, (math.cos(2 * math.pi * d / A.NUM_DIRECTIONS), math.sin(2 * math.pi * d / A.NUM_DIRECTIONS)), dist)]
+            if dirs:
+                return dirs[self._rand(len(dirs))], s, 0
+        # nothing fits even at the lowest speed: push towards the centre
+        ang = math.atan2(-float(p[1]), -float(p[0])) % (2 * math.pi)
+        return int(round(ang / (2 * math.pi / A.NUM_DIRECTIONS))) % A.NUM_DIRECTIONS, 0, 0
