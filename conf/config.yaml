@@ -1,20 +1,57 @@
 # densephys: root config. Compose with e.g. `python -m densephys.train env=slide_collide scale=cpu`.
+# The composed config is in struct mode: overriding a key that does not exist fails, naming it.
 defaults:
   - _self_
   - env: slide_collide
-  - scale: cpu
+  - model: densephysnet
+  - logger: wandb
+  - scale: cpu          # last: a scale may override model / train / probe / env fields
 
 # where datasets and runs live (relative to the working directory)
 data_dir: data
 run_dir: runs
+# the run folder is <run_dir>/<run_name>: checkpoint.pt, metrics.json, report.md, wandb/, hydra/
+run_name: ${env.name}-${scale.name}
 # dataset seed (the test split uses seed + 1)
 seed: 0
 # env processes for collection
 workers: 2
 
+# training (densephys.train.TrainConfig; the scale files set the sizes)
+train:
+  epochs: 10
+  batch_size: 32          # whole sequences per batch (paper: 32)
+  lr: 1.0e-3              # Adam (paper)
+  lr_decay: 0.9           # x per epoch (paper)
+  betas: [0.9, 0.95]      # (paper)
+  weight_decay: 0.0
+  grad_clip: null         # max gradient norm, null: off
+  num_threads: null       # torch CPU threads, null: torch's default
+  device: auto            # auto | cpu | cuda
+  seed: 0                 # model init and batch order
+  max_train_sequences: null
+  val_sequences: null     # test sequences validated after each epoch (null: all)
+  eval_batch_size: 32
+  log_every: 10           # steps between logged training losses
+  flow_examples: 4        # sequences drawn in the flow-example figure
+  progress: true          # tqdm bars
+  debug_nan_at_step: null # TEST HOOK: the loss at this global step becomes NaN (checks the NaN stop)
+
+# the property-decoding probe at the end of every run (densephys.train.ProbeConfig)
+probe:
+  enabled: true
+  train_split: train      # train: fit on train-split sequences, score on the test split | test: split the test split
+  train_sequences: 1000   # decoders are fit on the first this many sequences (null: all)
+  test_sequences: null    # test-split sequences scored (null: all)
+  test_fraction: 0.5      # train_split=test only: the part of the test split scored
+  pool: 4                 # bounding-box features: channels x pool x pool
+  C: 1.0                  # inverse L2 strength of the logistic regressions
+  max_iter: 2000
+  per_step: true          # also D_err after each step 0..T-1
+
 hydra:
   run:
-    dir: ${run_dir}/hydra/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${run_dir}/${run_name}/hydra/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: ${run_dir}/hydra/multirun_${now:%Y-%m-%d_%H-%M-%S}
   job:

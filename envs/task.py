@@ -196,6 +196,18 @@ class DensePhysTask(BaseEnv):
         m = self.cfg.max_objects
         self.single_action_space = gym.spaces.MultiDiscrete([A.NUM_TYPES, m, A.NUM_DIRECTIONS, A.NUM_SPEEDS, A.NUM_SIDES])
         self.action_space = self.single_action_space
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run one episode of every interaction type once.
+
+        PhysX's first simulated steps after scene creation differ at the 1e-5 level from later
+        ones (internal caches are built lazily); after this, an episode seed gives bit-identical
+        rollouts in a fresh env and in one that ran other episodes before.
+        """
+        self.reset(seed=0)
+        for t in range(A.NUM_TYPES):
+            self.run_interaction(dict(type=t, object=0, direction=0, speed=0, side=t % 2))
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -297,6 +309,7 @@ class DensePhysTask(BaseEnv):
         self._props = sample_properties(c.property_sampler, rng, c.num_objects)
         # park every object, then place the chosen ones
         for k, o in enumerate(self.objects):
+            o._bodies[0].set_kinematic(True)
             self._set_body(o, self._park_position(k), [1, 0, 0, 0])
         placed: list[tuple[np.ndarray, float]] = []
         for slot, k in enumerate(chosen):
@@ -313,6 +326,16 @@ class DensePhysTask(BaseEnv):
         self._active = chosen
         self._set_body(self.striker, _PARK + [0, -2, c.striker_radius], _quat_z(math.pi / 2))
         self._set_body(self.pusher, _PARK + [0, -1, c.pusher_radius], [1, 0, 0, 0])
+        self.pusher._bodies[0].set_kinematic_target(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
+        # Unused objects are parked as kinematic bodies, which make no contacts; switching every
+        # object through kinematic at each reset drops PhysX's cached contact pairs, so a seed
+        # gives bit-identical rollouts whatever ran before in this process.
+        for k, o in enumerate(self.objects):
+            if k in chosen:
+                o._bodies[0].set_kinematic(False)
+                o._bodies[0].set_linear_velocity([0, 0, 0])
+                o._bodies[0].set_angular_velocity([0, 0, 0])
+        self.striker._bodies[0].put_to_sleep()
         self._seg_lut = None
 
     def _set_body(self, actor, p, q):
@@ -464,6 +487,9 @@ class DensePhysTask(BaseEnv):
             np.linalg.norm(striker.linear_velocity) > 0.05 and abs(float(striker.entity_pose.p[0])) < c.workspace_half + 0.03))
         self._set_body(self.striker, _PARK + [0, -2, c.striker_radius], _quat_z(math.pi / 2))
         return steps
+
+    def _get_obs_agent(self):
+        return dict()  # no robot
 
     def get_state_dict(self):
         """Simulation state (poses and velocities of every actor); there is no agent."""

@@ -1,0 +1,225 @@
+"""The torchrl env and the ManiSkill task: specs, physics, flow, determinism, bad input."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from densephys import keys
+from densephys.envs import ENV_ID, OUT_OF_WORKSPACE, TaskConfig, available_envs, make_env
+from densephys.envs import actions as A
+from densephys.policies import BalancedRandomPolicy
+
+from ..conftest import SMALL
+
+
+def _act(type=0, object=0, direction=0, speed=0, side=0):
+    return TensorDict({keys.ACTION: {k: torch.tensor(v) for k, v in
+                                     dict(type=type, object=object, direction=direction, speed=speed, side=side).items()}},
+                      batch_size=[])
+
+
+def _displacement(env, action, seed=3, mass=None, friction=None, slot=0):
+    """Planar displacement (m) of ``slot`` caused by ``action`` from the initial state of ``seed``."""
+    env.set_seed(seed)
+    td = env.reset()
+    env.task.set_properties(slot, mass=mass, friction=friction)
+    p0 = td[keys.OBJECT_POSE][slot, :2].clone()
+    out = env.step(td.update(action))
+    return float((out["next", keys.OBJECT_POSE][slot, :2] - p0).norm())
+
+
+@pytest.mark.parametrize("name", available_envs())
+def test_check_env_specs_every_config(env, name):
+    e = make_env(name, seed=1, **SMALL)
+    try:
+        check_env_specs(e)
+        td = e.rollout(2)
+        assert td[keys.SEGMENTATION].max() >= 1  # objects visible
+    finally:
+        e.close()
+
+
+def test_observation_shapes_and_dtypes(env):
+    env.set_seed(0)
+    td = env.reset()
+    h = SMALL["resolution"]
+    assert td[keys.DEPTH].shape == (1, h, h) and td[keys.DEPTH].dtype == torch.float32
+    assert td[keys.SEGMENTATION].shape == (h, h) and td[keys.SEGMENTATION].dtype == torch.uint8
+    assert td[keys.IS_INIT].item() is True
+    # depth is metric: the table is camera_height away along the optical axis
+    table = td[keys.DEPTH][0][td[keys.SEGMENTATION] == 0]
+    assert abs(float(table.median()) - env.config.camera_height) < 0.01
+    obj = td[keys.DEPTH][0][td[keys.SEGMENTATION] == 1]
+    assert float(obj.min()) < env.config.camera_height - 0.02  # objects are 3-5 cm tall
+    phys = td[keys.PHYSICS]
+    assert phys[keys.PRESENT].tolist() == [True, False, False, False]
+    assert 0.11 <= float(phys[keys.MASS][0]) <= 0.2 and 0.4 <= float(phys[keys.FRICTION][0]) <= 0.7
+    assert phys[keys.MASS][1:].eq(0).all() and phys[keys.SHAPE_ID][1:].eq(-1).all()
+    nxt = env.step(td.update(_act()))["next"]
+    assert nxt[keys.FLOW].shape == (2, h, h) and nxt[keys.IS_INIT].item() is False
+
+
+def test_camera_matrices_available(env):
+    K = env.intrinsic
+    assert K.shape == (3, 3) and K[0, 0] > 0 and abs(K[0, 2] - SMALL["resolution"] / 2) < 1
+    assert env.extrinsic.shape == (3, 4) and env.cam2world_gl.shape == (4, 4)
+    # the camera looks straight down from camera_height
+    np.testing.assert_allclose(env.cam2world_gl[:3, 3], [0, 0, env.config.camera_height], atol=1e-5)
+
+
+# ---------------------------------------------------------------- physics
+def test_slide_goes_less_far_on_higher_friction(env):
+    slide = _act(type=A.SLIDE, direction=4, speed=2)
+    d_low = _displacement(env, slide, friction=0.45, mass=0.15)
+    d_high = _displacement(env, slide, friction=0.65, mass=0.15)
+    assert d_low > 1.25 * d_high, (d_low, d_high)
+
+
+def test_slide_goes_further_at_higher_speed(env):
+    d_slow = _displacement(env, _act(type=A.SLIDE, direction=4, speed=0), friction=0.55, mass=0.15)
+    d_fast = _displacement(env, _act(type=A.SLIDE, direction=4, speed=3), friction=0.55, mass=0.15)
+    assert d_fast > 2.0 * d_slow, (d_slow, d_fast)
+
+
+def test_slide_distance_nearly_independent_of_mass(env):
+    slide = _act(type=A.SLIDE, direction=4, speed=2)
+    d_light = _displacement(env, slide, mass=0.11, friction=0.55)
+    d_heavy = _displacement(env, slide, mass=0.20, friction=0.55)
+    assert abs(d_light - d_heavy) < 0.1 * (d_light + d_heavy) / 2, (d_light, d_heavy)
+
+
+def test_slide_distance_close_to_sliding_theory(env):
+    v = env.config.slide_speeds[3]
+    mu = 0.5
+    d = _displacement(env, _act(type=A.SLIDE, direction=4, speed=3), friction=mu, mass=0.15)
+    theory = v * v / (2 * mu * 9.81)
+    assert 0.6 * theory < d < 1.3 * theory + env.config.slide_contact_stroke, (d, theory)
+
+
+def test_heavier_object_moves_less_after_collision(env):
+    for side in (0, 1):
+        collide = _act(type=A.COLLIDE, side=side)
+        d_light = _displacement(env, collide, mass=0.11, friction=0.5)
+        d_heavy = _displacement(env, collide, mass=0.20, friction=0.5)
+        assert d_light > 1.1 * d_heavy > 0.005, (side, d_light, d_heavy)
+
+
+def test_slow_push_moves_object_about_the_pusher_travel(env):
+    e = make_env("slow_push", seed=0, **SMALL)
+    try:
+        d = _displacement(e, _act(type=A.SLOW_PUSH, direction=6), mass=0.15, friction=0.55)
+        assert abs(d - e.config.slow_push_distance) < 0.3 * e.config.slow_push_distance, d
+    finally:
+        e.close()
+
+
+# ---------------------------------------------------------------- flow
+def _hit_rate(seg0, seg1, flow):
+    h, w = seg0.shape
+    rows, cols = torch.nonzero(seg0 > 0, as_tuple=True)
+    c2 = (cols.float() + flow[0, rows, cols]).round().long()
+    r2 = (rows.float() + flow[1, rows, cols]).round().long()
+    inside = (c2 >= 0) & (c2 < w) & (r2 >= 0) & (r2 < h)
+    return float((seg1[r2[inside], c2[inside]] == seg0[rows[inside], cols[inside]]).float().mean())
+
+
+def test_flow_maps_object_pixels_onto_the_object_at_t_plus_1(env):
+    e = make_env("slide_collide", seed=0, **dict(SMALL, resolution=64))
+    try:
+        policy = BalancedRandomPolicy(e.config, seed=5)
+        e.set_seed(5)
+        policy.set_seed(5)
+        r = e.rollout(6, policy)
+    finally:
+        e.close()
+    checked = 0
+    for t in range(6):
+        seg0, seg1 = r[t][keys.SEGMENTATION], r[t]["next", keys.SEGMENTATION]
+        flow = r[t]["next", keys.FLOW]
+        assert flow[:, seg0 == 0].abs().max() == 0
+        if flow[:, seg0 > 0].norm(dim=0).median() < 3.0:
+            continue  # barely moved
+        exact = _hit_rate(seg0, seg1, flow)
+        assert exact > 0.9, (t, exact)
+        assert exact > _hit_rate(seg0, seg1, -flow) + 0.3  # a wrong flow lands elsewhere
+        checked += 1
+    assert checked >= 2
+
+
+# ---------------------------------------------------------------- determinism
+def test_same_seed_same_rollout_in_another_env(env):
+    def run(e, seed):
+        p = BalancedRandomPolicy(e.config, seed=seed)
+        e.set_seed(seed)
+        return e.rollout(3, p)
+
+    run(env, 11)  # some other episode first: state must not leak into the next one
+    a = run(env, 12)
+    fresh = make_env("slide_collide", seed=0, **SMALL)
+    try:
+        b = run(fresh, 12)
+    finally:
+        fresh.close()
+    for key in a.keys(True, True):
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=lambda m: f"{key}: {m}")
+
+
+# ---------------------------------------------------------------- bad input
+def test_action_not_offered_raises(env):
+    e = make_env("slide", seed=0, **SMALL)
+    try:
+        td = e.reset()
+        with pytest.raises(ValueError, match="not offered"):
+            e.step(td.update(_act(type=A.COLLIDE)))
+    finally:
+        e.close()
+
+
+def test_object_out_of_range_raises(env):
+    td = env.reset()
+    with pytest.raises(ValueError, match="object 2 out of range"):
+        env.step(td.update(_act(object=2)))
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("num_objects", 5, "num_objects"), ("num_objects", 0, "num_objects"), ("resolution", 8, "resolution"),
+    ("property_sampler", "gold", "property_sampler"), ("interactions", ["fly"], "interactions"),
+    ("slide_speeds", [1.0], "slide_speeds"),
+])
+def test_bad_config_raises_naming_the_field(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        TaskConfig(**{field: value})
+
+
+def test_make_env_rejects_unknown_names():
+    with pytest.raises(ValueError, match="unknown env config field.*resolutoin"):
+        make_env("slide_collide", resolutoin=32)
+    with pytest.raises(ValueError, match="unknown env 'nope'.*slide_collide"):
+        make_env("nope")
+
+
+def test_out_of_workspace_flag(env):
+    env.set_seed(2)
+    td = env.reset()
+    assert td[OUT_OF_WORKSPACE].item() is False
+    env.task.set_properties(0, friction=0.4)
+    # push hard towards the nearest border repeatedly: it must eventually be flagged
+    flagged = False
+    for _ in range(6):
+        td = env.step(td.update(_act(type=A.SLIDE, direction=0, speed=3)))["next"].clone()
+        flagged |= td[OUT_OF_WORKSPACE].item()
+    assert flagged
+
+
+def test_gymnasium_make(env):
+    g = gym.make(ENV_ID, task_config=dict(SMALL), obs_mode="depth+segmentation")
+    try:
+        obs, _ = g.reset(seed=0)
+        assert obs["sensor_data"]["cam"]["depth"].shape[-3:-1] == (32, 32)
+        obs, *_ = g.step(np.array([0, 0, 3, 1, 0]))
+        assert g.action_space.nvec.tolist() == [3, 4, 16, 4, 2]
+    finally:
+        g.close()
