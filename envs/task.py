@@ -65,6 +65,7 @@ INTERACTION_SETS = {
 
 MIN_RESOLUTION = 16
 _PARK = np.array([5.0, 5.0, 0.0])
+_STRIKER_PARK = np.array([5.0, 3.0, 1.0])
 
 
 @dataclass
@@ -271,11 +272,12 @@ class DensePhysTask(BaseEnv):
         r, L, m = c.striker_radius, c.striker_length, c.striker_mass
         b.add_capsule_collision(radius=r, half_length=max(0.0, L / 2 - r), material=sapien.physx.PhysxMaterial(0.8, 0.8, 0.0))
         b.add_cylinder_visual(radius=r, half_length=L / 2)
-        b.initial_pose = sapien.Pose(_PARK + [0, -2, r], _quat_z(math.pi / 2))
+        b.initial_pose = sapien.Pose(_STRIKER_PARK, _quat_z(math.pi / 2))
         self.striker = b.build("striker")
         sb = self.striker._bodies[0]
         sb.set_mass(m)
         sb.set_inertia([0.5 * m * r * r, m * (3 * r * r + L * L) / 12, m * (3 * r * r + L * L) / 12])
+        sb.set_disable_gravity(True)  # parked in the air, touching nothing, between collisions
         # ramps (static, beyond the camera's view)
         th = math.radians(c.ramp_angle_deg)
         run = c.ramp_height / math.tan(th)
@@ -311,6 +313,9 @@ class DensePhysTask(BaseEnv):
         for k, o in enumerate(self.objects):
             o._bodies[0].set_kinematic(True)
             self._set_body(o, self._park_position(k), [1, 0, 0, 0])
+        # One physics step with every object kinematic drops all their contact pairs (PhysX keeps
+        # friction anchors of a persisting pair): a reused shape starts with no cached contacts.
+        self.scene.px.step()
         placed: list[tuple[np.ndarray, float]] = []
         for slot, k in enumerate(chosen):
             r = self.shapes[k].radius
@@ -324,7 +329,7 @@ class DensePhysTask(BaseEnv):
             self._set_body(self.objects[k], [p[0], p[1], 0.0], _quat_z(rng.uniform(0, 2 * math.pi)))
             self._set_physics(k, self._props.mass[slot], self._props.friction[slot])
         self._active = chosen
-        self._set_body(self.striker, _PARK + [0, -2, c.striker_radius], _quat_z(math.pi / 2))
+        self._park_striker()
         self._set_body(self.pusher, _PARK + [0, -1, c.pusher_radius], [1, 0, 0, 0])
         self.pusher._bodies[0].set_kinematic_target(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
         # Unused objects are parked as kinematic bodies, which make no contacts; switching every
@@ -335,7 +340,7 @@ class DensePhysTask(BaseEnv):
                 o._bodies[0].set_kinematic(False)
                 o._bodies[0].set_linear_velocity([0, 0, 0])
                 o._bodies[0].set_angular_velocity([0, 0, 0])
-        self.striker._bodies[0].put_to_sleep()
+                o._bodies[0].wake_up()  # same wake counter whatever ran before
         self._seg_lut = None
 
     def _set_body(self, actor, p, q):
@@ -473,6 +478,7 @@ class DensePhysTask(BaseEnv):
         p[1] = y
         self._set_body(self.striker, p, _quat_z(math.pi / 2))
         striker = self.striker._bodies[0]
+        striker.set_disable_gravity(False)
         striker.wake_up()
         steps = 0
         px = self.scene.px
@@ -485,8 +491,12 @@ class DensePhysTask(BaseEnv):
                 break  # stuck on the ramp
         steps = self._settle(steps, max_steps, extra_moving=lambda: (
             np.linalg.norm(striker.linear_velocity) > 0.05 and abs(float(striker.entity_pose.p[0])) < c.workspace_half + 0.03))
-        self._set_body(self.striker, _PARK + [0, -2, c.striker_radius], _quat_z(math.pi / 2))
+        self._park_striker()
         return steps
+
+    def _park_striker(self) -> None:
+        self.striker._bodies[0].set_disable_gravity(True)
+        self._set_body(self.striker, _STRIKER_PARK, _quat_z(math.pi / 2))
 
     def _get_obs_agent(self):
         return dict()  # no robot

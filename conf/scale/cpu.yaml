@@ -1,5 +1,5 @@
 # @package _global_
-# Laptop default (2 CPU cores): the whole main job in <= 30 minutes.
+# Laptop default (2 CPU cores): the whole main job in <= 30 minutes (collection included).
 scale:
   name: cpu
   train_sequences: 2000
@@ -8,3 +8,18 @@ scale:
 env:
   task:
     resolution: 64
+model:
+  channels: 32
+  num_res_blocks: 4
+  downsample: 2
+  memory: warp
+  channels_last: true
+train:
+  epochs: 6
+  batch_size: 32
+  num_threads: 2
+  eval_batch_size: 50
+  log_every: 10
+probe:
+  train_split: train
+  train_sequences: 1000

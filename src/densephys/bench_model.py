@@ -1,0 +1,200 @@
+"""Training-speed benchmark of DensePhysNet: ``python -m densephys.bench_model`` (or
+``python -m densephys.bench model``).
+
+For each scale (default ``cpu`` and ``paper``; the model, resolution and batch size come from
+that scale's composed config) it times one training step (forward + MSE loss + backward +
+Adam step, train mode) on a batch of frames and prints frames/s beside this machine's ceiling
+for the same work:
+
+    ceiling frames/s = conv GFLOP/s / (3 x 2 x MACs per frame)
+
+where ``MACs per frame`` is :func:`densephys.models.flops_per_frame` (a MAC count; FLOPs = 2 x
+MACs), the factor 3 counts forward + the two backward convolutions (input and weight
+gradients), and ``conv GFLOP/s`` is what torch reaches here, measured in the same run, on one
+big 3x3 convolution (forward + backward: ``batch x 64 x 64 x 64 -> 64`` channels). The model-shaped
+convolution (the residual blocks' ``C -> C`` 3x3 at the feature resolution) is timed too, as the
+ceiling for the model's own layer sizes. Both memory formats (contiguous, channels_last) are
+timed; the report says which is faster here.
+
+On a CPU the paper's model (160x160, 50 blocks, ~50 GMAC per frame) takes seconds per frame, so
+its batch is capped (``--max-batch-cpu``, default 2); on a GPU the config's batch is used.
+
+Usage::
+
+    python -m densephys.bench_model                       # cpu and paper scales
+    python -m densephys.bench_model --scales cpu --iters 5
+    python -m densephys.bench_model --threads 1 2 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["main", "time_train_step", "conv_gflops", "compose_scale"]
+
+
+def compose_scale(scale: str, overrides: list[str] | None = None):
+    """The composed main-job config of ``scale`` (hydra compose API)."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        GlobalHydra.instance().clear()
+    with initialize_config_module(config_module="densephys.conf", version_base="1.3"):
+        return compose(config_name="config", overrides=[f"scale={scale}", *(overrides or [])])
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def _timeit(fn, iters: int, warmup: int, device: torch.device) -> float:
+    """Median seconds of ``fn()`` over ``iters`` calls after ``warmup`` calls."""
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    times = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        fn()
+        _sync(device)
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return times[len(times) // 2]
+
+
+def conv_gflops(batch: int, channels: int, height: int, width: int, device: torch.device,
+                channels_last: bool, iters: int = 5, warmup: int = 2) -> float:
+    """GFLOP/s of a ``channels -> channels`` 3x3 conv, forward + backward (input and weight grads)."""
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    conv = torch.nn.Conv2d(channels, channels, 3, padding=1, bias=False).to(device, memory_format=fmt)
+    x = torch.randn(batch, channels, height, width, device=device).contiguous(memory_format=fmt)
+    x.requires_grad_(True)
+
+    def step():
+        conv.weight.grad = None
+        x.grad = None
+        conv(x).sum().backward()
+
+    t = _timeit(step, iters, warmup, device)
+    flops = 3 * 2 * batch * channels * channels * 9 * height * width
+    return flops / t / 1e9
+
+
+def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.device,
+                    iters: int = 5, warmup: int = 2) -> float:
+    """Seconds of one training step (forward, MSE, backward, Adam) on ``batch`` frames."""
+    from densephys.envs.actions import ACTION_VECTOR_DIM
+    from densephys.models import DensePhysNet
+
+    torch.manual_seed(0)
+    net = DensePhysNet(mcfg).to(device)
+    net.train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3, betas=(0.9, 0.95))
+    depth = 0.7 - 0.03 * torch.rand(batch, 1, height, width, device=device)
+    action = torch.rand(batch, ACTION_VECTOR_DIM, device=device)
+    state = torch.randn(batch, *net.state_shape(height, width), device=device)
+    target = torch.randn(batch, 2, height, width, device=device)
+
+    def step():
+        out = net.step(depth, action, state)
+        loss = F.mse_loss(out.flow, target)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return _timeit(step, iters, warmup, device)
+
+
+def bench_scale(scale: str, device: torch.device, iters: int, max_batch_cpu: int,
+                batch_override: int | None, conv_ref: dict[bool, float]) -> list[dict[str, Any]]:
+    from densephys.models import flops_per_frame
+    from densephys.train import model_config_from, train_config_from
+
+    cfg = compose_scale(scale)
+    mcfg = model_config_from(cfg.model)
+    tcfg = train_config_from(cfg.train)
+    res = int(cfg.env.task.resolution)
+    batch = batch_override or tcfg.batch_size
+    note = ""
+    if device.type == "cpu" and batch > max_batch_cpu and flops_per_frame(mcfg, res, res) > 2e9:
+        note = f"batch capped {batch}->{max_batch_cpu} on CPU"
+        batch = max_batch_cpu
+    macs = flops_per_frame(mcfg, res, res)
+    hf, wf = mcfg.feature_size(res, res)
+    rows = []
+    for cl in (False, True):
+        m = dataclasses.replace(mcfg, channels_last=cl, image_size=(res, res))
+        heavy = macs * batch > 2e10
+        t = time_train_step(m, res, res, batch, device, iters=1 if heavy and device.type == "cpu" else iters,
+                            warmup=1)
+        fps = batch / t
+        shaped = conv_gflops(batch, mcfg.channels, hf, wf, device, cl, iters=2 if heavy else iters)
+        ceiling = conv_ref[cl] * 1e9 / (3 * 2 * macs)
+        ceiling_shaped = shaped * 1e9 / (3 * 2 * macs)
+        rows.append({
+            "scale": scale, "resolution": res, "features": f"{hf}x{wf}", "channels": mcfg.channels,
+            "res_blocks": mcfg.num_res_blocks, "batch": batch, "channels_last": cl,
+            "gmac_per_frame": macs / 1e9, "step_s": t, "frames_per_s": fps,
+            "achieved_gflops": fps * 3 * 2 * macs / 1e9,
+            "ceiling_frames_per_s": ceiling, "fraction_of_ceiling": fps / ceiling,
+            "model_shaped_conv_gflops": shaped, "ceiling_shaped_frames_per_s": ceiling_shaped,
+            "note": note,
+        })
+    return rows
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(prog="python -m densephys.bench_model", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scales", nargs="+", default=["cpu", "paper"], help="scale configs to benchmark")
+    p.add_argument("--threads", nargs="+", type=int, default=None,
+                   help="torch thread counts to try (default: torch's current)")
+    p.add_argument("--iters", type=int, default=5, help="timed iterations (median)")
+    p.add_argument("--batch-size", type=int, default=None, help="override the configs' batch size")
+    p.add_argument("--max-batch-cpu", type=int, default=2, help="cap of the paper model's batch on a CPU")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--ref-batch", type=int, default=16, help="batch of the big reference conv")
+    p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    args = p.parse_args(argv)
+    device = torch.device("cuda" if (args.device == "auto" and torch.cuda.is_available()) else
+                          ("cpu" if args.device == "auto" else args.device))
+    thread_counts = args.threads or [torch.get_num_threads()]
+    results: dict[str, Any] = {"device": str(device), "torch": torch.__version__, "runs": []}
+    for threads in thread_counts:
+        torch.set_num_threads(threads)
+        ref = {cl: conv_gflops(args.ref_batch, 64, 64, 64, device, cl, iters=args.iters) for cl in (False, True)}
+        print(f"\n{device}, {threads} threads: big 3x3 conv fwd+bwd ({args.ref_batch}x64x64x64): "
+              f"{ref[False]:.1f} GFLOP/s contiguous, {ref[True]:.1f} GFLOP/s channels_last", flush=True)
+        rows = []
+        for scale in args.scales:
+            rows += bench_scale(scale, device, args.iters, args.max_batch_cpu, args.batch_size, ref)
+        hdr = (f"{'scale':6} {'res':>4} {'feat':>7} {'C':>3} {'blk':>3} {'batch':>5} {'fmt':>6} {'GMAC/fr':>8} "
+               f"{'frames/s':>9} {'GFLOP/s':>8} {'ceil fr/s':>9} {'of ceil':>7} {'conv@C':>7} {'ceil@C':>7}")
+        print(hdr)
+        for r in rows:
+            print(f"{r['scale']:6} {r['resolution']:>4} {r['features']:>7} {r['channels']:>3} {r['res_blocks']:>3} "
+                  f"{r['batch']:>5} {'cl' if r['channels_last'] else 'nchw':>6} {r['gmac_per_frame']:>8.3f} "
+                  f"{r['frames_per_s']:>9.2f} {r['achieved_gflops']:>8.1f} {r['ceiling_frames_per_s']:>9.2f} "
+                  f"{r['fraction_of_ceiling']:>7.2f} {r['model_shaped_conv_gflops']:>7.1f} "
+                  f"{r['ceiling_shaped_frames_per_s']:>7.2f} {r['note']}", flush=True)
+        results["runs"].append({"threads": threads, "conv_gflops": {"contiguous": ref[False], "channels_last": ref[True]},
+                                "rows": rows})
+    print("\nframes/s: one training step (forward + loss + backward + Adam) per frame; ceiling = big-conv "
+          "GFLOP/s / (6 x MACs/frame); conv@C / ceil@C: the same with a conv of the model's own shape.")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

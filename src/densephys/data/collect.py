@@ -1,0 +1,319 @@
+"""Collect rollout datasets of the balanced-random policy, resumably, with several processes.
+
+A dataset is a folder that ``tensordict.TensorDict.load_memmap(path)`` loads as one TensorDict
+of batch size ``[num_sequences, steps_per_sequence]`` (the torchrl rollout layout: root
+observations, ``("action", field)``, ``action_vector`` and the ``"next"`` entries; see
+:mod:`densephys.keys`), plus:
+
+- ``densephys_dataset.json``: the task config, steps, number of sequences, seed, camera
+  intrinsics / extrinsics, package versions, storage dtypes;
+- ``done/``: one empty marker file per finished sequence.
+
+Depth and flow are stored as float16 (0.25 mm depth steps at 0.7 m; flow to ~1e-3 px):
+cast to float32 before use (:func:`densephys.data.load_dataset` does).
+
+Resuming: the storage is pre-allocated once; each sequence is written in place and only then
+marked done, so a collection killed at any moment (kill -9 included) and run again with the
+same arguments writes only the unmarked sequences. Sequences are generated in chunks of
+``chunk_size``, each from a freshly built scene and in order, so the content of every
+sequence depends only on ``(seed, index)`` and the result is bit-identical to an
+uninterrupted run's, with any number of workers. A sequence in which an object left the workspace is discarded and drawn
+again with the next attempt seed (deterministically). A folder holding a dataset of another
+config is never overwritten: :class:`DatasetMismatchError`.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from densephys import keys
+
+META_FILE = "densephys_dataset.json"
+DONE_DIR = "done"
+FLOAT16_KEYS = (keys.DEPTH, keys.FLOW)
+MAX_ATTEMPTS = 20
+
+
+class DatasetMismatchError(ValueError):
+    """The target folder holds a dataset made with another configuration."""
+
+
+def sequence_seed(seed: int, index: int, attempt: int = 0) -> int:
+    """Episode / policy seed of sequence ``index`` (attempt ``attempt``) of a dataset seeded ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(index), int(attempt)]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def rollout_sequence(env, policy, steps: int, seed: int, index: int) -> TensorDict:
+    """Roll out sequence ``index``: ``[steps]`` TensorDict, re-drawn while an object leaves the workspace."""
+    from densephys.envs.torchrl_env import OUT_OF_WORKSPACE
+
+    for attempt in range(MAX_ATTEMPTS):
+        s = sequence_seed(seed, index, attempt)
+        env.set_seed(s)
+        policy.set_seed(s)
+        td = env.rollout(steps, policy, auto_reset=True, break_when_any_done=False)
+        if not bool(td.get((keys.NEXT, OUT_OF_WORKSPACE)).any()):
+            return td
+    raise RuntimeError(f"sequence {index}: an object left the workspace in {MAX_ATTEMPTS} attempts; check the env config")
+
+
+def _to_storage(td: TensorDict) -> TensorDict:
+    td = td.clone(False)
+    for key in td.keys(True, True):
+        k = key[-1] if isinstance(key, tuple) else key
+        if k in FLOAT16_KEYS:
+            td.set(key, td.get(key).to(torch.float16))
+    return td
+
+
+def _versions() -> dict:
+    import mani_skill
+    import sapien
+    import tensordict
+    import torchrl
+
+    return {"torch": torch.__version__, "torchrl": torchrl.__version__, "tensordict": tensordict.__version__,
+            "mani_skill": mani_skill.__version__, "sapien": sapien.__version__}
+
+
+def _identity(task_config: dict, steps: int, num_sequences: int, seed: int, chunk_size: int) -> dict:
+    return {"task": task_config, "steps_per_sequence": steps, "num_sequences": num_sequences, "seed": seed,
+            "chunk_size": chunk_size}
+
+
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=2))
+    os.replace(tmp, path)
+
+
+def _check_existing(path: Path, ident: dict) -> bool:
+    """True if ``path`` already holds (part of) this dataset; raises if it holds another."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"dataset path {str(path)!r} is a file; expected a folder (or a path that does not exist)")
+    meta = path / META_FILE
+    if not meta.exists():
+        if path.exists() and any(path.iterdir()):
+            raise DatasetMismatchError(f"{path} exists and is not a densephys dataset; choose an empty or new folder")
+        return False
+    old = json.loads(meta.read_text())
+    old_ident = {k: old.get(k) for k in ident}
+    if old_ident != ident:
+        diffs = []
+        for k in ident:
+            if k == "task":
+                diffs += [f"task.{f}: {old_ident['task'].get(f)!r} -> {v!r}" for f, v in ident["task"].items()
+                          if old_ident["task"].get(f) != v]
+            elif old_ident[k] != ident[k]:
+                diffs.append(f"{k}: {old_ident[k]!r} -> {ident[k]!r}")
+        raise DatasetMismatchError(
+            f"{path} holds a dataset made with another config ({'; '.join(diffs)}); "
+            "use another data folder or delete it")
+    return True
+
+
+def _allocate(path: Path, task_config, steps: int, num_sequences: int) -> dict:
+    """Pre-allocate the memmap storage from one probe rollout's structure (zeros); returns the camera info."""
+    from densephys.envs.torchrl_env import DensePhysEnv
+    from densephys.policies import BalancedRandomPolicy
+
+    env = DensePhysEnv(task_config)
+    try:
+        td = _to_storage(env.rollout(1, BalancedRandomPolicy(task_config), auto_reset=True))
+        camera = env.camera_info()
+    finally:
+        env.close()
+    template = td[0].zero_()
+    storage = template.unsqueeze(0).unsqueeze(0).expand(num_sequences, steps).clone()
+    storage.memmap_(path, num_threads=0)
+    return camera
+
+
+def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_done) -> None:
+    """Generate the given chunks, each with a fresh env; write and mark unfinished sequences.
+
+    PhysX keeps internal caches from one episode to the next (contact pairs, island order), so a
+    rollout depends, at the 1e-5 m level, on what its scene simulated before. Each chunk of
+    consecutive sequences therefore starts from a freshly built scene and runs its sequences in
+    order: its content depends only on ``(seed, chunk)``, and a resumed chunk replays the
+    finished sequences (without rewriting them) to reproduce the same state.
+    """
+    from densephys.envs.torchrl_env import DensePhysEnv
+    from densephys.policies import BalancedRandomPolicy
+
+    storage = TensorDict.load_memmap(path)
+    done_dir = path / DONE_DIR
+    env = None
+    try:
+        for chunk in chunks:
+            new = DensePhysEnv(task_config)  # built before the old one closes: no shader recompilation
+            if env is not None:
+                env.close()
+            env = new
+            policy = BalancedRandomPolicy(task_config)
+            for i in chunk:
+                td = rollout_sequence(env, policy, steps, seed, i)
+                marker = done_dir / f"{i:07d}"
+                if not marker.exists():
+                    storage[i].update_(_to_storage(td))
+                    marker.touch()
+                    on_done(i, steps)
+    finally:
+        if env is not None:
+            env.close()
+
+
+def _worker(path: str, task_config_dict: dict, steps: int, seed: int, todo, results, threads: int = 1) -> None:
+    torch.set_num_threads(threads)
+    from densephys.envs.task import TaskConfig
+
+    cfg = TaskConfig.from_dict(task_config_dict)
+
+    def chunks():
+        while True:
+            chunk = todo.get()
+            if chunk is None:
+                return
+            yield chunk
+
+    try:
+        _collect_chunks(Path(path), cfg, steps, seed, chunks(), lambda i, n: results.put((i, n)))
+    except BaseException as e:  # report and stop
+        results.put(("error", repr(e)))
+        raise
+
+
+def finished(path: str | Path) -> np.ndarray:
+    """Indices of the finished sequences of the dataset at ``path``."""
+    d = Path(path) / DONE_DIR
+    if not d.exists():
+        return np.zeros(0, dtype=np.int64)
+    return np.array(sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()), dtype=np.int64)
+
+
+def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed: int = 0, workers: int = 1,
+            progress: bool = True, min_interactions_per_worker: int = 300, chunk_size: int = 32) -> Path:
+    """Collect (or finish collecting) a dataset at ``path``; see the module docs.
+
+    Args:
+        path: dataset folder (created if missing).
+        task_config: :class:`~densephys.envs.task.TaskConfig` of the env.
+        steps: interactions per sequence (> 0).
+        num_sequences: number of sequences (> 0).
+        seed: dataset seed; sequence ``i`` uses :func:`sequence_seed` ``(seed, i, attempt)``.
+        workers: env processes (1 runs in this process).
+        progress: show a progress bar with interactions per second.
+        chunk_size: sequences generated in order from one freshly built scene (see
+            :func:`_collect_chunks`); part of the dataset's identity.
+        min_interactions_per_worker: use fewer processes when there is less work than this per
+            process (starting a process costs ~5-8 s: imports and shader compilation).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+    """
+    from densephys.envs.task import TaskConfig
+
+    if isinstance(task_config, dict):
+        task_config = TaskConfig.from_dict(task_config)
+    for name, val in (("steps", steps), ("num_sequences", num_sequences), ("workers", workers), ("chunk_size", chunk_size)):
+        if not isinstance(val, (int, np.integer)) or val <= 0:
+            raise ValueError(f"{name} must be a positive integer, got {val!r}")
+    path = Path(path)
+    ident = _identity(task_config.to_dict(), int(steps), int(num_sequences), int(seed), int(chunk_size))
+    if not _check_existing(path, ident):
+        # allocate in a hidden sibling folder, then move it into place in one rename
+        path.parent.mkdir(parents=True, exist_ok=True)
+        for stale in path.parent.glob(f".{path.name}.alloc-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        tmp = path.parent / f".{path.name}.alloc-{os.getpid()}"
+        tmp.mkdir()
+        camera = _allocate(tmp, task_config, steps, num_sequences)
+        (tmp / DONE_DIR).mkdir()
+        meta = dict(ident, float16_keys=list(FLOAT16_KEYS), camera=camera, versions=_versions(),
+                    created=time.strftime("%Y-%m-%d %H:%M:%S"))
+        _write_json_atomic(tmp / META_FILE, meta)
+        if path.exists():
+            path.rmdir()  # empty, checked above
+        os.replace(tmp, path)
+    (path / DONE_DIR).mkdir(exist_ok=True)
+    done = set(finished(path).tolist())
+    todo = [i for i in range(num_sequences) if i not in done]
+    if not todo:
+        return path
+    bar = tqdm(total=num_sequences, initial=len(done), desc=f"collect {path.name}", unit="seq", disable=not progress,
+               dynamic_ncols=True)
+    t0, interactions = time.perf_counter(), 0
+
+    def tick(n_steps):
+        nonlocal interactions
+        interactions += n_steps
+        bar.update(1)
+        bar.set_postfix_str(f"{interactions / max(time.perf_counter() - t0, 1e-9):.1f} interactions/s")
+
+    todo_chunks = [list(range(c, min(c + chunk_size, num_sequences))) for c in range(0, num_sequences, chunk_size)]
+    todo_chunks = [ch for ch in todo_chunks if any(i not in done for i in ch)]
+    workers = max(1, min(workers, len(todo) * steps // max(1, min_interactions_per_worker), len(todo_chunks)))
+    try:
+        if workers == 1:
+            _collect_chunks(path, task_config, steps, seed, todo_chunks, lambda i, n: tick(n))
+        else:
+            ctx = mp.get_context("spawn")
+            todo_q, res_q = ctx.Queue(), ctx.Queue()
+            for chunk in todo_chunks:
+                todo_q.put(chunk)
+            for _ in range(workers):
+                todo_q.put(None)
+            procs = [ctx.Process(target=_worker, args=(str(path), task_config.to_dict(), steps, seed, todo_q, res_q),
+                                 daemon=True) for _ in range(workers)]
+            for p in procs:
+                p.start()
+            remaining = len(todo)
+            try:
+                while remaining:
+                    msg = res_q.get()
+                    if msg[0] == "error":
+                        raise RuntimeError(f"a collection worker failed: {msg[1]}")
+                    remaining -= 1
+                    tick(msg[1])
+            finally:
+                for p in procs:
+                    p.join(timeout=10)
+                    if p.is_alive():
+                        p.terminate()
+    finally:
+        bar.close()
+    return path
+
+
+def load_dataset(path: str | Path, complete: bool = True) -> TensorDict:
+    """Load a dataset as a ``[num_sequences, steps]`` TensorDict (memory-mapped; float16 kept).
+
+    Args:
+        path: dataset folder.
+        complete: raise if some sequences are not finished (else return only finished ones).
+    """
+    path = Path(path)
+    if not (path / META_FILE).exists():
+        raise FileNotFoundError(f"no densephys dataset at {path} (missing {META_FILE})")
+    td = TensorDict.load_memmap(path)
+    idx = finished(path)
+    if len(idx) < td.shape[0]:
+        if complete:
+            raise ValueError(f"dataset {path} is incomplete: {len(idx)} of {td.shape[0]} sequences; rerun the collection")
+        td = td[torch.as_tensor(idx)]
+    return td
+
+
+def dataset_meta(path: str | Path) -> dict:
+    """The metadata (``densephys_dataset.json``) of the dataset at ``path``."""
+    return json.loads((Path(path) / META_FILE).read_text())

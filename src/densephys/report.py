@@ -1,0 +1,251 @@
+"""``report.md`` and its PNG plots in a run folder, readable without wandb.
+
+:func:`write_report` takes the final metrics of the main job (``metrics.json``), the training
+history and a few flow examples and writes:
+
+- ``loss.png``: training loss per logged step, validation EPE and zero-flow EPE per epoch;
+- ``flow_examples.png``: depth, ground-truth and predicted flow (colour-coded: hue = direction,
+  brightness = magnitude, the same scale within a pair) of a few test sequences;
+- ``d_err.png``: D_err bars of R_p and R_v for friction and mass beside random and
+  predict-the-middle;
+- ``d_err_per_step.png``: D_err after each step;
+- ``report.md``: the numbers and the plots.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["write_report"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot_loss(folder: Path, history: dict) -> Path | None:
+    train = history.get("train") or []
+    val = history.get("val") or []
+    if not train and not val:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    if train:
+        axes[0].plot([h["step"] for h in train], [h["loss"] for h in train], lw=1)
+        axes[0].set_yscale("log")
+    axes[0].set_xlabel("global step")
+    axes[0].set_ylabel("training MSE (px^2)")
+    axes[0].set_title("training loss")
+    if val:
+        ep = [h["epoch"] for h in val]
+        axes[1].plot(ep, [h["epe"] for h in val], "o-", label="model")
+        axes[1].plot(ep, [h["zero_flow_epe"] for h in val], "k--", label="zero flow")
+        axes[1].set_ylim(bottom=0)
+        axes[1].legend()
+    axes[1].set_xlabel("epoch")
+    axes[1].set_ylabel("EPE on object pixels (px)")
+    axes[1].set_title("validation (test split, novel shapes)")
+    fig.tight_layout()
+    path = folder / "loss.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _plot_flow(folder: Path, examples: list[dict]) -> Path | None:
+    if not examples:
+        return None
+    from densephys.logging import flow_to_rgb
+
+    plt = _plt()
+    n = len(examples)
+    fig, axes = plt.subplots(n, 3, figsize=(6.6, 2.2 * n), squeeze=False)
+    for row, ex in zip(axes, examples):
+        top = max(float(np.hypot(*ex["gt"]).max()), float(np.hypot(*ex["pred"]).max()), 1e-6)
+        row[0].imshow(ex["depth"], cmap="viridis")
+        row[0].set_ylabel(f"seq {ex['sequence']} t={ex['step']}", fontsize=8)
+        row[1].imshow(flow_to_rgb(ex["gt"], top))
+        row[2].imshow(flow_to_rgb(ex["pred"], top))
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+        row[1].set_xlabel(f"max {np.hypot(*ex['gt']).max():.1f} px", fontsize=7)
+        row[2].set_xlabel(f"max {np.hypot(*ex['pred']).max():.1f} px", fontsize=7)
+    axes[0][0].set_title("depth", fontsize=9)
+    axes[0][1].set_title("ground-truth flow", fontsize=9)
+    axes[0][2].set_title("predicted flow", fontsize=9)
+    fig.tight_layout()
+    path = folder / "flow_examples.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _plot_d_err(folder: Path, probe: dict) -> Path:
+    plt = _plt()
+    ls = probe["last_step"]
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    props = ("friction", "mass")
+    x = np.arange(len(props))
+    width = 0.2
+    for i, (label, vals) in enumerate((
+        ("R_p", [ls["R_p"][p]["d_err"] for p in props]),
+        ("R_v", [ls["R_v"][p]["d_err"] for p in props]),
+        ("predict the middle (labels)", [ls["R_p"][p]["middle"] for p in props]),
+        ("random", [probe["random"]] * len(props)),
+    )):
+        bars = ax.bar(x + (i - 1.5) * width, vals, width, label=label)
+        ax.bar_label(bars, fmt="%.2f", fontsize=7)
+    ax.set_xticks(x, props)
+    ax.set_ylabel("D_err (bins, lower is better)")
+    ax.set_title("30-way property decoding, last step")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = folder / "d_err.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _plot_d_err_steps(folder: Path, probe: dict) -> Path | None:
+    per = probe.get("per_step") or {}
+    if not per:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for rep, style in (("R_p", "-"), ("R_v", ":")):
+        for prop, marker in (("friction", "o"), ("mass", "s")):
+            if rep in per:
+                ys = per[rep][prop]
+                ax.plot(range(len(ys)), ys, style, marker=marker, label=f"{rep} {prop}")
+    ax.axhline(probe["random"], color="gray", lw=0.8, ls="--", label="random")
+    ax.axhline(probe["middle"], color="k", lw=0.8, ls="--", label="middle")
+    ax.set_xlabel("interaction step")
+    ax.set_ylabel("D_err")
+    ax.set_ylim(bottom=0)
+    ax.set_title("D_err after each step")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = folder / "d_err_per_step.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def write_report(folder: str | Path, metrics: dict, history: dict, examples: list[dict]) -> dict[str, Path]:
+    """Write ``report.md`` and the plots into ``folder``; returns ``{name: png path}``."""
+    folder = Path(folder)
+    figures: dict[str, Path] = {}
+    for name, fn, arg in (("loss", _plot_loss, history), ("flow_examples", _plot_flow, examples)):
+        p = fn(folder, arg)
+        if p is not None:
+            figures[name] = p
+    probe = metrics.get("probe")
+    if probe:
+        figures["d_err"] = _plot_d_err(folder, probe)
+        p = _plot_d_err_steps(folder, probe)
+        if p is not None:
+            figures["d_err_per_step"] = p
+
+    m = metrics
+    flow = m["val"]
+    mc = m["model"]["config"]
+    lines = [
+        f"# densephys run `{m['run_name']}`",
+        "",
+        f"env `{m['env']}`, scale `{m['scale']}`; {m['train_sequences']} train / {m['test_sequences']} test "
+        f"sequences of {m['steps_per_sequence']} interactions at {m['resolution'][0]}x{m['resolution'][1]}; "
+        f"wandb run id `{m['run_id']}` (invocation {m['invocations']}).",
+        "",
+        f"Model: DensePhysNet, {mc['channels']} channels, {mc['num_res_blocks']} residual blocks, "
+        f"downsample {mc['downsample']}, memory `{mc['memory']}`; {m['model']['parameters']:,} parameters, "
+        f"{m['model']['macs_per_frame'] / 1e6:.1f} MMAC per frame. Trained {m['epochs']} epochs "
+        f"({m['global_step']} steps) on {m['device']} with {m['threads']} threads"
+        + (f", {m['train_frames_per_s']:.0f} frames/s." if m.get("train_frames_per_s") else "."),
+        "",
+        "## Timings (this invocation)",
+        "",
+        "| stage | seconds |",
+        "|---|---|",
+        *[f"| {k} | {v:.1f} |" for k, v in m["timings_s"].items()],
+        "",
+        "## Flow prediction (test split, novel shapes)",
+        "",
+        "Endpoint error (px) on object pixels (segmentation > 0 at t), eval mode, whole sequences.",
+        "",
+        "| | EPE (px) |",
+        "|---|---|",
+        f"| DensePhysNet | {flow['epe']:.3f} |",
+        f"| zero flow | {flow['zero_flow_epe']:.3f} |",
+        f"| ratio | {flow['epe_ratio']:.3f} |",
+        "",
+        "Per step: " + ", ".join(f"t{t}: {e:.2f} / {z:.2f}" for t, (e, z) in
+                                 enumerate(zip(flow["epe_per_step"], flow["zero_flow_epe_per_step"])))
+        + " (model / zero flow).",
+        "",
+    ]
+    if history.get("val"):
+        lines += ["| epoch | step | val EPE | zero flow | ratio | epoch s |", "|---|---|---|---|---|---|"]
+        lines += [f"| {h['epoch']} | {h['step']} | {h['epe']:.3f} | {h['zero_flow_epe']:.3f} | "
+                  f"{h['epe_ratio']:.3f} | {h.get('epoch_seconds', 0):.0f} |" for h in history["val"]]
+        lines.append("")
+    if "loss" in figures:
+        lines += ["![loss](loss.png)", ""]
+    if "flow_examples" in figures:
+        lines += ["Flow examples (hue = direction, brightness = magnitude):", "", "![flow](flow_examples.png)", ""]
+    if probe:
+        ls = probe["last_step"]
+        lines += [
+            "## Property decoding (30-way linear decoders, D_err in bins)",
+            "",
+            f"Bounding-box features of slot 0 ({probe['feature_dim']} = channels x {probe['pool']}x{probe['pool']}); "
+            f"{probe['protocol']}. Lower is better.",
+            "",
+            "| representation | friction | mass |",
+            "|---|---|---|",
+            f"| R_p (last step) | {ls['R_p']['friction']['d_err']:.2f} | {ls['R_p']['mass']['d_err']:.2f} |",
+            f"| R_v (last step) | {ls['R_v']['friction']['d_err']:.2f} | {ls['R_v']['mass']['d_err']:.2f} |",
+            f"| predict the middle (these labels) | {ls['R_p']['friction']['middle']:.2f} | "
+            f"{ls['R_p']['mass']['middle']:.2f} |",
+            f"| predict the middle (uniform labels) | {probe['middle']:.2f} | {probe['middle']:.2f} |",
+            f"| random | {probe['random']:.2f} | {probe['random']:.2f} |",
+            "",
+            f"Accuracy (exact bin): R_p friction {ls['R_p']['friction']['accuracy']:.3f}, "
+            f"mass {ls['R_p']['mass']['accuracy']:.3f}; R_v friction {ls['R_v']['friction']['accuracy']:.3f}, "
+            f"mass {ls['R_v']['mass']['accuracy']:.3f} (chance 0.033).",
+            "",
+        ]
+        if "d_err" in figures:
+            lines += ["![d_err](d_err.png)", ""]
+        per = probe.get("per_step") or {}
+        if per:
+            steps = len(per["R_p"]["friction"])
+            reps = [r for r in ("R_p", "R_v") if r in per]
+            lines += ["D_err after each step (one decoder per step):", "",
+                      "| step | " + " | ".join(f"{r} {p}" for r in reps for p in ("friction", "mass")) + " |",
+                      "|---|" + "---|" * (2 * len(reps))]
+            for t in range(steps):
+                lines.append(f"| {t} | " + " | ".join(f"{per[r][p][t]:.2f}" for r in reps
+                                                      for p in ("friction", "mass")) + " |")
+            lines.append("")
+            if "d_err_per_step" in figures:
+                lines += ["![d_err per step](d_err_per_step.png)", ""]
+    lines += ["All numbers: `metrics.json`; training curve: `history.json`.", ""]
+    (folder / "report.md").write_text("\n".join(lines))
+    return figures

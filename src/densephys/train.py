@@ -1,0 +1,602 @@
+"""The main job: ``python -m densephys.train env=slide_collide`` (hydra).
+
+Stages, each timed (``metrics.json["timings_s"]``):
+
+1. **collect**: the train and test datasets of the config, if missing
+   (:func:`densephys.data.splits.collect_splits`; resumable).
+2. **load**: both splits into RAM as float32 tensors (:func:`densephys.evaluate_utils.load_sequences`).
+3. **train**: DensePhysNet in sequence mode on batches of whole train-split sequences (every
+   step of a sequence, the memory reset where ``is_init``), MSE loss on the flow of each step,
+   Adam (``train.betas``), lr ``train.lr`` x ``train.lr_decay`` per epoch; after each epoch a
+   validation on the test split (novel shapes): flow endpoint error (EPE) on object pixels
+   (segmentation > 0 at t) beside the zero-flow baseline's, and a checkpoint.
+4. **probe**: the model is rolled over held-out sequences in eval mode without flow
+   supervision; 30-way linear decoders of friction and mass on bounding-box features of R_p
+   and R_v (slot 0, segmentation of that step) give D_err at the last step and per step
+   (:func:`densephys.evaluate_utils.probe_properties`). Where the decoders are trained is
+   ``probe.train_split``: ``train`` (default, as the paper): on the first
+   ``probe.train_sequences`` train-split sequences (seen by the model in training, their
+   labels never), scored on the test split (novel shapes); ``test``: on a
+   ``1 - probe.test_fraction`` part of the test split, scored on the rest.
+5. **report**: ``metrics.json`` (every final number), ``report.md`` + PNG plots, wandb (offline
+   by default: config, losses, validation EPEs, flow images, probe results, the final
+   checkpoint as an artifact).
+
+Run folder ``<run_dir>/<run_name>/`` (default ``runs/<env>-<scale>/``):
+``checkpoint.pt`` (written atomically after every epoch: model, optimizer, scheduler, epoch,
+global step, RNG states, wandb run id, history), ``metrics.json``, ``history.json``,
+``report.md``, ``*.png``, ``wandb/``, ``hydra/``.
+
+Resuming: rerun the same command. Training continues after the last finished epoch, at the
+same global step numbers (the batch order of epoch ``e`` depends only on ``(train.seed, e)``);
+a larger ``train.epochs`` extends a finished run. Offline wandb cannot append to an earlier
+offline run, so a resumed job starts a new offline run under the *same* run id (kept in the
+checkpoint) and logs from the step where the last one stopped (see :mod:`densephys.logging`).
+
+A non-finite loss stops the run (exit status 1) with a message naming the step, before any
+optimizer step or checkpoint write, so the last good checkpoint stays as it was.
+``train.debug_nan_at_step`` is a **test hook**: it turns the loss at that global step into NaN.
+
+Config validation: the composed config is in hydra's struct mode, so ``train.epoch=3`` fails
+naming the key; the ``model``, ``train`` and ``probe`` nodes are also checked against
+:class:`~densephys.models.DensePhysNetConfig`, :class:`TrainConfig` and :class:`ProbeConfig`
+(``+train.foo=1`` fails too, naming ``train.foo``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import random
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+import torch
+import torch.nn.functional as F
+from omegaconf import DictConfig, OmegaConf
+
+from densephys import keys
+from densephys.models import DensePhysNet, DensePhysNetConfig, flops_per_frame
+
+__all__ = [
+    "TrainConfig",
+    "ProbeConfig",
+    "ConfigError",
+    "NonFiniteLossError",
+    "model_config_from",
+    "train_config_from",
+    "probe_config_from",
+    "run_folder",
+    "run",
+    "main",
+]
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.json"
+HISTORY = "history.json"
+DEVICES = ("auto", "cpu", "cuda")
+
+
+class ConfigError(ValueError):
+    """A config node holds an unknown key or a bad value (the message names it)."""
+
+
+class NonFiniteLossError(RuntimeError):
+    """The training loss became NaN or infinite."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The ``train`` config node (defaults in ``conf/config.yaml``, sizes in ``conf/scale/``).
+
+    Attributes:
+        epochs: passes over the train split.
+        batch_size: whole sequences per batch (paper: 32).
+        lr: Adam learning rate (paper: 1e-3).
+        lr_decay: multiplicative lr decay per epoch (paper: 0.9).
+        betas: Adam betas (paper: 0.9, 0.95).
+        weight_decay: Adam weight decay.
+        grad_clip: max global gradient norm (null: no clipping).
+        num_threads: torch CPU threads (null: torch's default).
+        device: ``auto`` (cuda if available), ``cpu`` or ``cuda``.
+        seed: seed of the model init and the batch order.
+        max_train_sequences: use only the first this many train sequences (null: all).
+        val_sequences: test-split sequences validated after each epoch (null: all); the final
+            validation always uses all.
+        eval_batch_size: sequences per forward pass in validation and the probe.
+        log_every: log the training loss every this many steps.
+        flow_examples: sequences shown in the flow images.
+        progress: tqdm progress bars.
+        debug_nan_at_step: TEST HOOK: make the loss NaN at this global step (null: off).
+    """
+
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 1e-3
+    lr_decay: float = 0.9
+    betas: tuple[float, float] = (0.9, 0.95)
+    weight_decay: float = 0.0
+    grad_clip: float | None = None
+    num_threads: int | None = None
+    device: str = "auto"
+    seed: int = 0
+    max_train_sequences: int | None = None
+    val_sequences: int | None = None
+    eval_batch_size: int = 32
+    log_every: int = 10
+    flow_examples: int = 4
+    progress: bool = True
+    debug_nan_at_step: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        for name in ("epochs", "batch_size", "eval_batch_size", "log_every"):
+            _positive_int("train", name, getattr(self, name), minimum=1 if name != "epochs" else 0)
+        _positive_int("train", "flow_examples", self.flow_examples, minimum=0)
+        for name in ("num_threads", "max_train_sequences", "val_sequences"):
+            if getattr(self, name) is not None:
+                _positive_int("train", name, getattr(self, name), minimum=1)
+        if self.debug_nan_at_step is not None:
+            _positive_int("train", "debug_nan_at_step", self.debug_nan_at_step, minimum=0)
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ConfigError(f"train.lr must be a positive number, got {self.lr!r}")
+        if not 0 < self.lr_decay <= 1:
+            raise ConfigError(f"train.lr_decay must be in (0, 1], got {self.lr_decay!r}")
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise ConfigError(f"train.betas must be two numbers in [0, 1), got {list(self.betas)!r}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ConfigError(f"train.grad_clip must be > 0 or null, got {self.grad_clip!r}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"train.device must be one of {DEVICES}, got {self.device!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeConfig:
+    """The ``probe`` config node: the property-decoding probe at the end of every run.
+
+    Attributes:
+        enabled: run the probe.
+        train_split: ``train`` (decoders fit on train-split sequences, scored on the test
+            split) or ``test`` (fit and scored on disjoint parts of the test split).
+        train_sequences: sequences the decoders are fit on (``train_split=train``: the first
+            this many of the train split; null: all).
+        test_sequences: test-split sequences used (null: all).
+        test_fraction: with ``train_split=test``, the fraction of the test split scored (the
+            rest is fit).
+        pool: bounding-box features are ``channels x pool x pool``.
+        C: inverse L2 strength of the logistic regressions.
+        max_iter: lbfgs iterations.
+        per_step: also decode at every step 0..T-1.
+    """
+
+    enabled: bool = True
+    train_split: str = "train"
+    train_sequences: int | None = 1000
+    test_sequences: int | None = None
+    test_fraction: float = 0.5
+    pool: int = 4
+    C: float = 1.0
+    max_iter: int = 2000
+    per_step: bool = True
+
+    def __post_init__(self) -> None:
+        if self.train_split not in ("train", "test"):
+            raise ConfigError(f"probe.train_split must be 'train' or 'test', got {self.train_split!r}")
+        for name in ("train_sequences", "test_sequences"):
+            if getattr(self, name) is not None:
+                _positive_int("probe", name, getattr(self, name), minimum=2)
+        _positive_int("probe", "pool", self.pool, minimum=1)
+        _positive_int("probe", "max_iter", self.max_iter, minimum=1)
+        if not 0 < self.test_fraction < 1:
+            raise ConfigError(f"probe.test_fraction must be in (0, 1), got {self.test_fraction!r}")
+        if not self.C > 0:
+            raise ConfigError(f"probe.C must be > 0, got {self.C!r}")
+
+
+def _positive_int(node: str, name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"{node}.{name} must be an int >= {minimum}, got {value!r}")
+
+
+def _container(node: Any) -> dict:
+    if node is None:
+        return {}
+    if isinstance(node, DictConfig):
+        return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
+    return dict(node)
+
+
+def _from_node(cls, node: Any, prefix: str, ignore: tuple[str, ...] = ()) -> Any:
+    d = {k: v for k, v in _container(node).items() if k not in ignore}
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(
+            f"unknown config key(s) {[f'{prefix}.{k}' for k in unknown]}; "
+            f"{prefix} accepts {sorted(names | set(ignore))}"
+        )
+    try:
+        return cls(**d)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"bad {prefix} config: {e}") from e
+
+
+def model_config_from(node: Any) -> DensePhysNetConfig:
+    """A :class:`DensePhysNetConfig` from the ``model`` node (``name`` ignored); unknown keys raise."""
+    d = _container(node)
+    name = d.get("name", "densephysnet")
+    if name != "densephysnet":
+        raise ConfigError(f"model.name {name!r}: the main job trains 'densephysnet' only")
+    return _from_node(DensePhysNetConfig, d, "model", ignore=("name",))
+
+
+def train_config_from(node: Any) -> TrainConfig:
+    return _from_node(TrainConfig, node, "train")
+
+
+def probe_config_from(node: Any) -> ProbeConfig:
+    return _from_node(ProbeConfig, node, "probe")
+
+
+def run_folder(cfg: DictConfig) -> Path:
+    """``<run_dir>/<run_name>`` (default ``runs/<env>-<scale>``)."""
+    return Path(cfg.run_dir) / str(cfg.run_name)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("train.device=cuda but no CUDA device is available")
+    return torch.device(name)
+
+
+# --------------------------------------------------------------------------------------------
+# checkpoints
+# --------------------------------------------------------------------------------------------
+
+
+def _rng_state() -> dict:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_checkpoint(path: Path, payload: dict) -> None:
+    """Write ``payload`` to ``path`` atomically (a temporary file, then ``os.replace``)."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, torch.Tensor):
+        return o.tolist()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+# --------------------------------------------------------------------------------------------
+# the job
+# --------------------------------------------------------------------------------------------
+
+
+def _log(msg: str) -> None:
+    print(f"[densephys.train] {msg}", flush=True)
+
+
+def _flow_images(data, pred: torch.Tensor, count: int) -> list[dict]:
+    """Per example sequence and step: depth, ground-truth and predicted flow (numpy)."""
+    out = []
+    for i in range(min(count, pred.shape[0])):
+        for t in range(pred.shape[1]):
+            out.append({
+                "sequence": int(data.index[i]), "step": t,
+                "depth": data.depth[i, t, 0].numpy(),
+                "gt": data.flow[i, t].numpy(),
+                "pred": pred[i, t].numpy(),
+            })
+    return out
+
+
+def run(cfg: DictConfig) -> dict:
+    """Run the main job for a composed config; returns the final metrics (see module docs)."""
+    from densephys import report as report_mod
+    from densephys.data.splits import collect_splits
+    from densephys.evaluate_utils import evaluate_flow, extract_representations, iterate_batches, \
+        load_sequences, probe_properties
+    from densephys.logging import make_logger, new_run_id
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    mcfg = model_config_from(cfg.model)
+    tcfg = train_config_from(cfg.train)
+    pcfg = probe_config_from(cfg.probe)
+    folder = run_folder(cfg)
+    folder.mkdir(parents=True, exist_ok=True)
+    ckpt_path = folder / CHECKPOINT
+    if tcfg.num_threads is not None:
+        torch.set_num_threads(tcfg.num_threads)
+    device = resolve_device(tcfg.device)
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+
+    # ---- 1. collect -------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    paths = collect_splits(cfg, progress=tcfg.progress)
+    timings["collect"] = time.perf_counter() - t0
+    _log(f"datasets: train {paths['train']}, test {paths['test']} ({timings['collect']:.1f} s)")
+
+    # ---- 2. load ----------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    train_data = load_sequences(paths["train"], tcfg.max_train_sequences)
+    test_data = load_sequences(paths["test"])
+    res = train_data.resolution
+    if tuple(mcfg.image_size) != res:
+        mcfg = dataclasses.replace(mcfg, image_size=res)
+    timings["load"] = time.perf_counter() - t0
+    _log(f"loaded {len(train_data)} train / {len(test_data)} test sequences of {train_data.steps} steps "
+         f"at {res[0]}x{res[1]} ({(train_data.nbytes() + test_data.nbytes()) / 2**20:.0f} MiB, "
+         f"{timings['load']:.1f} s)")
+    val_data = test_data if tcfg.val_sequences is None else test_data.select(slice(0, tcfg.val_sequences))
+
+    # ---- model, optimizer, resume ------------------------------------------------------------
+    torch.manual_seed(tcfg.seed)
+    model = DensePhysNet(mcfg).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tcfg.lr, betas=tcfg.betas,
+                                 weight_decay=tcfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg.lr_decay)
+    epoch, global_step, train_seconds = 0, 0, 0.0
+    history: dict[str, list] = {"train": [], "val": []}
+    run_id, invocations = new_run_id(), 0
+    if ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path)
+        if ckpt["model_config"] != dataclasses.asdict(mcfg):
+            raise ConfigError(
+                f"{ckpt_path} holds a checkpoint of another model config ({ckpt['model_config']}); "
+                f"use another run_name or delete the run folder")
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        epoch, global_step = int(ckpt["epoch"]), int(ckpt["global_step"])
+        train_seconds = float(ckpt.get("train_seconds", 0.0))
+        history = ckpt["history"]
+        run_id = ckpt["wandb_run_id"]
+        invocations = int(ckpt.get("invocations", 0))
+        _set_rng_state(ckpt["rng"])
+        _log(f"resumed from {ckpt_path}: epoch {epoch}, global step {global_step}, run id {run_id}")
+    invocations += 1
+    num_params = sum(p.numel() for p in model.parameters())
+    macs = flops_per_frame(mcfg, *res)
+    _log(f"model: {num_params / 1e3:.0f}k parameters, {macs / 1e6:.1f} MMAC/frame, memory={mcfg.memory}, "
+         f"device {device}, {torch.get_num_threads()} threads")
+
+    logger = make_logger(cfg.logger, folder, run_id, resolved, name=str(cfg.run_name))
+    exit_code = 1
+    try:
+        # ---- 3. train -------------------------------------------------------------------------
+        t0 = time.perf_counter()
+        steps_per_epoch = math.ceil(len(train_data) / tcfg.batch_size)
+        frames = 0
+        while epoch < tcfg.epochs:
+            model.train()
+            gen = torch.Generator().manual_seed(tcfg.seed * 100003 + epoch)
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{tcfg.epochs}", unit="batch",
+                       disable=not tcfg.progress, dynamic_ncols=True)
+            lr = optimizer.param_groups[0]["lr"]
+            run_loss, run_n = 0.0, 0
+            t_epoch = time.perf_counter()
+            for idx in iterate_batches(len(train_data), tcfg.batch_size, generator=gen):
+                td = train_data.model_input(idx, device)
+                target = train_data.flow[idx].to(device, non_blocking=True)
+                with model.set_recurrent_mode(True):
+                    td = model(td)
+                loss = F.mse_loss(td.get(keys.PRED_FLOW), target)
+                if tcfg.debug_nan_at_step is not None and global_step == tcfg.debug_nan_at_step:
+                    loss = loss * float("nan")  # test hook (see TrainConfig)
+                value = float(loss.detach())
+                if not math.isfinite(value):
+                    raise NonFiniteLossError(
+                        f"non-finite training loss ({value}) at global step {global_step} "
+                        f"(epoch {epoch + 1}); stopping. The last good checkpoint "
+                        + (f"({ckpt_path}, epoch {epoch}, step {_ckpt_step(ckpt_path)}) is left untouched."
+                           if ckpt_path.exists() else "does not exist (no epoch finished)."))
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if tcfg.grad_clip is not None:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+                optimizer.step()
+                global_step += 1
+                frames += idx.numel() * train_data.steps
+                run_loss += value
+                run_n += 1
+                if global_step % tcfg.log_every == 0:
+                    mean = run_loss / run_n
+                    history["train"].append({"step": global_step, "epoch": epoch + 1, "loss": mean, "lr": lr})
+                    logger.log({"train/loss": mean, "train/lr": lr, "train/epoch": epoch + 1}, step=global_step)
+                    run_loss, run_n = 0.0, 0
+                bar.update(1)
+                bar.set_postfix(loss=f"{value:.4f}")
+            bar.close()
+            epoch_s = time.perf_counter() - t_epoch
+            scheduler.step()
+            epoch += 1
+            val = evaluate_flow(model, val_data, batch_size=tcfg.eval_batch_size, progress=tcfg.progress)
+            entry = {"epoch": epoch, "step": global_step, "epe": val["epe"], "zero_flow_epe": val["zero_flow_epe"],
+                     "epe_ratio": val["epe_ratio"], "mse": val["mse"], "epoch_seconds": epoch_s}
+            history["val"].append(entry)
+            logger.log({"val/epe": val["epe"], "val/zero_flow_epe": val["zero_flow_epe"],
+                        "val/epe_ratio": val["epe_ratio"], "val/mse": val["mse"], "train/epoch_seconds": epoch_s},
+                       step=global_step)
+            _log(f"epoch {epoch}: step {global_step}, {epoch_s:.0f} s, val EPE {val['epe']:.3f} px "
+                 f"(zero flow {val['zero_flow_epe']:.3f}, ratio {val['epe_ratio']:.3f})")
+            train_seconds += time.perf_counter() - t_epoch
+            save_checkpoint(ckpt_path, {
+                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(), "epoch": epoch, "global_step": global_step,
+                "rng": _rng_state(), "wandb_run_id": run_id, "invocations": invocations,
+                "model_config": dataclasses.asdict(mcfg), "train_seconds": train_seconds,
+                "history": history, "config": resolved,
+            })
+            _write_json(folder / HISTORY, history)
+        timings["train"] = time.perf_counter() - t0
+        train_fps = frames / timings["train"] if frames else None
+
+        # ---- final validation ------------------------------------------------------------------
+        t0 = time.perf_counter()
+        final = extract_representations(model, test_data, batch_size=tcfg.eval_batch_size, pool=pcfg.pool,
+                                        features=pcfg.enabled, progress=tcfg.progress, desc="test split",
+                                        keep_predictions=tcfg.flow_examples)
+        flow = final["flow"]
+        _log(f"final val EPE {flow['epe']:.3f} px on object pixels vs zero flow {flow['zero_flow_epe']:.3f} "
+             f"(ratio {flow['epe_ratio']:.3f})")
+        examples = _flow_images(test_data, final["pred_flow"], tcfg.flow_examples) if tcfg.flow_examples else []
+        timings["validate"] = time.perf_counter() - t0
+
+        # ---- 4. probe -------------------------------------------------------------------------
+        probe = None
+        if pcfg.enabled:
+            t0 = time.perf_counter()
+            probe = _run_probe(model, pcfg, tcfg, paths, train_data, final, extract_representations,
+                               load_sequences, probe_properties)
+            timings["probe"] = time.perf_counter() - t0
+            ls = probe["last_step"]
+            _log("probe D_err (last step): "
+                 f"R_p friction {ls['R_p']['friction']['d_err']:.2f} mass {ls['R_p']['mass']['d_err']:.2f}; "
+                 f"R_v friction {ls['R_v']['friction']['d_err']:.2f} mass {ls['R_v']['mass']['d_err']:.2f}; "
+                 f"random {probe['random']:.2f}, middle {probe['middle']:.2f} ({timings['probe']:.0f} s)")
+
+        # ---- 5. report ------------------------------------------------------------------------
+        timings["total_this_invocation"] = time.perf_counter() - t_start
+        metrics = {
+            "env": str(cfg.env.name), "scale": str(cfg.scale.name), "run_name": str(cfg.run_name),
+            "run_id": run_id, "invocations": invocations,
+            "epochs": epoch, "global_step": global_step,
+            "train_sequences": len(train_data), "test_sequences": len(test_data),
+            "steps_per_sequence": train_data.steps, "resolution": list(res),
+            "model": {"config": dataclasses.asdict(mcfg), "parameters": num_params, "macs_per_frame": macs},
+            "device": str(device), "threads": torch.get_num_threads(),
+            "timings_s": timings, "train_seconds_all_invocations": train_seconds,
+            "train_frames_per_s": train_fps,
+            "val": flow, "val_history": history["val"], "probe": probe,
+        }
+        t0 = time.perf_counter()
+        _write_json(folder / METRICS, metrics)
+        figures = report_mod.write_report(folder, metrics, history, examples)
+        metrics["timings_s"]["report"] = time.perf_counter() - t0
+        _write_json(folder / METRICS, metrics)
+        _log_final(logger, metrics, figures, ckpt_path, global_step)
+        _log(f"done in {timings['total_this_invocation']:.0f} s: {folder / 'report.md'}")
+        exit_code = 0
+        return metrics
+    finally:
+        logger.finish(exit_code=exit_code)
+
+
+def _ckpt_step(path: Path) -> int | str:
+    try:
+        return int(load_checkpoint(path)["global_step"])
+    except Exception:  # noqa: BLE001 - only for a message
+        return "?"
+
+
+def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, paths, train_data, final, extract, load, probe_fn):
+    if pcfg.test_sequences is not None:
+        final = {k: (v[: pcfg.test_sequences] if k != "flow" and hasattr(v, "__getitem__") else v)
+                 for k, v in final.items()}
+    if pcfg.train_split == "train":
+        fit_data = train_data if pcfg.train_sequences is None else train_data.select(slice(0, pcfg.train_sequences))
+        fit = extract(model, fit_data, batch_size=tcfg.eval_batch_size, pool=pcfg.pool, progress=tcfg.progress,
+                      desc="probe train split")
+        score = final
+        where = f"fit on {len(fit_data)} train-split sequences, scored on {len(score['R_p'])} test-split sequences"
+    else:
+        n = len(final["R_p"])
+        n_test = max(1, int(round(n * pcfg.test_fraction)))
+        n_fit = n - n_test
+        if n_fit < 2:
+            raise ConfigError(f"probe.train_split=test needs more test sequences (have {n})")
+        cut = {k: v for k, v in final.items() if k in ("R_p", "R_v", "mass_bin", "friction_bin")}
+        fit = {k: v[:n_fit] for k, v in cut.items()}
+        score = {k: v[n_fit:] for k, v in cut.items()}
+        where = f"fit on {n_fit} test-split sequences, scored on the other {n_test}"
+    res = probe_fn(fit, score, C=pcfg.C, max_iter=pcfg.max_iter, per_step=pcfg.per_step)
+    res["protocol"] = where
+    res["pool"] = pcfg.pool
+    res["feature_dim"] = int(fit["R_p"].shape[-1])
+    return res
+
+
+def _log_final(logger, metrics: dict, figures: dict, ckpt_path: Path, step: int) -> None:
+    if not logger.enabled:
+        return
+    flow = metrics["val"]
+    summary = {"final/val_epe": flow["epe"], "final/zero_flow_epe": flow["zero_flow_epe"],
+               "final/epe_ratio": flow["epe_ratio"]}
+    probe = metrics.get("probe")
+    if probe:
+        for rep in ("R_p", "R_v"):
+            for prop in ("friction", "mass"):
+                summary[f"probe/{rep}_{prop}_d_err"] = probe["last_step"][rep][prop]["d_err"]
+        summary["probe/random"] = probe["random"]
+        summary["probe/middle"] = probe["middle"]
+        rows = [[t, *(probe["per_step"].get(rep, {}).get(prop, [None] * (t + 1))[t]
+                      for rep in ("R_p", "R_v") for prop in ("friction", "mass"))]
+                for t in range(len(probe["per_step"]["R_p"]["friction"]))] if probe.get("per_step") else []
+        if rows:
+            logger.log_table("probe/d_err_per_step", ["step", "R_p friction", "R_p mass", "R_v friction", "R_v mass"],
+                             rows, step=step)
+    logger.log(summary, step=step)
+    logger.summary(summary)
+    images = {f"report/{name}": path for name, path in figures.items()}
+    if images:
+        logger.log_images(images, step=step)
+    logger.log_artifact(ckpt_path, name=f"checkpoint-{metrics['run_name']}", type="model",
+                        metadata={"epoch": metrics["epochs"], "global_step": metrics["global_step"]})
+
+
+@hydra.main(version_base="1.3", config_path="pkg://densephys.conf", config_name="config")
+def main(cfg: DictConfig) -> None:
+    """Entry point of ``python -m densephys.train`` (hydra overrides from the command line)."""
+    try:
+        run(cfg)
+    except NonFiniteLossError as e:
+        print(f"ERROR: {e}", file=sys.stderr, flush=True)
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""Dataset collection: layout, resume after kill -9, config mismatch, bad input."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from densephys import keys
+from densephys.data import DatasetMismatchError, collect, finished, load_dataset
+from densephys.envs import TaskConfig
+
+from ..conftest import SMALL
+
+CFG = TaskConfig(**SMALL)
+N, T = 5, 3
+
+
+def _assert_same(a, b):
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in a.keys(True, True):
+        torch.testing.assert_close(a[key].clone(), b[key].clone(), rtol=0, atol=0, msg=lambda m: f"{key}: {m}")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, env):  # `env` keeps a scene alive (no shader recompiles)
+    path = tmp_path_factory.mktemp("ref") / "ds"
+    collect(path, CFG, steps=T, num_sequences=N, seed=7, workers=1, progress=False, chunk_size=2)
+    return path
+
+
+def test_dataset_loads_with_load_memmap(reference):
+    td = TensorDict.load_memmap(reference)
+    h = SMALL["resolution"]
+    assert td.batch_size == (N, T)
+    assert td[keys.DEPTH].shape == (N, T, 1, h, h) and td[keys.DEPTH].dtype == torch.float16
+    assert td[keys.SEGMENTATION].shape == (N, T, h, h)
+    assert td[keys.NEXT, keys.FLOW].shape == (N, T, 2, h, h)
+    assert td[keys.ACTION_VECTOR].shape[-1] == 27
+    for k in ("type", "object", "direction", "speed", "side"):
+        assert td[keys.ACTION, k].shape == (N, T)
+    assert td[keys.PHYSICS, keys.MASS].shape == (N, T, CFG.max_objects)
+    assert td[keys.IS_INIT][:, 0].all() and not td[keys.IS_INIT][:, 1:].any()
+    # the next observation of step t is the root observation of step t+1
+    torch.testing.assert_close(td[keys.NEXT, keys.DEPTH][:, :-1], td[keys.DEPTH][:, 1:])
+    assert td[keys.NEXT, keys.FLOW].abs().amax((-1, -2, -3)).gt(0).float().mean() > 0.5  # things move
+    assert len(finished(reference)) == N
+
+
+def test_rerun_is_a_no_op(reference):
+    before = load_dataset(reference).clone()
+    t0 = time.perf_counter()
+    collect(reference, CFG, steps=T, num_sequences=N, seed=7, workers=1, progress=False, chunk_size=2)
+    assert time.perf_counter() - t0 < 2.0  # nothing to do: no env created
+    _assert_same(before, load_dataset(reference))
+
+
+_SCRIPT = textwrap.dedent("""
+    import sys
+    from densephys.data import collect
+    from densephys.envs import TaskConfig
+    if __name__ == "__main__":
+        collect(sys.argv[1], TaskConfig(**{cfg}), steps={T}, num_sequences={N}, seed=7, workers=1, progress=False, chunk_size=2)
+""")
+
+
+def test_resume_after_kill_9_equals_uninterrupted_run(reference, tmp_path):
+    path = tmp_path / "ds"
+    script = tmp_path / "run.py"
+    script.write_text(_SCRIPT.format(cfg=SMALL, T=T, N=N))
+    proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(finished(path)) < 3 and proc.poll() is None:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = len(finished(path))
+    assert 0 < done_before < N, f"kill came too late or too early ({done_before} sequences done)"
+    collect(path, CFG, steps=T, num_sequences=N, seed=7, workers=1, progress=False, chunk_size=2)
+    _assert_same(load_dataset(reference), load_dataset(path))
+
+
+def test_other_config_is_never_overwritten(reference):
+    with pytest.raises(DatasetMismatchError, match="num_sequences: 5 -> 6"):
+        collect(reference, CFG, steps=T, num_sequences=N + 1, seed=7, progress=False, chunk_size=2)
+    other = TaskConfig(**dict(SMALL, num_objects=2))
+    with pytest.raises(DatasetMismatchError, match="task.num_objects: 1 -> 2"):
+        collect(reference, other, steps=T, num_sequences=N, seed=7, progress=False, chunk_size=2)
+
+
+def test_bad_input(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(ValueError, match="is a file"):
+        collect(f, CFG, steps=T, num_sequences=N, progress=False)
+    for kw, name in ((dict(steps=0), "steps"), (dict(num_sequences=-1), "num_sequences"), (dict(workers=0), "workers")):
+        args = dict(steps=T, num_sequences=N, workers=1) | kw
+        with pytest.raises(ValueError, match=name):
+            collect(tmp_path / "new", CFG, progress=False, **args)
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "a.txt").write_text("x")
+    with pytest.raises(DatasetMismatchError, match="not a densephys dataset"):
+        collect(tmp_path / "junk", CFG, steps=T, num_sequences=N, progress=False)
+
+
+def test_incomplete_dataset_is_reported(reference, tmp_path):
+    import shutil
+
+    path = tmp_path / "partial"
+    shutil.copytree(reference, path)
+    (path / "done" / "0000003").unlink()
+    with pytest.raises(ValueError, match="incomplete: 4 of 5"):
+        load_dataset(path)
+    assert load_dataset(path, complete=False).shape == (4, T)
+
+
+@pytest.mark.slow
+def test_two_workers_equal_one(reference, tmp_path):
+    """Chunks land on either worker in any order: the dataset must not depend on it."""
+    path = tmp_path / "two"
+    collect(path, CFG, steps=T, num_sequences=N, seed=7, workers=2, progress=False, min_interactions_per_worker=0, chunk_size=2)
+    _assert_same(load_dataset(reference), load_dataset(path))

@@ -1,0 +1,27 @@
+"""Tests of the training-speed benchmark (tiny: the smoke scale, one timed iteration)."""
+
+from __future__ import annotations
+
+import torch
+
+from densephys.bench_model import conv_gflops, main
+
+
+def test_bench_model_main_prints_table(capsys):
+    threads = torch.get_num_threads()
+    try:
+        out = main(["--scales", "smoke", "--iters", "1", "--ref-batch", "2", "--device", "cpu"])
+    finally:
+        torch.set_num_threads(threads)
+    text = capsys.readouterr().out
+    assert "frames/s" in text and "GFLOP/s" in text and "smoke" in text
+    rows = out["runs"][0]["rows"]
+    assert {r["channels_last"] for r in rows} == {False, True}
+    for r in rows:
+        assert r["scale"] == "smoke" and r["batch"] == 4 and r["resolution"] == 32
+        assert r["frames_per_s"] > 0 and r["ceiling_frames_per_s"] > 0
+        assert r["fraction_of_ceiling"] == r["frames_per_s"] / r["ceiling_frames_per_s"]
+
+
+def test_conv_gflops_positive():
+    assert conv_gflops(1, 8, 8, 8, torch.device("cpu"), channels_last=False, iters=1, warmup=0) > 0

@@ -1,0 +1,190 @@
+"""Tests of the main job ``python -m densephys.train`` at ``scale=smoke`` (wandb disabled).
+
+One true subprocess run of the whole command (collection included) is shared by the module
+(``smoke_run``); the other tests reuse its datasets and run in-process through hydra's compose
+API, or as subprocesses where the exit status matters.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from densephys.train import ConfigError, load_checkpoint, run
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ["scale=smoke", "logger.mode=disabled", "train.progress=false"]
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env.setdefault("WANDB_SILENT", "true")
+    env["HYDRA_FULL_ERROR"] = "0"
+    return env
+
+
+def _cli(args: list[str], cwd: Path, timeout: int = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "densephys.train", *args], cwd=cwd, env=_env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _compose(overrides: list[str]):
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        GlobalHydra.instance().clear()
+    with initialize_config_module(config_module="densephys.conf", version_base="1.3"):
+        return compose(config_name="config", overrides=overrides)
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """The whole command once, as a subprocess: collects the smoke datasets, trains, probes."""
+    base = tmp_path_factory.mktemp("train")
+    data_dir, run_dir = base / "data", base / "runs"
+    proc = _cli([*SMOKE, f"data_dir={data_dir}", f"run_dir={run_dir}"], cwd=base)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return {"base": base, "data_dir": data_dir, "run_dir": run_dir,
+            "folder": run_dir / "slide_collide-smoke", "proc": proc}
+
+
+def _overrides(smoke_run, run_name: str, *extra: str) -> list[str]:
+    return [*SMOKE, f"data_dir={smoke_run['data_dir']}", f"run_dir={smoke_run['run_dir']}",
+            f"run_name={run_name}", *extra]
+
+
+def test_smoke_run_leaves_checkpoint_metrics_report(smoke_run):
+    folder = smoke_run["folder"]
+    for name in ("checkpoint.pt", "metrics.json", "report.md", "history.json", "loss.png",
+                 "flow_examples.png", "d_err.png", "d_err_per_step.png"):
+        assert (folder / name).is_file(), name
+    m = json.loads((folder / "metrics.json").read_text())
+    assert m["epochs"] == 1 and m["global_step"] == 2  # 6 sequences, batch 4
+    assert m["val"]["epe"] > 0 and m["val"]["zero_flow_epe"] > 0
+    assert len(m["val"]["epe_per_step"]) == 3
+    for rep in ("R_p", "R_v"):
+        for prop in ("friction", "mass"):
+            assert 0 <= m["probe"]["last_step"][rep][prop]["d_err"] <= 29
+    assert len(m["probe"]["per_step"]["R_p"]["friction"]) == 3
+    assert m["probe"]["random"] == pytest.approx(9.989, abs=1e-3)
+    assert m["probe"]["middle"] == pytest.approx(7.5)
+    for stage in ("collect", "load", "train", "probe"):
+        assert stage in m["timings_s"]
+    report = (folder / "report.md").read_text()
+    assert "D_err" in report and "zero flow" in report and "![loss](loss.png)" in report
+    ckpt = load_checkpoint(folder / "checkpoint.pt")
+    for key in ("model", "optimizer", "scheduler", "epoch", "global_step", "rng", "wandb_run_id"):
+        assert key in ckpt
+    assert ckpt["wandb_run_id"] == m["run_id"]
+    assert not list(folder.glob(".*tmp*")), "no temporary checkpoint left behind"
+
+
+def test_resume_continues_the_curve(smoke_run):
+    torch.set_num_threads(2)
+    m1 = run(_compose(_overrides(smoke_run, "resume", "train.epochs=1")))
+    folder = smoke_run["run_dir"] / "resume"
+    c1 = load_checkpoint(folder / "checkpoint.pt")
+    assert (c1["epoch"], c1["global_step"]) == (1, 2)
+    m2 = run(_compose(_overrides(smoke_run, "resume", "train.epochs=2")))
+    c2 = load_checkpoint(folder / "checkpoint.pt")
+    assert (c2["epoch"], c2["global_step"]) == (2, 4)
+    assert c2["wandb_run_id"] == c1["wandb_run_id"] == m1["run_id"] == m2["run_id"]
+    assert m2["invocations"] == 2
+    # epoch 1 is not redone: the curve holds each step once, continuing at step 3
+    assert [h["step"] for h in c2["history"]["train"]] == [1, 2, 3, 4]
+    assert [h["epoch"] for h in c2["history"]["val"]] == [1, 2]
+    assert c2["history"]["train"][:2] == c1["history"]["train"]
+    # and the resumed curve is the uninterrupted one
+    run(_compose(_overrides(smoke_run, "straight", "train.epochs=2")))
+    c3 = load_checkpoint(smoke_run["run_dir"] / "straight" / "checkpoint.pt")
+    assert [h["loss"] for h in c3["history"]["train"]] == pytest.approx(
+        [h["loss"] for h in c2["history"]["train"]], rel=1e-4)
+    # a finished run rerun does no more training
+    m4 = run(_compose(_overrides(smoke_run, "resume", "train.epochs=2")))
+    assert m4["global_step"] == 4 and load_checkpoint(folder / "checkpoint.pt")["global_step"] == 4
+
+
+def test_nan_loss_stops_nonzero_and_keeps_checkpoint(smoke_run):
+    torch.set_num_threads(2)
+    run(_compose(_overrides(smoke_run, "nan", "train.epochs=1")))
+    ckpt = smoke_run["run_dir"] / "nan" / "checkpoint.pt"
+    before = hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    proc = _cli(_overrides(smoke_run, "nan", "train.epochs=2", "train.debug_nan_at_step=3"),
+                cwd=smoke_run["base"])
+    assert proc.returncode != 0
+    err = proc.stderr
+    assert "non-finite training loss" in err and "global step 3" in err, err[-2000:]
+    assert "left untouched" in err
+    assert hashlib.sha256(ckpt.read_bytes()).hexdigest() == before
+    assert load_checkpoint(ckpt)["global_step"] == 2
+
+
+def test_typo_override_fails_naming_the_key(smoke_run, tmp_path):
+    proc = _cli([*SMOKE, f"data_dir={tmp_path}", f"run_dir={tmp_path}", "train.epochz=3"], cwd=tmp_path)
+    assert proc.returncode != 0
+    assert "epochz" in proc.stdout + proc.stderr
+    assert not (tmp_path / "slide_collide-smoke").exists()
+    # hydra's struct mode catches plain typos at composition ...
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException, match="chanels"):
+        _compose([*SMOKE, "model.chanels=4"])
+    # ... and the dataclass check catches added keys, naming them
+    for key, node in (("+model.chanels=4", "model.chanels"), ("+train.epochz=3", "train.epochz"),
+                      ("+probe.pol=2", "probe.pol")):
+        with pytest.raises(ConfigError, match=node.replace(".", r"\.")):
+            run(_compose(_overrides(smoke_run, "typo", key)))
+    with pytest.raises(ConfigError, match="train.device"):
+        run(_compose(_overrides(smoke_run, "typo", "train.device=tpu")))
+
+
+def test_overfits_a_batch_of_real_sequences(smoke_run):
+    from densephys import keys
+    from densephys.data.splits import dataset_path
+    from densephys.evaluate_utils import load_sequences
+    from densephys.models import DensePhysNet
+    from densephys.train import model_config_from
+
+    cfg = _compose(_overrides(smoke_run, "overfit"))
+    data = load_sequences(dataset_path(cfg, "train"))
+    torch.manual_seed(0)
+    net = DensePhysNet(model_config_from(cfg.model))
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3, betas=(0.9, 0.95))
+    idx = torch.arange(4)
+    losses = []
+    for _ in range(60):
+        with net.set_recurrent_mode(True):
+            td = net(data.model_input(idx))
+        loss = torch.nn.functional.mse_loss(td.get(keys.PRED_FLOW), data.flow[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    assert losses[-1] < 0.5 * losses[0], losses[::10]
+
+
+def test_extract_representations_shapes(smoke_run):
+    from densephys.data.splits import dataset_path
+    from densephys.evaluate_utils import extract_representations, load_sequences
+    from densephys.models import DensePhysNet
+    from densephys.train import model_config_from
+
+    cfg = _compose(_overrides(smoke_run, "extract"))
+    data = load_sequences(dataset_path(cfg, "test"))
+    net = DensePhysNet(model_config_from(cfg.model))
+    net.train()
+    out = extract_representations(net, data, batch_size=3, pool=2, keep_predictions=2)
+    assert net.training  # mode restored
+    n, t = len(data), data.steps
+    assert out["R_p"].shape == (n, t, 8 * 4) and out["R_v"].shape == (n, t, 8 * 4)
+    assert out["mass_bin"].shape == (n,) and (out["mass_bin"] >= 0).all()
+    assert out["pred_flow"].shape == (2, t, 2, *data.resolution)
+    assert out["flow"]["zero_flow_epe"] > 0
