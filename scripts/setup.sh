@@ -26,9 +26,12 @@ fi
 hash_inputs() { cat pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1; }
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$(hash_inputs)" ]; then
   log "installing python packages (torch 2.13.0 first)"
-  "$PY" -m pip install -q --upgrade pip setuptools wheel
-  "$PY" -m pip install -q torch==2.13.0
-  "$PY" -m pip install -q -e ".[test]"
+  PIPLOG=$(mktemp)
+  pipq() { "$PY" -m pip install -q "$@" >>"$PIPLOG" 2>&1 || { cat "$PIPLOG" >&2; exit 1; }; }
+  pipq --upgrade pip setuptools wheel
+  pipq torch==2.13.0
+  pipq -e ".[test]"
+  rm -f "$PIPLOG"
   hash_inputs > "$STAMP"
 fi
 
