@@ -84,7 +84,7 @@ class TaskConfig:
     num_train_shapes: int = 24
     num_test_shapes: int = 8
     workspace_half: float = 0.15
-    """Objects must stay inside |x|, |y| <= workspace_half (the camera sees 15% more)."""
+    """Object centroids must stay inside |x|, |y| <= workspace_half (see ``view_half``)."""
     start_half: float = 0.08
     """Objects start inside |x|, |y| <= start_half."""
     camera_height: float = 0.7
@@ -137,8 +137,9 @@ class TaskConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.start_half >= self.workspace_half:
             raise ValueError(f"start_half ({self.start_half}) must be < workspace_half ({self.workspace_half})")
-        if self.ramp_start <= self.workspace_half:
-            raise ValueError(f"ramp_start ({self.ramp_start}) must be > workspace_half ({self.workspace_half})")
+        if self.ramp_start <= self.view_half:
+            raise ValueError(f"ramp_start ({self.ramp_start}) must be > workspace_half + 0.045 ({self.view_half}): "
+                             "the ramps stand outside the camera's view")
 
     @classmethod
     def from_dict(cls, d: dict) -> "TaskConfig":
@@ -159,9 +160,15 @@ class TaskConfig:
         return self.num_train_shapes + self.num_test_shapes
 
     @property
+    def view_half(self) -> float:
+        """Half-width (m) of the table area the camera sees: the workspace plus the largest object
+        radius (4 cm) plus 5 mm, so an object whose centroid is in the workspace is wholly in view."""
+        return self.workspace_half + 0.045
+
+    @property
     def camera_fov(self) -> float:
-        """Vertical (= horizontal) field of view in radians: the workspace plus a 15% margin."""
-        return 2 * math.atan(1.15 * self.workspace_half / self.camera_height)
+        """Vertical (= horizontal) field of view in radians, covering ``view_half`` on the table."""
+        return 2 * math.atan(self.view_half / self.camera_height)
 
 
 def _quat_z(yaw: float) -> list[float]:

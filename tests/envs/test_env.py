@@ -150,21 +150,28 @@ def test_flow_maps_object_pixels_onto_the_object_at_t_plus_1(env):
 
 
 # ---------------------------------------------------------------- determinism
-def test_same_seed_same_rollout_in_another_env(env):
+def test_same_seed_same_rollout_in_fresh_envs(env):
+    """A freshly built env gives the same rollout for a seed, whatever else the process ran.
+
+    (An env that ran other episodes first may differ at the 1e-5 m level: PhysX keeps internal
+    caches; the collector therefore builds a fresh scene per chunk of sequences.)"""
     def run(e, seed):
         p = BalancedRandomPolicy(e.config, seed=seed)
         e.set_seed(seed)
         return e.rollout(3, p)
 
-    run(env, 11)  # some other episode first: state must not leak into the next one
-    a = run(env, 12)
-    fresh = make_env("slide_collide", seed=0, **SMALL)
-    try:
-        b = run(fresh, 12)
-    finally:
-        fresh.close()
+    env.rollout(3)  # the session env has run other episodes: must not matter to fresh envs
+    outs = []
+    for _ in range(2):
+        fresh = make_env("slide_collide", seed=0, **SMALL)
+        try:
+            outs.append(run(fresh, 12))
+        finally:
+            fresh.close()
+    a, b = outs
     for key in a.keys(True, True):
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=lambda m: f"{key}: {m}")
+    assert a[keys.ACTION_VECTOR].abs().sum() > 0
 
 
 # ---------------------------------------------------------------- bad input
