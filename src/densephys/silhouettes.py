@@ -1,0 +1,49 @@
+"""Object silhouettes from depth alone (background subtraction with OpenCV), as on a real robot.
+
+The table is estimated as the dominant depth of the image (its median, or a given background
+depth image of the empty scene); pixels more than ``min_height`` closer to the camera than the
+table are foreground; a morphological opening removes speckle and connected components of at
+least ``min_area`` pixels are the silhouettes.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+
+def silhouettes(depth, background=None, min_height: float = 0.005, min_area: int = 3, open_kernel: int = 2) -> np.ndarray:
+    """Label the objects of one depth image.
+
+    Args:
+        depth: ``[H, W]`` or ``[1, H, W]`` depth in metres (array or tensor).
+        background: depth of the empty scene (``[H, W]`` or a scalar); None: the image's median.
+        min_height: metres above the table for a pixel to count as object.
+        min_area: smallest component kept, in pixels.
+        open_kernel: size of the square opening kernel (0 or 1: no opening).
+
+    Returns:
+        ``[H, W]`` int32 labels: 0 background, 1..n the components (ordered by OpenCV).
+    """
+    d = depth.detach().cpu().numpy() if isinstance(depth, torch.Tensor) else np.asarray(depth)
+    d = d.astype(np.float32).squeeze()
+    if d.ndim != 2:
+        raise ValueError(f"depth must be [H, W] or [1, H, W], got shape {tuple(np.shape(depth))}")
+    bg = np.median(d[d > 0]) if background is None else np.asarray(background, dtype=np.float32)
+    fg = ((bg - d) > min_height).astype(np.uint8)
+    if open_kernel > 1:
+        fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((open_kernel, open_kernel), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+    keep = np.zeros(n, dtype=np.int32)
+    k = 0
+    for i in range(1, n):
+        if stats[i, cv2.CC_STAT_AREA] >= min_area:
+            k += 1
+            keep[i] = k
+    return keep[labels]
+
+
+def silhouette_mask(depth, **kwargs) -> np.ndarray:
+    """``[H, W]`` bool: pixels of any object (see :func:`silhouettes`)."""
+    return silhouettes(depth, **kwargs) > 0

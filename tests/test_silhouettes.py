@@ -1,0 +1,27 @@
+import numpy as np
+import torch
+
+from densephys import keys
+from densephys.policies import BalancedRandomPolicy
+from densephys.silhouettes import silhouette_mask, silhouettes
+
+
+def test_synthetic_boxes_are_found():
+    d = np.full((20, 20), 0.7, np.float32)
+    d[2:6, 2:7] = 0.66
+    d[10:15, 12:18] = 0.65
+    d[0, 19] = 0.69  # 1 cm speckle of one pixel: removed
+    lab = silhouettes(d)
+    assert lab.max() == 2
+    assert (lab > 0).sum() == 4 * 5 + 5 * 6
+
+
+def test_silhouettes_match_the_simulator_segmentation(env):
+    policy = BalancedRandomPolicy(env.config, seed=0)
+    env.set_seed(0)
+    r = env.rollout(4, policy)
+    for t in range(4):
+        mask = torch.from_numpy(silhouette_mask(r[t][keys.DEPTH], open_kernel=0, min_area=1))
+        seg = r[t][keys.SEGMENTATION] > 0
+        iou = (mask & seg).sum() / (mask | seg).sum()
+        assert iou > 0.8, (t, float(iou))
