@@ -171,6 +171,10 @@ class TaskConfig:
         return 2 * math.atan(self.view_half / self.camera_height)
 
 
+def _sq(v) -> float:
+    return float(v @ v)
+
+
 def _quat_z(yaw: float) -> list[float]:
     return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
@@ -339,9 +343,10 @@ class DensePhysTask(BaseEnv):
         self._park_striker()
         self._set_body(self.pusher, _PARK + [0, -1, c.pusher_radius], [1, 0, 0, 0])
         self.pusher._bodies[0].set_kinematic_target(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
-        # Unused objects are parked as kinematic bodies, which make no contacts; switching every
-        # object through kinematic at each reset drops PhysX's cached contact pairs, so a seed
-        # gives bit-identical rollouts whatever ran before in this process.
+        # Unused objects are parked as kinematic bodies, which make no contacts (and cost little).
+        # Re-activating from a clean state reduces, but does not remove, what an episode inherits
+        # from earlier ones in the same scene (PhysX island order etc., ~1e-5 m): a freshly built
+        # env is bit-reproducible, so the collector builds one per chunk of sequences.
         for k, o in enumerate(self.objects):
             if k in chosen:
                 o._bodies[0].set_kinematic(False)
@@ -420,7 +425,8 @@ class DensePhysTask(BaseEnv):
         lim = self.cfg.rest_speed
         for slot in range(len(self._active)):
             b = self._obj_body(slot)
-            if np.linalg.norm(b.linear_velocity) > lim or np.linalg.norm(b.angular_velocity) > 10 * lim:
+            v, w = b.linear_velocity, b.angular_velocity
+            if float(v @ v) > lim * lim or float(w @ w) > 100 * lim * lim:
                 return False
         return True
 
@@ -460,7 +466,7 @@ class DensePhysTask(BaseEnv):
             pusher.set_kinematic_target(sapien.Pose(start + u * travelled))
             px.step()
             steps += 1
-            if contact_at is None and np.linalg.norm(np.array(obj.entity_pose.p) - centre) > 5e-4:
+            if contact_at is None and _sq(obj.linear_velocity) > 1e-4:  # the object started moving
                 contact_at = travelled
             if (contact_at is not None and travelled - contact_at >= stroke) or travelled >= max_travel:
                 break
@@ -570,12 +576,12 @@ class DensePhysTask(BaseEnv):
             frame (x right, y up, z backwards; metres), and segmentation ``[H, W]`` uint8
             (0 background, k for object slot k-1).
         """
-        self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
-        cam = self.camera
-        cam.capture()
-        pics = cam.get_obs(rgb=False, depth=True, position=True, segmentation=True, apply_texture_transforms=False)
-        pos = pics["Position"][0, ..., :3].numpy()
-        seg_ids = pics["Segmentation"][0, ..., 1].numpy().astype(np.int64)
+        # straight to SAPIEN (one sub-scene, CPU): ManiSkill's batched sensor path costs ~0.7 ms more
+        self.scene.sub_scenes[0].update_render()
+        cam = self.camera.camera._render_cameras[0]
+        cam.take_picture()
+        pos = cam.get_picture("Position")[..., :3]
+        seg_ids = cam.get_picture("Segmentation")[..., 1].astype(np.int64)
         if self._seg_lut is None:
             lut = np.zeros(max(int(seg_ids.max()), max(o.per_scene_id[0].item() for o in self.objects)) + 1, np.uint8)
             for slot, k in enumerate(self._active):
