@@ -37,6 +37,7 @@ render_backend="cpu")`` (any ManiSkill observation mode), or through the torchrl
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict, dataclass, field, fields
 
 import gymnasium as gym
@@ -204,6 +205,7 @@ class DensePhysTask(BaseEnv):
             raise ValueError("DensePhysTask runs one env per process (CPU physics); vectorise with processes")
         self._props = Properties(np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
         self._active: list[int] = []  # shape index of the object in each slot
+        self.physx_seconds = 0.0
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
         m = self.cfg.max_objects
         self.single_action_space = gym.spaces.MultiDiscrete([A.NUM_TYPES, m, A.NUM_DIRECTIONS, A.NUM_SPEEDS, A.NUM_SIDES])
@@ -288,7 +290,6 @@ class DensePhysTask(BaseEnv):
         sb = self.striker._bodies[0]
         sb.set_mass(m)
         sb.set_inertia([0.5 * m * r * r, m * (3 * r * r + L * L) / 12, m * (3 * r * r + L * L) / 12])
-        sb.set_disable_gravity(True)  # parked in the air, touching nothing, between collisions
         # ramps (static, beyond the camera's view)
         th = math.radians(c.ramp_angle_deg)
         run = c.ramp_height / math.tan(th)
@@ -320,13 +321,14 @@ class DensePhysTask(BaseEnv):
         pool = shape_ids(c.shape_split, c.num_train_shapes, c.num_test_shapes)
         chosen = [int(k) for k in rng.choice(pool, size=c.num_objects, replace=False)]
         self._props = sample_properties(c.property_sampler, rng, c.num_objects)
-        # park every object, then place the chosen ones
+        # Unused objects are taken out of the physics scene (disabled: no contacts, no cost) and
+        # parked off camera. An episode can still inherit traces of earlier ones in the same scene
+        # (PhysX island order etc., ~1e-5 m); a freshly built env is bit-reproducible, so the
+        # collector builds one per chunk of sequences.
         for k, o in enumerate(self.objects):
-            o._bodies[0].set_kinematic(True)
-            self._set_body(o, self._park_position(k), [1, 0, 0, 0])
-        # One physics step with every object kinematic drops all their contact pairs (PhysX keeps
-        # friction anchors of a persisting pair): a reused shape starts with no cached contacts.
-        self.scene.px.step()
+            if o._bodies[0].is_enabled:
+                o._bodies[0].disable()
+            o._objs[0].set_pose(sapien.Pose(self._park_position(k)))
         placed: list[tuple[np.ndarray, float]] = []
         for slot, k in enumerate(chosen):
             r = self.shapes[k].radius
@@ -337,22 +339,15 @@ class DensePhysTask(BaseEnv):
             else:
                 raise RuntimeError("could not place objects without overlap; lower num_objects or raise start_half")
             placed.append((p, r))
-            self._set_body(self.objects[k], [p[0], p[1], 0.0], _quat_z(rng.uniform(0, 2 * math.pi)))
+            o = self.objects[k]
+            o._objs[0].set_pose(sapien.Pose([p[0], p[1], 0.0], _quat_z(rng.uniform(0, 2 * math.pi))))
+            o._bodies[0].enable()
+            self._set_body(o, [p[0], p[1], 0.0], o._objs[0].pose.q)
             self._set_physics(k, self._props.mass[slot], self._props.friction[slot])
         self._active = chosen
         self._park_striker()
         self._set_body(self.pusher, _PARK + [0, -1, c.pusher_radius], [1, 0, 0, 0])
         self.pusher._bodies[0].set_kinematic_target(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
-        # Unused objects are parked as kinematic bodies, which make no contacts (and cost little).
-        # Re-activating from a clean state reduces, but does not remove, what an episode inherits
-        # from earlier ones in the same scene (PhysX island order etc., ~1e-5 m): a freshly built
-        # env is bit-reproducible, so the collector builds one per chunk of sequences.
-        for k, o in enumerate(self.objects):
-            if k in chosen:
-                o._bodies[0].set_kinematic(False)
-                o._bodies[0].set_linear_velocity([0, 0, 0])
-                o._bodies[0].set_angular_velocity([0, 0, 0])
-                o._bodies[0].wake_up()  # same wake counter whatever ran before
         self._seg_lut = None
 
     def _set_body(self, actor, p, q):
@@ -418,6 +413,14 @@ class DensePhysTask(BaseEnv):
         self.last_interaction_steps = steps
         return steps
 
+    def _simulate(self, n: int) -> None:
+        """``n`` PhysX steps; their time accumulates in ``self.physx_seconds`` (benchmarks)."""
+        px = self.scene.px
+        t = time.perf_counter()
+        for _ in range(n):
+            px.step()
+        self.physx_seconds += time.perf_counter() - t
+
     def _obj_body(self, slot):
         return self.objects[self._active[slot]]._bodies[0]
 
@@ -433,10 +436,8 @@ class DensePhysTask(BaseEnv):
     def _settle(self, steps: int, max_steps: int, extra_moving=None) -> int:
         """Step until all objects (and ``extra_moving()`` if given) are at rest for 4 checks."""
         calm = 0
-        px = self.scene.px
         while steps < max_steps:
-            for _ in range(4):
-                px.step()
+            self._simulate(4)
             steps += 4
             moving = not self._at_rest() or (extra_moving is not None and extra_moving())
             calm = 0 if moving else calm + 1
@@ -458,13 +459,12 @@ class DensePhysTask(BaseEnv):
         pusher = self.pusher._bodies[0]
         self.pusher._objs[0].set_pose(sapien.Pose(start))
         pusher.set_kinematic_target(sapien.Pose(start))
-        px = self.scene.px
         travelled, contact_at, steps = 0.0, None, 0
         max_travel = 2 * r_obj + c.pusher_radius + 0.02 + stroke
         while steps < max_steps:
             travelled += speed * dt
             pusher.set_kinematic_target(sapien.Pose(start + u * travelled))
-            px.step()
+            self._simulate(1)
             steps += 1
             if contact_at is None and _sq(obj.linear_velocity) > 1e-4:  # the object started moving
                 contact_at = travelled
@@ -473,7 +473,7 @@ class DensePhysTask(BaseEnv):
         # stop the pusher; let the object separate (slide) or settle (slow push), then park it
         stop = start + u * travelled
         pusher.set_kinematic_target(sapien.Pose(stop))
-        px.step()
+        self._simulate(1)
         steps += 1
         steps = self._settle(steps, max_steps)
         self.pusher._objs[0].set_pose(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
@@ -489,16 +489,14 @@ class DensePhysTask(BaseEnv):
         s = 0.5 * math.hypot(run, c.ramp_height) - 1.5 * c.striker_radius
         p = mid + up_dir * s + normal * (c.striker_radius + 1e-3)
         p[1] = y
-        self._set_body(self.striker, p, _quat_z(math.pi / 2))
+        self.striker._objs[0].set_pose(sapien.Pose(p, _quat_z(math.pi / 2)))
         striker = self.striker._bodies[0]
-        striker.set_disable_gravity(False)
-        striker.wake_up()
+        striker.enable()
+        self._set_body(self.striker, p, _quat_z(math.pi / 2))
         steps = 0
-        px = self.scene.px
         # roll until the striker has reached the workspace, then until everything rests
         while steps < max_steps and abs(float(striker.entity_pose.p[0])) > c.workspace_half + 0.02:
-            for _ in range(4):
-                px.step()
+            self._simulate(4)
             steps += 4
             if np.linalg.norm(striker.linear_velocity) < 1e-3 and steps > 40:
                 break  # stuck on the ramp
@@ -508,8 +506,10 @@ class DensePhysTask(BaseEnv):
         return steps
 
     def _park_striker(self) -> None:
-        self.striker._bodies[0].set_disable_gravity(True)
-        self._set_body(self.striker, _STRIKER_PARK, _quat_z(math.pi / 2))
+        body = self.striker._bodies[0]
+        if body.is_enabled:
+            body.disable()  # out of the physics scene between collisions
+        self.striker._objs[0].set_pose(sapien.Pose(_STRIKER_PARK, _quat_z(math.pi / 2)))
 
     def _get_obs_agent(self):
         return dict()  # no robot
