@@ -4,6 +4,9 @@ import numpy as np
 import pytest
 import torch
 
+# Tests use tiny tensors: extra threads only add overhead (and thrash when the two cores are busy).
+torch.set_num_threads(1)
+
 os.environ.setdefault("WANDB_MODE", "disabled")
 os.environ.setdefault("WANDB_SILENT", "true")
 
