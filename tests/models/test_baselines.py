@@ -67,7 +67,7 @@ def _fits(model, td, steps=60):
         opt.zero_grad()
         loss.backward()
         opt.step()
-        first = first if first is not None else float(loss)
+        first = first if first is not None else float(loss.detach())
     return first, float(loss)
 
 
