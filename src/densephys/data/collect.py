@@ -122,21 +122,15 @@ def _check_existing(path: Path, ident: dict) -> bool:
     return True
 
 
-def _allocate(path: Path, task_config, steps: int, num_sequences: int) -> dict:
+def _allocate(path: Path, env, steps: int, num_sequences: int) -> dict:
     """Pre-allocate the memmap storage from one probe rollout's structure (zeros); returns the camera info."""
-    from densephys.envs.torchrl_env import DensePhysEnv
     from densephys.policies import BalancedRandomPolicy
 
-    env = DensePhysEnv(task_config)
-    try:
-        td = _to_storage(env.rollout(1, BalancedRandomPolicy(task_config), auto_reset=True))
-        camera = env.camera_info()
-    finally:
-        env.close()
+    td = _to_storage(env.rollout(1, BalancedRandomPolicy(env.config), auto_reset=True))
     template = td[0].zero_()
     storage = template.unsqueeze(0).unsqueeze(0).expand(num_sequences, steps).clone()
     storage.memmap_(path, num_threads=0)
-    return camera
+    return env.camera_info()
 
 
 def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_done) -> None:
@@ -202,7 +196,7 @@ def finished(path: str | Path) -> np.ndarray:
 
 
 def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed: int = 0, workers: int = 1,
-            progress: bool = True, min_interactions_per_worker: int = 300, chunk_size: int = 32) -> Path:
+            progress: bool = True, min_interactions_per_worker: int = 300, chunk_size: int = 64) -> Path:
     """Collect (or finish collecting) a dataset at ``path``; see the module docs.
 
     Args:
@@ -230,6 +224,27 @@ def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed:
             raise ValueError(f"{name} must be a positive integer, got {val!r}")
     path = Path(path)
     ident = _identity(task_config.to_dict(), int(steps), int(num_sequences), int(seed), int(chunk_size))
+    # A scene kept alive for the whole call: building an env while another is alive costs 0.2 s,
+    # after every scene of the process is gone ~3-6 s (shader compilation).
+    kept = []
+
+    def keeper():
+        if not kept:
+            from densephys.envs.torchrl_env import DensePhysEnv
+
+            kept.append(DensePhysEnv(task_config))
+        return kept[0]
+
+    try:
+        return _collect(path, task_config, steps, num_sequences, seed, workers, progress, min_interactions_per_worker,
+                        chunk_size, ident, keeper)
+    finally:
+        for env in kept:
+            env.close()
+
+
+def _collect(path, task_config, steps, num_sequences, seed, workers, progress, min_interactions_per_worker,
+             chunk_size, ident, keeper) -> Path:
     if not _check_existing(path, ident):
         # allocate in a hidden sibling folder, then move it into place in one rename
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -237,7 +252,7 @@ def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed:
             shutil.rmtree(stale, ignore_errors=True)
         tmp = path.parent / f".{path.name}.alloc-{os.getpid()}"
         tmp.mkdir()
-        camera = _allocate(tmp, task_config, steps, num_sequences)
+        camera = _allocate(tmp, keeper(), steps, num_sequences)
         (tmp / DONE_DIR).mkdir()
         meta = dict(ident, float16_keys=list(FLOAT16_KEYS), camera=camera, versions=_versions(),
                     created=time.strftime("%Y-%m-%d %H:%M:%S"))
@@ -265,6 +280,7 @@ def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed:
     workers = max(1, min(workers, len(todo) * steps // max(1, min_interactions_per_worker), len(todo_chunks)))
     try:
         if workers == 1:
+            keeper()
             _collect_chunks(path, task_config, steps, seed, todo_chunks, lambda i, n: tick(n))
         else:
             ctx = mp.get_context("spawn")
