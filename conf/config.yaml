@@ -47,7 +47,8 @@ probe:
   pool: 4                 # bounding-box features: channels x pool x pool
   C: 1.0                  # inverse L2 strength of the logistic regressions
   max_iter: 2000
-  per_step: true          # also D_err after each step 0..T-1
+  per_step: true          # also D_err after each step 0..T-1 (one decoder per step)
+  per_step_reps: [R_p, R_v]
 
 hydra:
   run:

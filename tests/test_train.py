@@ -167,7 +167,7 @@ def test_overfits_a_batch_of_real_sequences(smoke_run):
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     assert losses[-1] < 0.5 * losses[0], losses[::10]
 
 
@@ -188,3 +188,48 @@ def test_extract_representations_shapes(smoke_run):
     assert out["mass_bin"].shape == (n,) and (out["mass_bin"] >= 0).all()
     assert out["pred_flow"].shape == (2, t, 2, *data.resolution)
     assert out["flow"]["zero_flow_epe"] > 0
+
+
+@pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
+def test_scales_compose_to_valid_configs(scale):
+    from densephys.models import DensePhysNetConfig
+    from densephys.train import model_config_from, probe_config_from, train_config_from
+
+    cfg = _compose([f"scale={scale}"])
+    mcfg = model_config_from(cfg.model)
+    tcfg = train_config_from(cfg.train)
+    probe_config_from(cfg.probe)
+    res = int(cfg.env.task.resolution)
+    assert mcfg.image_size == (res, res)
+    assert tcfg.betas == (0.9, 0.95) and tcfg.lr == 1e-3 and tcfg.lr_decay == 0.9
+    if scale == "paper":  # the paper's model and schedule
+        paper = DensePhysNetConfig()
+        assert (mcfg.num_res_blocks, mcfg.channels, mcfg.downsample, mcfg.norm) == (50, 32, 1, "batch")
+        assert mcfg.encoder_kernels == paper.encoder_kernels and mcfg.action_hidden == paper.action_hidden
+        assert (tcfg.epochs, tcfg.batch_size, res) == (40, 32, 160)
+
+
+def test_group_norm_model_is_the_same_in_train_and_eval_mode():
+    from densephys import keys
+    from densephys.models import DensePhysNet, DensePhysNetConfig
+
+    torch.manual_seed(0)
+    net = DensePhysNet(DensePhysNetConfig(channels=8, num_res_blocks=2, action_hidden=(16,),
+                                          predictor_channels=(8, 8), norm="group", norm_groups=4,
+                                          image_size=(16, 16)))
+    for m in net.modules():  # non-trivial affine parameters
+        if isinstance(m, torch.nn.GroupNorm):
+            m.weight.data.uniform_(0.5, 1.5)
+    from tensordict import TensorDict
+
+    td = TensorDict({keys.DEPTH: 0.7 - 0.05 * torch.rand(3, 2, 1, 16, 16),
+                     keys.ACTION_VECTOR: torch.rand(3, 2, 27),
+                     keys.IS_INIT: torch.zeros(3, 2, 1, dtype=torch.bool)}, [3, 2])
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        a = net.train()(td.clone())[keys.PRED_FLOW]
+        b = net.eval()(td.clone())[keys.PRED_FLOW]
+        c = net.eval()(td[:1].clone())[keys.PRED_FLOW]  # per-sample: independent of the batch
+    torch.testing.assert_close(a, b)
+    torch.testing.assert_close(b[:1], c, atol=1e-5, rtol=1e-4)
+    with pytest.raises(ValueError, match="norm_groups"):
+        DensePhysNetConfig(channels=8, norm="group", norm_groups=3)

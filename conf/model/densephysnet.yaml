@@ -14,3 +14,5 @@ memory: paper                       # paper: R_a of the previous step as is | wa
 depth_scale: 0.05                   # metres per unit of normalised depth
 image_size: ['${oc.select:env.task.resolution,64}', '${oc.select:env.task.resolution,64}']
 channels_last: false                # conv memory format (see python -m densephys.bench_model)
+norm: batch                         # batch (paper) | group: GroupNorm, the same function in train and eval mode
+norm_groups: 8                      # groups of GroupNorm

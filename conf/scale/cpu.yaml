@@ -1,25 +1,33 @@
 # @package _global_
-# Laptop default (2 CPU cores): the whole main job in <= 30 minutes (collection included).
+# Laptop default (2 CPU cores): the whole main job in <= 30 minutes, collection included.
+# Chosen by measurement on a 2-core Xeon (see src/densephys/train.py and the run's report.md):
+# collection ~100 interactions/s with 2 workers (2000 + 400 sequences of 9: ~4 min); training
+# ~130 frames/s for this model (157 MMAC/frame, 64x64 input, 32x32 features), so one epoch of
+# 2000 x 9 frames is ~140 s; 7 epochs + validation + probe keep the job near 25 minutes.
 scale:
   name: cpu
   train_sequences: 2000
   test_sequences: 400
-  steps_per_sequence: null   # null: the env's steps_per_sequence
+  steps_per_sequence: null   # null: the env's steps_per_sequence (9)
 env:
   task:
     resolution: 64
 model:
   channels: 32
-  num_res_blocks: 4
-  downsample: 2
-  memory: warp
-  channels_last: true
+  num_res_blocks: 4          # paper: 50 (at 160x160: ~50 GMAC/frame, seconds per frame here)
+  downsample: 2              # features 32x32
+  memory: warp               # the memory moves with the object (DESIGN.md section 5)
+  norm: group                # BatchNorm's eval mode lagged train mode by ~35% EPE here
+  channels_last: true        # ~10-20% faster on this CPU (python -m densephys.bench_model)
 train:
-  epochs: 6
+  epochs: 7
   batch_size: 32
   num_threads: 2
+  val_sequences: 200         # per-epoch validation on half the test split; the final one uses all
   eval_batch_size: 50
   log_every: 10
 probe:
-  train_split: train
+  train_split: train         # as the paper: fit on train-split sequences, score on the test split
   train_sequences: 1000
+  pool: 4
+  per_step_reps: [R_p]       # per-step decoders cost ~8 s per step and representation

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RunLogger", "make_logger", "flow_to_rgb", "new_run_id", "LOGGER_MODES"]
+__all__ = ["RunLogger", "make_logger", "flow_to_rgb", "flow_strip", "new_run_id", "LOGGER_MODES"]
 
 LOGGER_MODES = ("offline", "online", "disabled")
 
@@ -62,6 +62,26 @@ def flow_to_rgb(flow: np.ndarray, max_magnitude: float | None = None) -> np.ndar
     return hsv_to_rgb(hsv)
 
 
+def flow_strip(gt: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """One image of a sequence's flows: ground truth on top, prediction below, one column per step.
+
+    Args:
+        gt, pred: ``[T, 2, H, W]``.
+
+    Returns:
+        ``[2 H + 1, T (W + 1) - 1, 3]`` float RGB (white separators); both rows share one
+        magnitude scale per step.
+    """
+    t, _, h, w = gt.shape
+    out = np.ones((2 * h + 1, t * (w + 1) - 1, 3))
+    for i in range(t):
+        top = max(float(np.hypot(*gt[i]).max()), float(np.hypot(*pred[i]).max()), 1e-6)
+        x = i * (w + 1)
+        out[:h, x : x + w] = flow_to_rgb(gt[i], top)
+        out[h + 1 :, x : x + w] = flow_to_rgb(pred[i], top)
+    return out
+
+
 class RunLogger:
     """Logs scalars, images, tables and files of one run; a no-op when ``mode == "disabled"``."""
 
@@ -92,7 +112,12 @@ class RunLogger:
         captions = captions or {}
         out = {}
         for name, img in images.items():
-            data = str(img) if isinstance(img, (str, Path)) else np.asarray(img)
+            if isinstance(img, (str, Path)):
+                data = str(img)
+            else:
+                data = np.asarray(img)
+                if data.dtype != np.uint8:
+                    data = (np.clip(data, 0.0, 1.0) * 255).round().astype(np.uint8)
             out[name] = wandb.Image(data, caption=captions.get(name))
         self._run.log(out, step=int(step))
 

@@ -172,7 +172,8 @@ class ProbeConfig:
         pool: bounding-box features are ``channels x pool x pool``.
         C: inverse L2 strength of the logistic regressions.
         max_iter: lbfgs iterations.
-        per_step: also decode at every step 0..T-1.
+        per_step: also decode at every step 0..T-1 (one decoder per step).
+        per_step_reps: the representations decoded per step (``R_p``, ``R_v``).
     """
 
     enabled: bool = True
@@ -184,8 +185,13 @@ class ProbeConfig:
     C: float = 1.0
     max_iter: int = 2000
     per_step: bool = True
+    per_step_reps: tuple[str, ...] = ("R_p", "R_v")
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "per_step_reps", tuple(self.per_step_reps))
+        bad = [r for r in self.per_step_reps if r not in ("R_p", "R_v")]
+        if bad:
+            raise ConfigError(f"probe.per_step_reps must name R_p and/or R_v, got {list(self.per_step_reps)!r}")
         if self.train_split not in ("train", "test"):
             raise ConfigError(f"probe.train_split must be 'train' or 'test', got {self.train_split!r}")
         for name in ("train_sequences", "test_sequences"):
@@ -335,9 +341,9 @@ def run(cfg: DictConfig) -> dict:
     """Run the main job for a composed config; returns the final metrics (see module docs)."""
     from densephys import report as report_mod
     from densephys.data.splits import collect_splits
-    from densephys.evaluate_utils import evaluate_flow, extract_representations, iterate_batches, \
+    from densephys.evaluate_utils import extract_representations, iterate_batches, \
         load_sequences, probe_properties
-    from densephys.logging import make_logger, new_run_id
+    from densephys.logging import flow_strip, make_logger, new_run_id
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -417,8 +423,8 @@ def run(cfg: DictConfig) -> dict:
             bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{tcfg.epochs}", unit="batch",
                        disable=not tcfg.progress, dynamic_ncols=True)
             lr = optimizer.param_groups[0]["lr"]
-            run_loss, run_n = 0.0, 0
-            t_epoch = time.perf_counter()
+            run_loss, run_n, run_frames = 0.0, 0, 0
+            t_epoch = t_log = time.perf_counter()
             for idx in iterate_batches(len(train_data), tcfg.batch_size, generator=gen):
                 td = train_data.model_input(idx, device)
                 target = train_data.flow[idx].to(device, non_blocking=True)
@@ -443,18 +449,33 @@ def run(cfg: DictConfig) -> dict:
                 frames += idx.numel() * train_data.steps
                 run_loss += value
                 run_n += 1
+                run_frames += idx.numel() * train_data.steps
                 if global_step % tcfg.log_every == 0:
                     mean = run_loss / run_n
-                    history["train"].append({"step": global_step, "epoch": epoch + 1, "loss": mean, "lr": lr})
-                    logger.log({"train/loss": mean, "train/lr": lr, "train/epoch": epoch + 1}, step=global_step)
-                    run_loss, run_n = 0.0, 0
+                    now = time.perf_counter()
+                    fps = run_frames / max(now - t_log, 1e-9)
+                    history["train"].append({"step": global_step, "epoch": epoch + 1, "loss": mean, "lr": lr,
+                                             "frames_per_s": fps})
+                    logger.log({"train/loss": mean, "train/lr": lr, "train/epoch": epoch + 1,
+                                "train/frames_per_s": fps}, step=global_step)
+                    if not tcfg.progress:
+                        _log(f"step {global_step}: loss {mean:.4f}, {fps:.0f} frames/s")
+                    run_loss, run_n, run_frames, t_log = 0.0, 0, 0, now
                 bar.update(1)
                 bar.set_postfix(loss=f"{value:.4f}")
             bar.close()
             epoch_s = time.perf_counter() - t_epoch
             scheduler.step()
             epoch += 1
-            val = evaluate_flow(model, val_data, batch_size=tcfg.eval_batch_size, progress=tcfg.progress)
+            val_out = extract_representations(model, val_data, batch_size=tcfg.eval_batch_size, features=False,
+                                              progress=tcfg.progress, desc="validate",
+                                              keep_predictions=1 if logger.enabled else 0)
+            val = val_out["flow"]
+            if logger.enabled:
+                strip = flow_strip(val_data.flow[0].numpy(), val_out["pred_flow"][0].numpy())
+                logger.log_images({"val/flow": strip}, step=global_step,
+                                  captions={"val/flow": f"test sequence {int(val_data.index[0])}: ground truth "
+                                            "(top) vs predicted (bottom) flow per step; hue = direction"})
             entry = {"epoch": epoch, "step": global_step, "epe": val["epe"], "zero_flow_epe": val["zero_flow_epe"],
                      "epe_ratio": val["epe_ratio"], "mse": val["mse"], "epoch_seconds": epoch_s}
             history["val"].append(entry)
@@ -553,7 +574,8 @@ def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, paths, train_data, f
         fit = {k: v[:n_fit] for k, v in cut.items()}
         score = {k: v[n_fit:] for k, v in cut.items()}
         where = f"fit on {n_fit} test-split sequences, scored on the other {n_test}"
-    res = probe_fn(fit, score, C=pcfg.C, max_iter=pcfg.max_iter, per_step=pcfg.per_step)
+    res = probe_fn(fit, score, C=pcfg.C, max_iter=pcfg.max_iter, per_step=pcfg.per_step,
+                   per_step_reps=pcfg.per_step_reps)
     res["protocol"] = where
     res["pool"] = pcfg.pool
     res["feature_dim"] = int(fit["R_p"].shape[-1])

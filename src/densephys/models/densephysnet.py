@@ -3,7 +3,8 @@
 The model predicts the optical flow an interaction will cause from the current depth image, the
 encoded action and a recurrent memory of the previous interaction. Five parts, as in the paper:
 
-1. image encoder: conv 11x11, 5x5, 3x3, 3x3 (BN + ReLU between) -> ``R_v`` ``[C, H', W']``;
+1. image encoder: conv 11x11, 5x5, 3x3, 3x3 (BN + ReLU between; GroupNorm with
+   ``norm="group"``) -> ``R_v`` ``[C, H', W']``;
 2. multi-step aggregator: ``C = S(g(R_v)) f(R_v) + (1 - S(g(R_v))) M`` (``f``, ``g`` 1x1 convs,
    ``S`` the sigmoid, ``M`` the memory of the previous step), then ``num_res_blocks`` residual
    blocks -> ``R_p`` ``[C, H', W']``;
@@ -38,6 +39,9 @@ Execution modes, following torchrl's :class:`~torchrl.modules.GRUModule`:
   carrying its own state afterwards and resetting it wherever ``is_init`` is True. Every step runs
   exactly the computation of step mode, so the numbers are identical to T step-mode calls (in
   train mode too: batch-norm statistics are per time step, over the batch, in both modes).
+  Because of that, BatchNorm's running statistics (eval mode) average over time steps whose
+  distributions differ (the memory is zero at step 0 and grows); measured at 64x64 this made
+  eval-mode flow error ~35% worse than train mode. ``norm="group"`` avoids it.
 
 The mode is chosen by, in order: :meth:`DensePhysNet.set_recurrent_mode` (a context manager on
 this module), torchrl's global :class:`torchrl.modules.set_recurrent_mode` context manager (which
@@ -87,6 +91,7 @@ __all__ = [
 ]
 
 MEMORY_MODES = ("paper", "warp")
+NORMS = ("batch", "group")
 
 _SPLAT_MAX_IMPORTANCE = 20.0
 """Cap of the splatting importance ``|flow|`` (feature pixels); ``exp(20)`` is safe in fp32."""
@@ -122,6 +127,12 @@ class DensePhysNetConfig:
             :meth:`DensePhysNet.make_tensordict_primer` (the network itself is fully
             convolutional).
         channels_last: run the convolutions in ``torch.channels_last`` memory format.
+        norm: normalisation after the convs: ``"batch"`` (BatchNorm, the paper) or ``"group"``
+            (GroupNorm with ``norm_groups`` groups: per-sample statistics, so train and eval
+            mode compute the same function; BatchNorm's running statistics average over the
+            time steps of a sequence, whose distributions differ, and eval mode then lags
+            train mode; see ``densephys.train``).
+        norm_groups: groups of GroupNorm (must divide every normalised width).
     """
 
     channels: int = 32
@@ -136,6 +147,8 @@ class DensePhysNetConfig:
     depth_scale: float = 0.05
     image_size: tuple[int, int] = (160, 160)
     channels_last: bool = False
+    norm: Literal["batch", "group"] = "batch"
+    norm_groups: int = 8
 
     def __post_init__(self) -> None:
         # hydra / yaml give lists: store tuples so the config stays hashable and frozen
@@ -143,7 +156,7 @@ class DensePhysNetConfig:
             value = getattr(self, name)
             if isinstance(value, (list, tuple)):
                 object.__setattr__(self, name, tuple(value))
-        for name in ("channels", "downsample", "action_dim", "kernel_size"):
+        for name in ("channels", "downsample", "action_dim", "kernel_size", "norm_groups"):
             _check_int(name, getattr(self, name), minimum=1)
         _check_int("num_res_blocks", self.num_res_blocks, minimum=0)
         _check_int_tuple("encoder_kernels", self.encoder_kernels, odd=True, min_len=1)
@@ -169,6 +182,16 @@ class DensePhysNetConfig:
                 f"DensePhysNetConfig.depth_scale must be a positive finite number of metres, "
                 f"got {self.depth_scale!r}"
             )
+        if self.norm not in NORMS:
+            raise ValueError(f"DensePhysNetConfig.norm must be one of {NORMS}, got {self.norm!r}")
+        if self.norm == "group":
+            widths = (self.channels, *self.predictor_channels)
+            bad = [w for w in widths if w % self.norm_groups]
+            if bad:
+                raise ValueError(
+                    f"DensePhysNetConfig.norm_groups must divide every normalised width "
+                    f"(channels and predictor_channels {widths}), got {self.norm_groups!r}"
+                )
         if not isinstance(self.channels_last, bool):
             raise ValueError(
                 f"DensePhysNetConfig.channels_last must be a bool, got {self.channels_last!r}"
@@ -349,10 +372,21 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
 # --------------------------------------------------------------------------------------------
 
 
+def _norm_layer(channels: int, norm: str = "batch", groups: int = 8) -> nn.Module:
+    """BatchNorm2d or GroupNorm over ``channels`` (see ``DensePhysNetConfig.norm``)."""
+    if norm == "group":
+        return nn.GroupNorm(groups, channels)
+    return nn.BatchNorm2d(channels)
+
+
 def _conv_stack(
-    widths: tuple[int, ...], kernels: tuple[int, ...], first_stride: int = 1
+    widths: tuple[int, ...],
+    kernels: tuple[int, ...],
+    first_stride: int = 1,
+    norm: str = "batch",
+    groups: int = 8,
 ) -> nn.Sequential:
-    """Convs ``widths[i] -> widths[i+1]`` ('same' padding) with BN + ReLU between them."""
+    """Convs ``widths[i] -> widths[i+1]`` ('same' padding) with norm + ReLU between them."""
     layers: list[nn.Module] = []
     n = len(kernels)
     for i, k in enumerate(kernels):
@@ -368,7 +402,7 @@ def _conv_stack(
             )
         )
         if not last:
-            layers += [nn.BatchNorm2d(widths[i + 1]), nn.ReLU(inplace=True)]
+            layers += [_norm_layer(widths[i + 1], norm, groups), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
 
 
@@ -379,12 +413,12 @@ class ResidualBlock(nn.Module):
     keeps a 50-block stack trainable from the first step.
     """
 
-    def __init__(self, channels: int) -> None:
+    def __init__(self, channels: int, norm: str = "batch", groups: int = 8) -> None:
         super().__init__()
         self.conv1 = nn.Conv2d(channels, channels, 3, padding=1, bias=False)
-        self.bn1 = nn.BatchNorm2d(channels)
+        self.bn1 = _norm_layer(channels, norm, groups)
         self.conv2 = nn.Conv2d(channels, channels, 3, padding=1, bias=False)
-        self.bn2 = nn.BatchNorm2d(channels)
+        self.bn2 = _norm_layer(channels, norm, groups)
         nn.init.zeros_(self.bn2.weight)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -396,11 +430,13 @@ class ResidualBlock(nn.Module):
 class Aggregator(nn.Module):
     """Gate ``C = S(g(R_v)) f(R_v) + (1 - S(g(R_v))) M`` then residual blocks -> R_p."""
 
-    def __init__(self, channels: int, num_res_blocks: int) -> None:
+    def __init__(self, channels: int, num_res_blocks: int, norm: str = "batch", groups: int = 8) -> None:
         super().__init__()
         self.f = nn.Conv2d(channels, channels, 1)
         self.g = nn.Conv2d(channels, channels, 1)
-        self.blocks = nn.Sequential(*(ResidualBlock(channels) for _ in range(num_res_blocks)))
+        self.blocks = nn.Sequential(
+            *(ResidualBlock(channels, norm, groups) for _ in range(num_res_blocks))
+        )
 
     def forward(self, r_v: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
         """``R_v`` and memory ``[N, C, H', W']`` -> ``R_p`` ``[N, C, H', W']``."""
@@ -517,12 +553,18 @@ class DensePhysNet(TensorDictModuleBase):
         self._recurrent_override: bool | None = None
         c = cfg.channels
         self.image_encoder = _conv_stack(
-            (1,) + (c,) * len(cfg.encoder_kernels), cfg.encoder_kernels, first_stride=cfg.downsample
+            (1,) + (c,) * len(cfg.encoder_kernels),
+            cfg.encoder_kernels,
+            first_stride=cfg.downsample,
+            norm=cfg.norm,
+            groups=cfg.norm_groups,
         )
-        self.aggregator = Aggregator(c, cfg.num_res_blocks)
+        self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups)
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
         widths = (c, *cfg.predictor_channels, 2)
-        self.motion_predictor = _conv_stack(widths, (3,) * (len(widths) - 1))
+        self.motion_predictor = _conv_stack(
+            widths, (3,) * (len(widths) - 1), norm=cfg.norm, groups=cfg.norm_groups
+        )
         if cfg.channels_last:
             self.to(memory_format=torch.channels_last)
 
