@@ -33,7 +33,7 @@ train:
   val_sequences: null     # test sequences validated after each epoch (null: all)
   eval_batch_size: 32
   log_every: 10           # steps between logged training losses
-  flow_examples: 4        # sequences drawn in the flow-example figure
+  flow_examples: 3        # test sequences drawn (every step) in flow_examples.png
   progress: true          # tqdm bars
   debug_nan_at_step: null # TEST HOOK: the loss at this global step becomes NaN (checks the NaN stop)
 

@@ -61,30 +61,43 @@ def _plot_loss(folder: Path, history: dict) -> Path | None:
 
 
 def _plot_flow(folder: Path, examples: list[dict]) -> Path | None:
+    """One block of three rows (depth, ground truth, prediction) per sequence, steps as columns."""
     if not examples:
         return None
     from densephys.logging import flow_to_rgb
 
     plt = _plt()
-    n = len(examples)
-    fig, axes = plt.subplots(n, 3, figsize=(6.6, 2.2 * n), squeeze=False)
-    for row, ex in zip(axes, examples):
-        top = max(float(np.hypot(*ex["gt"]).max()), float(np.hypot(*ex["pred"]).max()), 1e-6)
-        row[0].imshow(ex["depth"], cmap="viridis")
-        row[0].set_ylabel(f"seq {ex['sequence']} t={ex['step']}", fontsize=8)
-        row[1].imshow(flow_to_rgb(ex["gt"], top))
-        row[2].imshow(flow_to_rgb(ex["pred"], top))
-        for ax in row:
-            ax.set_xticks([])
-            ax.set_yticks([])
-        row[1].set_xlabel(f"max {np.hypot(*ex['gt']).max():.1f} px", fontsize=7)
-        row[2].set_xlabel(f"max {np.hypot(*ex['pred']).max():.1f} px", fontsize=7)
-    axes[0][0].set_title("depth", fontsize=9)
-    axes[0][1].set_title("ground-truth flow", fontsize=9)
-    axes[0][2].set_title("predicted flow", fontsize=9)
+    seqs: dict[int, list[dict]] = {}
+    for ex in examples:
+        seqs.setdefault(ex["sequence"], []).append(ex)
+    steps = max(len(v) for v in seqs.values())
+    rows = 3 * len(seqs)
+    fig, axes = plt.subplots(rows, steps, figsize=(1.25 * steps + 0.6, 1.3 * rows), squeeze=False)
+    for b, (seq, exs) in enumerate(seqs.items()):
+        for t in range(steps):
+            col = [axes[3 * b + r][t] for r in range(3)]
+            for ax in col:
+                ax.set_xticks([])
+                ax.set_yticks([])
+                if t >= len(exs):
+                    ax.axis("off")
+            if t >= len(exs):
+                continue
+            ex = exs[t]
+            top = max(float(np.hypot(*ex["gt"]).max()), float(np.hypot(*ex["pred"]).max()), 1e-6)
+            col[0].imshow(ex["depth"], cmap="viridis")
+            col[1].imshow(flow_to_rgb(ex["gt"], top))
+            col[2].imshow(flow_to_rgb(ex["pred"], top))
+            col[0].set_title(f"t={ex['step']}", fontsize=7)
+            col[1].set_xlabel(f"{np.hypot(*ex['gt']).max():.1f} px", fontsize=6, labelpad=1)
+            col[2].set_xlabel(f"{np.hypot(*ex['pred']).max():.1f} px", fontsize=6, labelpad=1)
+        axes[3 * b][0].set_ylabel(f"seq {seq}\ndepth", fontsize=7)
+        axes[3 * b + 1][0].set_ylabel("true flow", fontsize=7)
+        axes[3 * b + 2][0].set_ylabel("predicted", fontsize=7)
+    fig.suptitle("depth, true and predicted flow\n(hue = direction, brightness = magnitude)", fontsize=8)
     fig.tight_layout()
     path = folder / "flow_examples.png"
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
 
@@ -107,7 +120,8 @@ def _plot_d_err(folder: Path, probe: dict) -> Path:
     ax.set_xticks(x, props)
     ax.set_ylabel("D_err (bins, lower is better)")
     ax.set_title("30-way property decoding, last step")
-    ax.legend(fontsize=7)
+    ax.set_ylim(0, max(12.5, ax.get_ylim()[1] * 1.15))
+    ax.legend(fontsize=7, ncol=2, loc="upper center")
     fig.tight_layout()
     path = folder / "d_err.png"
     fig.savefig(path, dpi=100)
@@ -181,6 +195,9 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
         "",
         "## Timings (this invocation)",
         "",
+        "Seconds per stage (`validate`: the final pass over the test split, whose features the probe "
+        "reuses; `total_this_invocation`: from config to report, without the interpreter's start).",
+        "",
         "| stage | seconds |",
         "|---|---|",
         *[f"| {k} | {v:.1f} |" for k, v in m["timings_s"].items()],
@@ -201,7 +218,8 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
         "",
     ]
     if history.get("val"):
-        lines += ["| epoch | step | val EPE | zero flow | ratio | epoch s |", "|---|---|---|---|---|---|"]
+        lines += ["Per epoch (on `train.val_sequences` test sequences):", "",
+                  "| epoch | step | val EPE | zero flow | ratio | epoch s |", "|---|---|---|---|---|---|"]
         lines += [f"| {h['epoch']} | {h['step']} | {h['epe']:.3f} | {h['zero_flow_epe']:.3f} | "
                   f"{h['epe_ratio']:.3f} | {h.get('epoch_seconds', 0):.0f} |" for h in history["val"]]
         lines.append("")

@@ -130,7 +130,7 @@ class TrainConfig:
     val_sequences: int | None = None
     eval_batch_size: int = 32
     log_every: int = 10
-    flow_examples: int = 4
+    flow_examples: int = 3
     progress: bool = True
     debug_nan_at_step: int | None = None
 
