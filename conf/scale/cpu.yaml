@@ -2,8 +2,10 @@
 # Laptop default (2 CPU cores): the whole main job in <= 30 minutes, collection included.
 # Chosen by measurement on a 2-core Xeon (see src/densephys/train.py and the run's report.md):
 # collection ~100 interactions/s with 2 workers (2000 + 400 sequences of 9: ~4 min); training
-# ~130 frames/s for this model (157 MMAC/frame, 64x64 input, 32x32 features), so one epoch of
-# 2000 x 9 frames is ~140 s; 7 epochs + validation + probe keep the job near 25 minutes.
+# ~125 frames/s for this model (157 MMAC/frame, 64x64 input, 32x32 features), so one epoch of
+# 2000 x 9 frames is ~140 s; 7 epochs + validation + probe keep the job near 22-24 minutes on an
+# idle machine. A second CPU-heavy process on the same 2 cores slows training 2-5x (OpenMP
+# threads spin-waiting): then set train.num_threads=1.
 scale:
   name: cpu
   train_sequences: 2000
@@ -21,7 +23,9 @@ model:
   channels_last: true        # ~10-20% faster on this CPU (python -m densephys.bench_model)
 train:
   epochs: 7
-  batch_size: 32
+  batch_size: 16             # paper: 32. Measured here at equal compute (7 epochs): batch 16 reached
+                             # val EPE ratio 0.38 and R_p friction D_err 5.4 vs 0.40 and 6.5 with 32
+                             # (twice the optimizer steps at the same frames/s)
   num_threads: 2
   val_sequences: 200         # per-epoch validation on half the test split; the final one uses all
   eval_batch_size: 50

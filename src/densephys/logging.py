@@ -29,6 +29,7 @@ import numpy as np
 __all__ = ["RunLogger", "make_logger", "flow_to_rgb", "flow_strip", "new_run_id", "LOGGER_MODES"]
 
 LOGGER_MODES = ("offline", "online", "disabled")
+_SET_BY_US: set[str] = set()
 
 
 def new_run_id() -> str:
@@ -166,6 +167,12 @@ def make_logger(logger_cfg, run_folder: str | Path, run_id: str, config: dict, n
     if mode == "disabled":
         return RunLogger(mode)
     os.environ.setdefault("WANDB_SILENT", "true")
+    # keep wandb's staging copies (artifacts) and caches inside the run folder, unless the
+    # user chose other places (wandb's defaults are under ~/.local/share and ~/.cache)
+    for var, sub in (("WANDB_DATA_DIR", "data"), ("WANDB_CACHE_DIR", "cache")):
+        if var not in os.environ or var in _SET_BY_US:
+            os.environ[var] = str(Path(run_folder) / "wandb" / sub)
+            _SET_BY_US.add(var)
     import wandb
 
     Path(run_folder).mkdir(parents=True, exist_ok=True)

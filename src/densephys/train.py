@@ -35,6 +35,9 @@ checkpoint) and logs from the step where the last one stopped (see :mod:`denseph
 
 A non-finite loss stops the run (exit status 1) with a message naming the step, before any
 optimizer step or checkpoint write, so the last good checkpoint stays as it was.
+Rerunning a finished run trains no further; it redoes the final validation, probe and report.
+Steps an interrupted invocation logged after its last checkpoint are logged again (same step
+numbers) by the resumed one; ``history.json`` holds only those of the checkpoint.
 ``train.debug_nan_at_step`` is a **test hook**: it turns the loss at that global step into NaN.
 
 Config validation: the composed config is in hydra's struct mode, so ``train.epoch=3`` fails
@@ -113,7 +116,8 @@ class TrainConfig:
         log_every: log the training loss every this many steps.
         flow_examples: sequences shown in the flow images.
         progress: tqdm progress bars.
-        debug_nan_at_step: TEST HOOK: make the loss NaN at this global step (null: off).
+        debug_nan_at_step: TEST HOOK: make the loss of this global step NaN (null: off). Steps
+            count optimizer steps from 1, as logged (``history.json``, wandb's step axis).
     """
 
     epochs: int = 10
@@ -431,12 +435,12 @@ def run(cfg: DictConfig) -> dict:
                 with model.set_recurrent_mode(True):
                     td = model(td)
                 loss = F.mse_loss(td.get(keys.PRED_FLOW), target)
-                if tcfg.debug_nan_at_step is not None and global_step == tcfg.debug_nan_at_step:
+                if tcfg.debug_nan_at_step is not None and global_step + 1 == tcfg.debug_nan_at_step:
                     loss = loss * float("nan")  # test hook (see TrainConfig)
                 value = float(loss.detach())
                 if not math.isfinite(value):
                     raise NonFiniteLossError(
-                        f"non-finite training loss ({value}) at global step {global_step} "
+                        f"non-finite training loss ({value}) at global step {global_step + 1} "
                         f"(epoch {epoch + 1}); stopping. The last good checkpoint "
                         + (f"({ckpt_path}, epoch {epoch}, step {_ckpt_step(ckpt_path)}) is left untouched."
                            if ckpt_path.exists() else "does not exist (no epoch finished)."))
