@@ -3,15 +3,23 @@
 defaults:
   - _self_
   - env: slide_collide
-  - model: densephysnet
+  - model: densephysnet   # densephysnet | forward | inverse | pushnet (densephys.models.available_models())
   - logger: wandb
-  - scale: cpu          # last: a scale may override model / train / probe / env fields
+  - scale: cpu            # a scale may override train / probe / env fields
+  # Per-model sizes of a scale: conf/model_scale/<model>_<scale>.yaml, merged into `model` last (so
+  # over conf/model/<model>.yaml; a command-line model.channels=16 still wins). Hydra interpolates
+  # the two group choices in the defaults list; `optional`: a pair without a file (scale=paper)
+  # keeps conf/model/<model>.yaml as it is. Model sizes do not live in conf/scale/*.yaml, whose
+  # `model:` keys would have to exist in every model's config (struct mode).
+  - optional model_scale@model: ${model}_${scale}
 
 # where datasets and runs live (relative to the working directory)
 data_dir: data
 run_dir: runs
-# the run folder is <run_dir>/<run_name>: checkpoint.pt, metrics.json, report.md, wandb/, hydra/
-run_name: ${env.name}-${scale.name}
+# the run folder is <run_dir>/<run_name>: checkpoint.pt, metrics.json, report.md, wandb/, hydra/.
+# The default name describes the run (the evaluation suite finds runs by it); rerunning with a
+# larger train.epochs under the old name extends that run: run_name=<old name> train.epochs=N
+run_name: ${env.name}-${scale.name}/${model.name}-e${train.epochs}-s${train.seed}
 # dataset seed (the test split uses seed + 1)
 seed: 0
 # env processes for collection

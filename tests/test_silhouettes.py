@@ -25,3 +25,13 @@ def test_silhouettes_match_the_simulator_segmentation(env):
         seg = r[t][keys.SEGMENTATION] > 0
         iou = (mask & seg).sum() / (mask | seg).sum()
         assert iou > 0.8, (t, float(iou))
+
+
+def test_default_silhouettes_are_not_shifted_and_even_kernels_are_refused():
+    d = np.full((16, 16), 0.7, np.float32)
+    d[5:8, 9:12] = 0.66  # a 3x3 object: small, as at 32 px
+    assert np.array_equal(silhouette_mask(d), d < 0.69)
+    import pytest
+
+    with pytest.raises(ValueError, match="open_kernel must be odd"):
+        silhouettes(d, open_kernel=2)

@@ -53,7 +53,7 @@ def smoke_run(tmp_path_factory):
     proc = _cli([*SMOKE, f"data_dir={data_dir}", f"run_dir={run_dir}"], cwd=base)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return {"base": base, "data_dir": data_dir, "run_dir": run_dir,
-            "folder": run_dir / "slide_collide-smoke", "proc": proc}
+            "folder": run_dir / "slide_collide-smoke" / "densephysnet-e1-s0", "proc": proc}
 
 
 def _overrides(smoke_run, run_name: str, *extra: str) -> list[str]:
@@ -68,6 +68,7 @@ def test_smoke_run_leaves_checkpoint_metrics_report(smoke_run):
         assert (folder / name).is_file(), name
     m = json.loads((folder / "metrics.json").read_text())
     assert m["epochs"] == 1 and m["global_step"] == 2  # 6 sequences, batch 4
+    assert m["model"]["name"] == "densephysnet" and m["model"]["macs_per_frame"] > 0
     assert m["val"]["epe"] > 0 and m["val"]["zero_flow_epe"] > 0
     assert len(m["val"]["epe_per_step"]) == 3
     for rep in ("R_p", "R_v"):
@@ -83,7 +84,7 @@ def test_smoke_run_leaves_checkpoint_metrics_report(smoke_run):
     ckpt = load_checkpoint(folder / "checkpoint.pt")
     for key in ("model", "optimizer", "scheduler", "epoch", "global_step", "rng", "wandb_run_id"):
         assert key in ckpt
-    assert ckpt["wandb_run_id"] == m["run_id"]
+    assert ckpt["wandb_run_id"] == m["run_id"] and ckpt["model_name"] == "densephysnet"
     assert not list(folder.glob(".*tmp*")), "no temporary checkpoint left behind"
 
 
@@ -186,6 +187,11 @@ def test_extract_representations_shapes(smoke_run):
     n, t = len(data), data.steps
     assert out["R_p"].shape == (n, t, 8 * 4) and out["R_v"].shape == (n, t, 8 * 4)
     assert out["mass_bin"].shape == (n,) and (out["mass_bin"] >= 0).all()
+    assert out["material"].shape == (n,) and out["feature_kind"] == {"R_p": "bbox", "R_v": "bbox"}
+    td = data.training_input(torch.arange(2))
+    assert td.get(("next", "flow")).shape == (2, t, 2, *data.resolution)
+    assert ("next", "flow") not in data.model_input(torch.arange(2)).keys(include_nested=True)
+    assert data.next_depth.shape == data.depth.shape and data.next_segmentation.dtype == torch.uint8
     assert out["pred_flow"].shape == (2, t, 2, *data.resolution)
     assert out["flow"]["zero_flow_epe"] > 0
 
@@ -233,3 +239,53 @@ def test_group_norm_model_is_the_same_in_train_and_eval_mode():
     torch.testing.assert_close(b[:1], c, atol=1e-5, rtol=1e-4)
     with pytest.raises(ValueError, match="norm_groups"):
         DensePhysNetConfig(channels=8, norm="group", norm_groups=3)
+
+
+@pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
+@pytest.mark.parametrize("model", ["forward", "inverse", "pushnet"])
+def test_every_model_composes_at_every_scale(model, scale):
+    from densephys.models import MODELS
+    from densephys.train import model_config_from, model_name_from
+
+    cfg = _compose([f"model={model}", f"scale={scale}"])
+    assert model_name_from(cfg.model) == model
+    assert isinstance(model_config_from(cfg.model), MODELS[model].config_cls)
+    assert cfg.run_name == f"slide_collide-{scale}/{model}-e{cfg.train.epochs}-s0"
+
+
+def test_cli_model_override_wins_over_the_scale_file():
+    from densephys.train import model_config_from
+
+    assert model_config_from(_compose(["scale=smoke"]).model).channels == 8  # model_scale/densephysnet_smoke
+    for model in ("densephysnet", "inverse"):
+        cfg = _compose([f"model={model}", "scale=smoke", "model.channels=4"])
+        assert model_config_from(cfg.model).channels == 4
+
+
+def test_main_job_trains_the_baselines(smoke_run):
+    """model=forward|inverse|pushnet through the whole job (in-process, on the smoke datasets)."""
+    torch.set_num_threads(2)
+    for model in ("forward", "inverse", "pushnet"):
+        run(_compose(_overrides(smoke_run, f"baseline-{model}", f"model={model}")))
+        folder = smoke_run["run_dir"] / f"baseline-{model}"
+        m = json.loads((folder / "metrics.json").read_text())
+        assert m["model"]["name"] == model and m["epochs"] == 1
+        for prop in ("friction", "mass"):
+            assert 0 <= m["probe"]["last_step"]["R_p"][prop]["d_err"] <= 29
+        assert len(m["probe"]["per_step"]["R_p"]["friction"]) == 3
+        assert (folder / "report.md").is_file() and (folder / "d_err.png").is_file()
+        assert load_checkpoint(folder / "checkpoint.pt")["model_name"] == model
+        val = m["val_history"][-1]
+        if model == "forward":  # predicts flow: validated by its EPE, with R_v and DensePhysNet's MACs
+            assert m["model"]["predicts_flow"] and val["epe"] > 0 and m["val"]["epe"] > 0
+            assert "R_v" in m["probe"]["last_step"] and m["model"]["macs_per_frame"] > 0
+        else:  # no flow: validated by the loss; no R_v
+            assert not m["model"]["predicts_flow"] and val["epe"] is None and val["loss"] > 0
+            assert m["val"]["epe"] is None and m["val"]["loss"] > 0
+            assert "R_v" not in m["probe"]["last_step"] and m["model"]["macs_per_frame"] is None
+            assert not (folder / "flow_examples.png").exists()
+            assert "val loss" in (folder / "report.md").read_text()
+    assert m["probe"]["feature_dim"] == 16  # Push-Net's R_p: the hidden vector as it is
+    # a run folder holds one model: another one there fails, naming both
+    with pytest.raises(ConfigError, match=r"model 'pushnet'.*model.name='inverse'"):
+        run(_compose(_overrides(smoke_run, "baseline-pushnet", "model=inverse")))

@@ -6,6 +6,7 @@
 # 2000 x 9 frames is ~140 s; 7 epochs + validation + probe keep the job near 22-24 minutes on an
 # idle machine. A second CPU-heavy process on the same 2 cores slows training 2-5x (OpenMP
 # threads spin-waiting): then set train.num_threads=1.
+# The model sizes of this scale are per model: conf/model_scale/<model>_cpu.yaml.
 scale:
   name: cpu
   train_sequences: 2000
@@ -14,13 +15,6 @@ scale:
 env:
   task:
     resolution: 64
-model:
-  channels: 32
-  num_res_blocks: 4          # paper: 50 (at 160x160: ~50 GMAC/frame, seconds per frame here)
-  downsample: 2              # features 32x32
-  memory: warp               # the memory moves with the object (DESIGN.md section 5)
-  norm: group                # BatchNorm's eval mode lagged train mode by ~35% EPE here
-  channels_last: true        # ~10-20% faster on this CPU (python -m densephys.bench_model)
 train:
   epochs: 7
   batch_size: 16             # paper: 32. Measured here at equal compute (7 epochs): batch 16 reached

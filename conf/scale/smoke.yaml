@@ -1,5 +1,6 @@
 # @package _global_
 # Tiny: for tests (the whole main job in seconds, collection included).
+# The model sizes of this scale are per model: conf/model_scale/<model>_smoke.yaml.
 scale:
   name: smoke
   train_sequences: 6
@@ -10,12 +11,6 @@ env:
     resolution: 32
     num_train_shapes: 8
     num_test_shapes: 4
-model:
-  channels: 8
-  num_res_blocks: 1
-  downsample: 2
-  action_hidden: [32, 32]
-  predictor_channels: [8, 8, 8]
 train:
   epochs: 1
   batch_size: 4

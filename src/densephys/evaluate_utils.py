@@ -5,10 +5,12 @@ representation extraction and the property-decoding probe.
   tensors in RAM (:class:`Sequences`), the fields a model and the probes need.
 - :func:`evaluate_flow`: endpoint error (EPE) of the predicted flow on object pixels
   (segmentation > 0 at t), beside the zero-flow baseline's.
+- :func:`evaluate_loss`: a model's mean training loss on sequences (eval mode, no gradients).
 - :func:`extract_representations`: roll a model over sequences in eval mode (no flow
-  supervision: only depth, action and ``is_init`` are read) and return bounding-box features
-  (:func:`densephys.probes.bbox_features`) of ``R_p`` and ``R_v`` at every step, with the
-  labels and the flow metrics of the same pass.
+  supervision: :meth:`Sequences.model_input` has no flow) and return features of whichever of
+  ``R_p`` and ``R_v`` it writes at every step (bounding-box features,
+  :func:`densephys.probes.bbox_features`, of feature maps; vectors as they are), with the
+  labels and, for models that predict flow, the flow metrics of the same pass.
 - :func:`probe_properties`: 30-way linear decoders of friction and mass (D_err) on those
   features, at the last step and per step.
 """
@@ -20,7 +22,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
@@ -34,6 +35,7 @@ __all__ = [
     "iterate_batches",
     "FlowStats",
     "evaluate_flow",
+    "evaluate_loss",
     "extract_representations",
     "probe_properties",
 ]
@@ -49,7 +51,11 @@ class Sequences:
         is_init: ``[N, T, 1]`` bool.
         flow: ``[N, T, 2, H, W]`` float32 ground-truth flow of each step (``("next", "flow")``).
         segmentation: ``[N, T, H, W]`` uint8 at t (0 background, k for slot k-1).
+        next_depth: ``[N, T, 1, H, W]`` float32, the depth after each step (``("next", "depth")``).
+        next_segmentation: ``[N, T, H, W]`` uint8 after each step (``("next", "segmentation")``).
         mass_bin, friction_bin: ``[N, S]`` int64 labels per object slot (-1 where absent).
+        material: ``[N, S]`` int64 material index per object slot (``physics.material`` at
+            step 0; -1 where absent or not defined).
         index: ``[N]`` int64 sequence indices in the source dataset.
     """
 
@@ -58,8 +64,11 @@ class Sequences:
     is_init: torch.Tensor
     flow: torch.Tensor
     segmentation: torch.Tensor
+    next_depth: torch.Tensor
+    next_segmentation: torch.Tensor
     mass_bin: torch.Tensor
     friction_bin: torch.Tensor
+    material: torch.Tensor
     index: torch.Tensor
 
     def __len__(self) -> int:
@@ -77,16 +86,28 @@ class Sequences:
         return Sequences(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
 
     def model_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
-        """The ``[B, T]`` tensordict a model reads (depth, action vector, is_init) for ``idx``."""
+        """The ``[B, T]`` tensordict any model reads for sequences ``idx``, never the flow.
+
+        Keys: ``keys.DEPTH``, ``keys.ACTION_VECTOR``, ``keys.IS_INIT``, ``keys.SEGMENTATION``,
+        ``("next", keys.DEPTH)`` and ``("next", keys.SEGMENTATION)``.
+        """
         d = self.depth[idx]
         return TensorDict(
             {
                 keys.DEPTH: d,
                 keys.ACTION_VECTOR: self.action[idx],
                 keys.IS_INIT: self.is_init[idx],
+                keys.SEGMENTATION: self.segmentation[idx],
+                keys.NEXT: {keys.DEPTH: self.next_depth[idx], keys.SEGMENTATION: self.next_segmentation[idx]},
             },
             batch_size=d.shape[:2],
         ).to(device)
+
+    def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
+        """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``)."""
+        td = self.model_input(idx, device)
+        td.set((keys.NEXT, keys.FLOW), self.flow[idx].to(td.device))
+        return td
 
     def nbytes(self) -> int:
         return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self))
@@ -115,9 +136,12 @@ def load_sequences(path: str | Path, max_sequences: int | None = None, start: in
         is_init=td.get(keys.IS_INIT).to(torch.bool).contiguous(),
         flow=td.get((keys.NEXT, keys.FLOW)).to(torch.float32).contiguous(),
         segmentation=td.get(keys.SEGMENTATION).to(torch.uint8).contiguous(),
+        next_depth=td.get((keys.NEXT, keys.DEPTH)).to(torch.float32).contiguous(),
+        next_segmentation=td.get((keys.NEXT, keys.SEGMENTATION)).to(torch.uint8).contiguous(),
         # properties are constant within a sequence: read them at step 0
         mass_bin=phys.get(keys.MASS_BIN)[:, 0].to(torch.int64).clone(),
         friction_bin=phys.get(keys.FRICTION_BIN)[:, 0].to(torch.int64).clone(),
+        material=phys.get(keys.MATERIAL)[:, 0].to(torch.int64).clone(),
         index=torch.arange(start, stop, dtype=torch.int64),
     )
 
@@ -181,11 +205,55 @@ def _model_device(model: torch.nn.Module) -> torch.device:
 
 @torch.no_grad()
 def evaluate_flow(model, data: Sequences, batch_size: int = 32, progress: bool = False,
-                  desc: str = "validate") -> dict[str, Any]:
-    """EPE of ``model`` (eval mode, sequence mode) on object pixels of ``data``, vs zero flow."""
+                  desc: str = "validate") -> dict[str, Any] | None:
+    """EPE of ``model`` (eval mode, sequence mode) on object pixels of ``data``, vs zero flow.
+
+    None for a model that writes no ``keys.PRED_FLOW``.
+    """
     out = extract_representations(model, data, batch_size=batch_size, features=False,
                                   progress=progress, desc=desc)
     return out["flow"]
+
+
+@torch.no_grad()
+def evaluate_loss(model, data: Sequences, batch_size: int = 32, progress: bool = False,
+                  desc: str = "validate") -> float:
+    """Mean ``model.training_loss`` over ``data`` (per sequence), in eval mode without gradients.
+
+    Batches of :meth:`Sequences.training_input` in order; each batch's loss is weighted by its
+    number of sequences. The model's train/eval mode is restored afterwards.
+    """
+    was_training = model.training
+    model.eval()
+    device = _model_device(model)
+    total, n = 0.0, len(data)
+    bar = tqdm(total=n, desc=desc, unit="seq", disable=not progress, dynamic_ncols=True, leave=False)
+    try:
+        for idx in iterate_batches(n, batch_size, shuffle=False):
+            loss, _ = model.training_loss(data.training_input(idx, device))
+            total += float(loss) * len(idx)
+            bar.update(len(idx))
+    finally:
+        bar.close()
+        model.train(was_training)
+    return total / max(n, 1)
+
+
+REPS = {"R_p": keys.R_P, "R_v": keys.R_V}
+"""Representation names (as in the probe results) and the tensordict keys they are read from."""
+
+
+def _features(rep: torch.Tensor, seg: torch.Tensor, name: str, slot: int, pool: int) -> tuple[torch.Tensor, str]:
+    """``[B, T, D]`` features of a ``[B, T, C, h, w]`` map (bounding box) or ``[B, T, D]`` vector."""
+    b, t = rep.shape[:2]
+    rep = rep.detach().float().cpu()
+    if rep.ndim == 5:
+        f = bbox_features(rep.reshape(b * t, *rep.shape[2:]), seg.reshape(b * t, *seg.shape[2:]),
+                          slot=slot, pool=pool, on_empty="full")
+        return torch.as_tensor(f).reshape(b, t, -1), "bbox"
+    if rep.ndim == 3:
+        return rep, "vector"
+    raise ValueError(f"{name} must be a [B, T, C, h, w] map or a [B, T, D] vector, got shape {tuple(rep.shape)}")
 
 
 @torch.no_grad()
@@ -202,31 +270,38 @@ def extract_representations(
 ) -> dict[str, Any]:
     """Roll ``model`` over whole sequences in eval mode and take its representations.
 
-    Only depth, action vector and ``is_init`` are given to the model (no flow supervision);
-    the ground-truth flow is used only to score the predictions.
+    The model gets :meth:`Sequences.model_input` (no flow supervision); the ground-truth flow
+    is used only to score the predicted flow of models that write one.
 
     Args:
-        model: a DensePhysNet-like tensordict module with ``set_recurrent_mode`` writing
-            ``keys.R_P``, ``keys.R_V`` and ``keys.PRED_FLOW``.
+        model: a tensordict module with ``set_recurrent_mode`` writing ``keys.R_P`` and
+            optionally ``keys.R_V`` (``[B, T, C, h, w]`` maps or ``[B, T, D]`` vectors) and
+            ``keys.PRED_FLOW`` (see :mod:`densephys.models.registry`).
         data: the sequences.
         batch_size: sequences per forward pass.
-        pool: bounding-box features are ``C x pool x pool`` (see :func:`bbox_features`).
+        pool: bounding-box features of a map are ``C x pool x pool`` (see :func:`bbox_features`).
         slot: the object slot whose bounding box (segmentation == slot + 1 at each step) is used.
-        features: compute the bounding-box features (else only the flow metrics).
+        features: compute the representation features (else only the flow metrics and labels).
         progress: show a progress bar.
         desc: the progress bar's label.
-        keep_predictions: also return the predicted flow of the first this many sequences.
+        keep_predictions: also return the predicted flow of the first this many sequences
+            (models that predict flow).
 
     Returns:
-        ``{"R_p": [N, T, D] float32 numpy, "R_v": [N, T, D], "mass_bin": [N], "friction_bin":
-        [N] (slot ``slot``), "flow": FlowStats.result() dict, "pred_flow": [k, T, 2, H, W]
-        tensor (if keep_predictions)}``.
+        ``{"R_p": [N, T, D] float32 numpy, "R_v": [N, T, D] (each only if the model writes it),
+        "feature_kind": {"R_p": "bbox" | "vector", ...}, "mass_bin": [N], "friction_bin": [N],
+        "material": [N] (slot ``slot``), "flow": FlowStats.result() dict or None (no
+        ``keys.PRED_FLOW``), "pred_flow": [k, T, 2, H, W] tensor (if keep_predictions and the
+        model predicts flow)}``.
     """
     was_training = model.training
     model.eval()
     device = _model_device(model)
     stats = FlowStats.zeros(data.steps)
-    rp_all, rv_all, kept = [], [], []
+    has_flow = False
+    reps: dict[str, list[torch.Tensor]] = {}
+    kinds: dict[str, str] = {}
+    kept: list[torch.Tensor] = []
     n = len(data)
     bar = tqdm(total=n, desc=desc, unit="seq", disable=not progress, dynamic_ncols=True, leave=False)
     try:
@@ -234,30 +309,33 @@ def extract_representations(
             td = data.model_input(idx, device)
             with model.set_recurrent_mode(True):
                 td = model(td)
-            pred = td.get(keys.PRED_FLOW)
-            stats.add(pred, data.flow[idx], data.segmentation[idx])
-            if keep_predictions and sum(len(k) for k in kept) < keep_predictions:
-                kept.append(pred[: keep_predictions - sum(len(k) for k in kept)].float().cpu())
+            names = set(td.keys(include_nested=True))
+            if keys.PRED_FLOW in names:
+                has_flow = True
+                pred = td.get(keys.PRED_FLOW)
+                stats.add(pred, data.flow[idx], data.segmentation[idx])
+                if keep_predictions and sum(len(k) for k in kept) < keep_predictions:
+                    kept.append(pred[: keep_predictions - sum(len(k) for k in kept)].float().cpu())
             if features:
-                b, t = td.batch_size
-                seg = data.segmentation[idx].reshape(b * t, *data.resolution)
-                for key, sink in ((keys.R_P, rp_all), (keys.R_V, rv_all)):
-                    rep = td.get(key).reshape(b * t, *td.get(key).shape[2:]).float().cpu()
-                    f = bbox_features(rep, seg, slot=slot, pool=pool, on_empty="full")
-                    sink.append(f.reshape(b, t, -1))
+                for name, key in REPS.items():
+                    if key in names:
+                        f, kinds[name] = _features(td.get(key), data.segmentation[idx], name, slot, pool)
+                        reps.setdefault(name, []).append(f)
             bar.update(len(idx))
     finally:
         bar.close()
         model.train(was_training)
     out: dict[str, Any] = {
-        "flow": stats.result(),
+        "flow": stats.result() if has_flow else None,
         "mass_bin": data.mass_bin[:, slot].numpy(),
         "friction_bin": data.friction_bin[:, slot].numpy(),
+        "material": data.material[:, slot].numpy(),
     }
     if features:
-        out["R_p"] = np.concatenate(rp_all, 0)
-        out["R_v"] = np.concatenate(rv_all, 0)
-    if keep_predictions:
+        for name, chunks in reps.items():
+            out[name] = torch.cat(chunks, 0).numpy()
+        out["feature_kind"] = kinds
+    if keep_predictions and has_flow:
         out["pred_flow"] = torch.cat(kept, 0)
     return out
 
@@ -271,24 +349,31 @@ def probe_properties(
     per_step: bool = True,
     per_step_reps: tuple[str, ...] = ("R_p", "R_v"),
 ) -> dict[str, Any]:
-    """30-way linear decoders of the friction and mass bins on bounding-box features.
+    """30-way linear decoders of the friction and mass bins on representation features.
+
+    Every representation present in both ``train_reps`` and ``test_reps`` is decoded: ``R_p``
+    is required, ``R_v`` optional (a model without it, e.g. Push-Net, has none).
 
     Args:
         train_reps / test_reps: outputs of :func:`extract_representations` (the decoders are fit
             on ``train_reps`` and scored on ``test_reps``).
         num_bins, C, max_iter: see :func:`densephys.probes.decode_properties`.
         per_step: also decode at every step ``0..T-1`` (one decoder per step).
-        per_step_reps: which representations to decode per step.
+        per_step_reps: which representations to decode per step (those not present are skipped).
 
     Returns:
         ``{"last_step": {"R_p": {"friction": {"d_err", "accuracy", "middle"}, "mass": {...}},
-        "R_v": {...}}, "per_step": {"R_p": {"friction": [T], "mass": [T]}, ...},
+        "R_v": {...} (if present)}, "per_step": {"R_p": {"friction": [T], "mass": [T]}, ...},
         "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}``.
     """
     for name, reps in (("train_reps", train_reps), ("test_reps", test_reps)):
-        for rep in ("R_p", "R_v"):
-            if rep not in reps:
-                raise ValueError(f"{name} has no {rep!r} features (extract with features=True)")
+        if "R_p" not in reps:
+            raise ValueError(f"{name} has no 'R_p' features (the model must write keys.R_P; "
+                             "extract with features=True)")
+    present = [r for r in REPS if r in train_reps and r in test_reps]
+    for r in REPS:
+        if (r in train_reps) != (r in test_reps):
+            raise ValueError(f"{r!r} features are in only one of train_reps and test_reps")
     steps = train_reps["R_p"].shape[1]
 
     def decode(rep: str, t: int) -> dict[str, Any]:
@@ -300,14 +385,14 @@ def probe_properties(
 
     out: dict[str, Any] = {"last_step": {}, "per_step": {}}
     base = None
-    for rep in ("R_p", "R_v"):
+    for rep in present:
         res = decode(rep, steps - 1)
-        base = res
+        base = base or res
         out["last_step"][rep] = {"friction": res["friction"], "mass": res["mass"]}
     out["random"] = base["random"]
     out["middle"] = base["middle"]
     if per_step:
-        for rep in per_step_reps:
+        for rep in (r for r in per_step_reps if r in present):
             curves: dict[str, list[float]] = {"friction": [], "mass": []}
             for t in range(steps):
                 res = out["last_step"][rep] if t == steps - 1 else decode(rep, t)

@@ -136,11 +136,13 @@ class RunLogger:
 
     def log_artifact(self, path: str | Path, name: str, type: str = "model",
                      metadata: dict | None = None) -> None:
+        """Log the file ``path`` as an artifact ``name`` (``/``, which wandb refuses in artifact
+        names, becomes ``-``: run names such as ``slide_collide-cpu/densephysnet-e7-s0`` have one)."""
         if self._run is None:
             return
         import wandb
 
-        art = wandb.Artifact(name, type=type, metadata=metadata or {})
+        art = wandb.Artifact(name.replace("/", "-"), type=type, metadata=metadata or {})
         art.add_file(str(path))
         self._run.log_artifact(art)
 

@@ -3,11 +3,13 @@
 :func:`write_report` takes the final metrics of the main job (``metrics.json``), the training
 history and a few flow examples and writes:
 
-- ``loss.png``: training loss per logged step, validation EPE and zero-flow EPE per epoch;
+- ``loss.png``: training loss per logged step, validation EPE and zero-flow EPE per epoch (the
+  validation loss for models that predict no flow);
 - ``flow_examples.png``: depth, ground-truth and predicted flow (colour-coded: hue = direction,
-  brightness = magnitude, the same scale within a pair) of a few test sequences;
-- ``d_err.png``: D_err bars of R_p and R_v for friction and mass beside random and
-  predict-the-middle;
+  brightness = magnitude, the same scale within a pair) of a few test sequences (models that
+  predict flow);
+- ``d_err.png``: D_err bars of R_p and R_v (where the model has one) for friction and mass
+  beside random and predict-the-middle;
 - ``d_err_per_step.png``: D_err after each step;
 - ``report.md``: the numbers and the plots.
 """
@@ -31,7 +33,8 @@ def _plt():
     return plt
 
 
-def _plot_loss(folder: Path, history: dict) -> Path | None:
+def _plot_loss(folder: Path, history: dict, flow: bool = True) -> Path | None:
+    """Training loss and per-epoch validation: EPE (``flow``) or the validation loss."""
     train = history.get("train") or []
     val = history.get("val") or []
     if not train and not val:
@@ -40,18 +43,22 @@ def _plot_loss(folder: Path, history: dict) -> Path | None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     if train:
         axes[0].plot([h["step"] for h in train], [h["loss"] for h in train], lw=1)
-        axes[0].set_yscale("log")
+        if min(h["loss"] for h in train) > 0:
+            axes[0].set_yscale("log")
     axes[0].set_xlabel("global step")
-    axes[0].set_ylabel("training MSE (px^2)")
+    axes[0].set_ylabel("training MSE (px^2)" if flow else "training loss")
     axes[0].set_title("training loss")
     if val:
         ep = [h["epoch"] for h in val]
-        axes[1].plot(ep, [h["epe"] for h in val], "o-", label="model")
-        axes[1].plot(ep, [h["zero_flow_epe"] for h in val], "k--", label="zero flow")
+        if flow:
+            axes[1].plot(ep, [h["epe"] for h in val], "o-", label="model")
+            axes[1].plot(ep, [h["zero_flow_epe"] for h in val], "k--", label="zero flow")
+            axes[1].legend()
+        else:
+            axes[1].plot(ep, [h["loss"] for h in val], "o-")
         axes[1].set_ylim(bottom=0)
-        axes[1].legend()
     axes[1].set_xlabel("epoch")
-    axes[1].set_ylabel("EPE on object pixels (px)")
+    axes[1].set_ylabel("EPE on object pixels (px)" if flow else "training loss, eval mode")
     axes[1].set_title("validation (test split, novel shapes)")
     fig.tight_layout()
     path = folder / "loss.png"
@@ -108,14 +115,12 @@ def _plot_d_err(folder: Path, probe: dict) -> Path:
     fig, ax = plt.subplots(figsize=(6, 3.6))
     props = ("friction", "mass")
     x = np.arange(len(props))
-    width = 0.2
-    for i, (label, vals) in enumerate((
-        ("R_p", [ls["R_p"][p]["d_err"] for p in props]),
-        ("R_v", [ls["R_v"][p]["d_err"] for p in props]),
-        ("predict the middle (labels)", [ls["R_p"][p]["middle"] for p in props]),
-        ("random", [probe["random"]] * len(props)),
-    )):
-        bars = ax.bar(x + (i - 1.5) * width, vals, width, label=label)
+    groups = [(rep, [ls[rep][p]["d_err"] for p in props]) for rep in ("R_p", "R_v") if rep in ls]
+    groups += [("predict the middle (labels)", [ls["R_p"][p]["middle"] for p in props]),
+               ("random", [probe["random"]] * len(props))]
+    width = 0.8 / len(groups)
+    for i, (label, vals) in enumerate(groups):
+        bars = ax.bar(x + (i - (len(groups) - 1) / 2) * width, vals, width, label=label)
         ax.bar_label(bars, fmt="%.2f", fontsize=7)
     ax.set_xticks(x, props)
     ax.set_ylabel("D_err (bins, lower is better)")
@@ -166,8 +171,9 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
     """Write ``report.md`` and the plots into ``folder``; returns ``{name: png path}``."""
     folder = Path(folder)
     figures: dict[str, Path] = {}
-    for name, fn, arg in (("loss", _plot_loss, history), ("flow_examples", _plot_flow, examples)):
-        p = fn(folder, arg)
+    flow = metrics["val"]
+    has_flow = flow.get("epe") is not None
+    for name, p in (("loss", _plot_loss(folder, history, has_flow)), ("flow_examples", _plot_flow(folder, examples))):
         if p is not None:
             figures[name] = p
     probe = metrics.get("probe")
@@ -178,8 +184,14 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
             figures["d_err_per_step"] = p
 
     m = metrics
-    flow = m["val"]
     mc = m["model"]["config"]
+    name = m["model"].get("name", "densephysnet")
+    if m["model"].get("macs_per_frame") is not None:  # a DensePhysNet config
+        model_line = (f"{mc['channels']} channels, {mc['num_res_blocks']} residual blocks, "
+                      f"downsample {mc['downsample']}, memory `{mc['memory']}`; {m['model']['parameters']:,} "
+                      f"parameters, {m['model']['macs_per_frame'] / 1e6:.1f} MMAC per frame.")
+    else:
+        model_line = (", ".join(f"{k} {v}" for k, v in mc.items()) + f"; {m['model']['parameters']:,} parameters.")
     lines = [
         f"# densephys run `{m['run_name']}`",
         "",
@@ -187,9 +199,7 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
         f"sequences of {m['steps_per_sequence']} interactions at {m['resolution'][0]}x{m['resolution'][1]}; "
         f"wandb run id `{m['run_id']}` (invocation {m['invocations']}).",
         "",
-        f"Model: DensePhysNet, {mc['channels']} channels, {mc['num_res_blocks']} residual blocks, "
-        f"downsample {mc['downsample']}, memory `{mc['memory']}`; {m['model']['parameters']:,} parameters, "
-        f"{m['model']['macs_per_frame'] / 1e6:.1f} MMAC per frame. Trained {m['epochs']} epochs "
+        f"Model: `{name}` ({m['model'].get('class', 'DensePhysNet')}), {model_line} Trained {m['epochs']} epochs "
         f"({m['global_step']} steps) on {m['device']} with {m['threads']} threads"
         + (f", {m['train_frames_per_s']:.0f} frames/s." if m.get("train_frames_per_s") else "."),
         "",
@@ -202,26 +212,42 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
         "|---|---|",
         *[f"| {k} | {v:.1f} |" for k, v in m["timings_s"].items()],
         "",
-        "## Flow prediction (test split, novel shapes)",
-        "",
-        "Endpoint error (px) on object pixels (segmentation > 0 at t), eval mode, whole sequences.",
-        "",
-        "| | EPE (px) |",
-        "|---|---|",
-        f"| DensePhysNet | {flow['epe']:.3f} |",
-        f"| zero flow | {flow['zero_flow_epe']:.3f} |",
-        f"| ratio | {flow['epe_ratio']:.3f} |",
-        "",
-        "Per step: " + ", ".join(f"t{t}: {e:.2f} / {z:.2f}" for t, (e, z) in
-                                 enumerate(zip(flow["epe_per_step"], flow["zero_flow_epe_per_step"])))
-        + " (model / zero flow).",
-        "",
     ]
-    if history.get("val"):
+    if has_flow:
+        lines += [
+            "## Flow prediction (test split, novel shapes)",
+            "",
+            "Endpoint error (px) on object pixels (segmentation > 0 at t), eval mode, whole sequences.",
+            "",
+            "| | EPE (px) |",
+            "|---|---|",
+            f"| {name} | {flow['epe']:.3f} |",
+            f"| zero flow | {flow['zero_flow_epe']:.3f} |",
+            f"| ratio | {flow['epe_ratio']:.3f} |",
+            "",
+            "Per step: " + ", ".join(f"t{t}: {e:.2f} / {z:.2f}" for t, (e, z) in
+                                     enumerate(zip(flow["epe_per_step"], flow["zero_flow_epe_per_step"])))
+            + " (model / zero flow).",
+            "",
+        ]
+    else:
+        lines += [
+            "## Validation (test split, novel shapes)",
+            "",
+            f"The model predicts no flow: its training loss on the test split, eval mode: {_fmt(flow.get('loss'), 4)}.",
+            "",
+        ]
+    if history.get("val") and has_flow:
         lines += ["Per epoch (on `train.val_sequences` test sequences):", "",
                   "| epoch | step | val EPE | zero flow | ratio | epoch s |", "|---|---|---|---|---|---|"]
         lines += [f"| {h['epoch']} | {h['step']} | {h['epe']:.3f} | {h['zero_flow_epe']:.3f} | "
                   f"{h['epe_ratio']:.3f} | {h.get('epoch_seconds', 0):.0f} |" for h in history["val"]]
+        lines.append("")
+    elif history.get("val"):
+        lines += ["Per epoch (on `train.val_sequences` test sequences):", "",
+                  "| epoch | step | val loss | epoch s |", "|---|---|---|---|"]
+        lines += [f"| {h['epoch']} | {h['step']} | {_fmt(h.get('loss'), 4)} | {h.get('epoch_seconds', 0):.0f} |"
+                  for h in history["val"]]
         lines.append("")
     if "loss" in figures:
         lines += ["![loss](loss.png)", ""]
@@ -229,32 +255,37 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
         lines += ["Flow examples (hue = direction, brightness = magnitude):", "", "![flow](flow_examples.png)", ""]
     if probe:
         ls = probe["last_step"]
+        reps_ls = [r for r in ("R_p", "R_v") if r in ls]
+        if probe.get("feature_kind", {}).get("R_p") == "vector":
+            feats = f"R_p is a vector, decoded as it is ({probe['feature_dim']} values)"
+        else:
+            feats = (f"Bounding-box features of slot 0 ({probe['feature_dim']} = channels x "
+                     f"{probe['pool']}x{probe['pool']})")
         lines += [
             "## Property decoding (30-way linear decoders, D_err in bins)",
             "",
-            f"Bounding-box features of slot 0 ({probe['feature_dim']} = channels x {probe['pool']}x{probe['pool']}); "
-            f"{probe['protocol']}. Lower is better.",
+            f"{feats}; {probe['protocol']}. Lower is better.",
             "",
             "| representation | friction | mass |",
             "|---|---|---|",
-            f"| R_p (last step) | {ls['R_p']['friction']['d_err']:.2f} | {ls['R_p']['mass']['d_err']:.2f} |",
-            f"| R_v (last step) | {ls['R_v']['friction']['d_err']:.2f} | {ls['R_v']['mass']['d_err']:.2f} |",
+            *[f"| {r} (last step) | {ls[r]['friction']['d_err']:.2f} | {ls[r]['mass']['d_err']:.2f} |"
+              for r in reps_ls],
             f"| predict the middle (these labels) | {ls['R_p']['friction']['middle']:.2f} | "
             f"{ls['R_p']['mass']['middle']:.2f} |",
             f"| predict the middle (uniform labels) | {probe['middle']:.2f} | {probe['middle']:.2f} |",
             f"| random | {probe['random']:.2f} | {probe['random']:.2f} |",
             "",
-            f"Accuracy (exact bin): R_p friction {ls['R_p']['friction']['accuracy']:.3f}, "
-            f"mass {ls['R_p']['mass']['accuracy']:.3f}; R_v friction {ls['R_v']['friction']['accuracy']:.3f}, "
-            f"mass {ls['R_v']['mass']['accuracy']:.3f} (chance 0.033).",
+            "Accuracy (exact bin): "
+            + "; ".join(f"{r} friction {ls[r]['friction']['accuracy']:.3f}, mass {ls[r]['mass']['accuracy']:.3f}"
+                        for r in reps_ls) + " (chance 0.033).",
             "",
         ]
         if "d_err" in figures:
             lines += ["![d_err](d_err.png)", ""]
         per = probe.get("per_step") or {}
-        if per:
-            steps = len(per["R_p"]["friction"])
-            reps = [r for r in ("R_p", "R_v") if r in per]
+        reps = [r for r in ("R_p", "R_v") if r in per]
+        if reps:
+            steps = len(per[reps[0]]["friction"])
             lines += ["D_err after each step (one decoder per step):", "",
                       "| step | " + " | ".join(f"{r} {p}" for r in reps for p in ("friction", "mass")) + " |",
                       "|---|" + "---|" * (2 * len(reps))]

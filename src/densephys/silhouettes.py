@@ -2,8 +2,10 @@
 
 The table is estimated as the dominant depth of the image (its median, or a given background
 depth image of the empty scene); pixels more than ``min_height`` closer to the camera than the
-table are foreground; a morphological opening removes speckle and connected components of at
-least ``min_area`` pixels are the silhouettes.
+table are foreground; connected components of at least ``min_area`` pixels are the silhouettes
+(this removes speckle); an optional morphological opening (``open_kernel``, odd sizes only: an
+even kernel's anchor shifts the mask by a pixel) removes thin noise on real depth images. The
+default is no opening: at 32-64 px objects are a few pixels wide and a 3x3 opening erases them.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import numpy as np
 import torch
 
 
-def silhouettes(depth, background=None, min_height: float = 0.005, min_area: int = 3, open_kernel: int = 2) -> np.ndarray:
+def silhouettes(depth, background=None, min_height: float = 0.005, min_area: int = 3, open_kernel: int = 0) -> np.ndarray:
     """Label the objects of one depth image.
 
     Args:
@@ -21,7 +23,7 @@ def silhouettes(depth, background=None, min_height: float = 0.005, min_area: int
         background: depth of the empty scene (``[H, W]`` or a scalar); None: the image's median.
         min_height: metres above the table for a pixel to count as object.
         min_area: smallest component kept, in pixels.
-        open_kernel: size of the square opening kernel (0 or 1: no opening).
+        open_kernel: size of the square opening kernel, odd (0 or 1: no opening).
 
     Returns:
         ``[H, W]`` int32 labels: 0 background, 1..n the components (ordered by OpenCV).
@@ -30,6 +32,9 @@ def silhouettes(depth, background=None, min_height: float = 0.005, min_area: int
     d = d.astype(np.float32).squeeze()
     if d.ndim != 2:
         raise ValueError(f"depth must be [H, W] or [1, H, W], got shape {tuple(np.shape(depth))}")
+    if open_kernel > 1 and open_kernel % 2 == 0:
+        raise ValueError(f"open_kernel must be odd (or 0 / 1 for no opening), got {open_kernel}: "
+                         "an even kernel shifts the silhouette by a pixel")
     bg = np.median(d[d > 0]) if background is None else np.asarray(background, dtype=np.float32)
     fg = ((bg - d) > min_height).astype(np.uint8)
     if open_kernel > 1:

@@ -1,35 +1,51 @@
-"""The main job: ``python -m densephys.train env=slide_collide`` (hydra).
+"""The main job: ``python -m densephys.train env=slide_collide [model=densephysnet]`` (hydra).
+
+``model=`` picks any registered model (:mod:`densephys.models.registry`): ``densephysnet``
+(default), ``forward``, ``inverse`` or ``pushnet``; its config is ``conf/model/<model>.yaml``
+with the scale's sizes from ``conf/model_scale/<model>_<scale>.yaml``.
 
 Stages, each timed (``metrics.json["timings_s"]``):
 
 1. **collect**: the train and test datasets of the config, if missing
    (:func:`densephys.data.splits.collect_splits`; resumable).
 2. **load**: both splits into RAM as float32 tensors (:func:`densephys.evaluate_utils.load_sequences`).
-3. **train**: DensePhysNet in sequence mode on batches of whole train-split sequences (every
-   step of a sequence, the memory reset where ``is_init``), MSE loss on the flow of each step,
-   Adam (``train.betas``), lr ``train.lr`` x ``train.lr_decay`` per epoch; after each epoch a
-   validation on the test split (novel shapes): flow endpoint error (EPE) on object pixels
-   (segmentation > 0 at t) beside the zero-flow baseline's, and a checkpoint.
+3. **train**: the model on batches of whole train-split sequences
+   (:meth:`~densephys.evaluate_utils.Sequences.training_input`), loss ``model.training_loss``
+   (DensePhysNet: sequence mode, every step of a sequence, the memory reset where ``is_init``,
+   MSE on the flow of each step), Adam (``train.betas``), lr ``train.lr`` x ``train.lr_decay``
+   per epoch; after each epoch a validation on the test split (novel shapes) and a checkpoint.
+   The validation of a model that predicts flow (``predicts_flow``: densephysnet, forward) is
+   the flow endpoint error (EPE) on object pixels (segmentation > 0 at t) beside the zero-flow
+   baseline's; of the others (inverse, pushnet) the mean training loss on those sequences in
+   eval mode (``history.json`` val entries then carry ``loss`` and ``epe: null``).
 4. **probe**: the model is rolled over held-out sequences in eval mode without flow
-   supervision; 30-way linear decoders of friction and mass on bounding-box features of R_p
-   and R_v (slot 0, segmentation of that step) give D_err at the last step and per step
-   (:func:`densephys.evaluate_utils.probe_properties`). Where the decoders are trained is
+   supervision; 30-way linear decoders of friction and mass on features of R_p and, where the
+   model has one, R_v (bounding-box features of slot 0, segmentation of that step, for feature
+   maps; vector representations such as Push-Net's as they are) give D_err at the last step
+   and per step (:func:`densephys.evaluate_utils.probe_properties`). Where the decoders are trained is
    ``probe.train_split``: ``train`` (default, as the paper): on the first
    ``probe.train_sequences`` train-split sequences (seen by the model in training, their
    labels never), scored on the test split (novel shapes); ``test``: on a
    ``1 - probe.test_fraction`` part of the test split, scored on the rest.
-5. **report**: ``metrics.json`` (every final number), ``report.md`` + PNG plots, wandb (offline
-   by default: config, losses, validation EPEs, flow images, probe results, the final
-   checkpoint as an artifact).
+5. **report**: ``metrics.json`` (every final number; ``val`` is the final flow validation on
+   the whole test split, or ``{"epe": null, "loss": ...}`` for a model without flow),
+   ``report.md`` + PNG plots, wandb (offline by default: config, losses, validation EPEs or
+   losses, flow images, probe results, the final checkpoint as an artifact).
 
-Run folder ``<run_dir>/<run_name>/`` (default ``runs/<env>-<scale>/``):
-``checkpoint.pt`` (written atomically after every epoch: model, optimizer, scheduler, epoch,
-global step, RNG states, wandb run id, history), ``metrics.json``, ``history.json``,
-``report.md``, ``*.png``, ``wandb/``, ``hydra/``.
+Run folder ``<run_dir>/<run_name>/``, by default
+``runs/<env>-<scale>/<model>-e<train.epochs>-s<train.seed>/`` (e.g.
+``runs/slide_collide-cpu/densephysnet-e7-s0/``; the evaluation suite reuses these folders):
+``checkpoint.pt`` (written atomically after every epoch: model, model name and config,
+optimizer, scheduler, epoch, global step, RNG states, wandb run id, history), ``metrics.json``
+(``model``: name, class, config, parameters, ``macs_per_frame`` for DensePhysNet configs),
+``history.json``, ``report.md``, ``*.png``, ``wandb/``, ``hydra/``.
 
 Resuming: rerun the same command. Training continues after the last finished epoch, at the
-same global step numbers (the batch order of epoch ``e`` depends only on ``(train.seed, e)``);
-a larger ``train.epochs`` extends a finished run. Offline wandb cannot append to an earlier
+same global step numbers (the batch order of epoch ``e`` depends only on ``(train.seed, e)``).
+A checkpoint of another model name or config in the run folder fails the run, naming both.
+Extending a finished run to more epochs: the default run name holds the epoch count, so name
+the old folder, ``run_name=slide_collide-cpu/densephysnet-e7-s0 train.epochs=10`` (a plain
+``train.epochs=10`` starts a new run ``...-e10-s0``). Offline wandb cannot append to an earlier
 offline run, so a resumed job starts a new offline run under the *same* run id (kept in the
 checkpoint) and logs from the step where the last one stopped (see :mod:`densephys.logging`).
 
@@ -41,8 +57,9 @@ numbers) by the resumed one; ``history.json`` holds only those of the checkpoint
 ``train.debug_nan_at_step`` is a **test hook**: it turns the loss at that global step into NaN.
 
 Config validation: the composed config is in hydra's struct mode, so ``train.epoch=3`` fails
-naming the key; the ``model``, ``train`` and ``probe`` nodes are also checked against
-:class:`~densephys.models.DensePhysNetConfig`, :class:`TrainConfig` and :class:`ProbeConfig`
+naming the key; the ``model``, ``train`` and ``probe`` nodes are also checked against the
+model's config dataclass (:func:`densephys.models.build_config`; e.g.
+:class:`~densephys.models.DensePhysNetConfig`), :class:`TrainConfig` and :class:`ProbeConfig`
 (``+train.foo=1`` fails too, naming ``train.foo``).
 """
 
@@ -61,17 +78,16 @@ from typing import Any
 import hydra
 import numpy as np
 import torch
-import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 
-from densephys import keys
-from densephys.models import DensePhysNet, DensePhysNetConfig, flops_per_frame
+from densephys.models import DensePhysNetConfig, available_models, build_config, build_model, flops_per_frame
 
 __all__ = [
     "TrainConfig",
     "ProbeConfig",
     "ConfigError",
     "NonFiniteLossError",
+    "model_name_from",
     "model_config_from",
     "train_config_from",
     "probe_config_from",
@@ -239,13 +255,27 @@ def _from_node(cls, node: Any, prefix: str, ignore: tuple[str, ...] = ()) -> Any
         raise ConfigError(f"bad {prefix} config: {e}") from e
 
 
-def model_config_from(node: Any) -> DensePhysNetConfig:
-    """A :class:`DensePhysNetConfig` from the ``model`` node (``name`` ignored); unknown keys raise."""
-    d = _container(node)
-    name = d.get("name", "densephysnet")
-    if name != "densephysnet":
-        raise ConfigError(f"model.name {name!r}: the main job trains 'densephysnet' only")
-    return _from_node(DensePhysNetConfig, d, "model", ignore=("name",))
+def model_name_from(node: Any) -> str:
+    """The registered model the ``model`` node names (its ``name`` key; default ``densephysnet``)."""
+    name = _container(node).get("name", "densephysnet")
+    if name not in available_models():
+        raise ConfigError(f"model.name {name!r} is not a registered model; available: {available_models()} "
+                          "(see densephys.models.register_model)")
+    return name
+
+
+def model_config_from(node: Any) -> Any:
+    """The config dataclass of the model the ``model`` node names (:func:`model_name_from`).
+
+    E.g. a :class:`~densephys.models.DensePhysNetConfig` for ``densephysnet`` and ``forward``, a
+    :class:`~densephys.models.BaselineConfig` for ``inverse`` and ``pushnet``. Unknown keys and
+    bad values raise :class:`ConfigError`, naming them (``model.<key>``).
+    """
+    name = model_name_from(node)
+    try:
+        return build_config(name, _container(node))
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
 
 
 def train_config_from(node: Any) -> TrainConfig:
@@ -257,7 +287,7 @@ def probe_config_from(node: Any) -> ProbeConfig:
 
 
 def run_folder(cfg: DictConfig) -> Path:
-    """``<run_dir>/<run_name>`` (default ``runs/<env>-<scale>``)."""
+    """``<run_dir>/<run_name>`` (default ``runs/<env>-<scale>/<model>-e<epochs>-s<seed>``)."""
     return Path(cfg.run_dir) / str(cfg.run_name)
 
 
@@ -345,12 +375,13 @@ def run(cfg: DictConfig) -> dict:
     """Run the main job for a composed config; returns the final metrics (see module docs)."""
     from densephys import report as report_mod
     from densephys.data.splits import collect_splits
-    from densephys.evaluate_utils import extract_representations, iterate_batches, \
+    from densephys.evaluate_utils import evaluate_loss, extract_representations, iterate_batches, \
         load_sequences, probe_properties
     from densephys.logging import flow_strip, make_logger, new_run_id
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
+    mname = model_name_from(cfg.model)
     mcfg = model_config_from(cfg.model)
     tcfg = train_config_from(cfg.train)
     pcfg = probe_config_from(cfg.probe)
@@ -373,7 +404,7 @@ def run(cfg: DictConfig) -> dict:
     train_data = load_sequences(paths["train"], tcfg.max_train_sequences)
     test_data = load_sequences(paths["test"])
     res = train_data.resolution
-    if tuple(mcfg.image_size) != res:
+    if hasattr(mcfg, "image_size") and tuple(mcfg.image_size) != res:
         mcfg = dataclasses.replace(mcfg, image_size=res)
     timings["load"] = time.perf_counter() - t0
     _log(f"loaded {len(train_data)} train / {len(test_data)} test sequences of {train_data.steps} steps "
@@ -383,7 +414,9 @@ def run(cfg: DictConfig) -> dict:
 
     # ---- model, optimizer, resume ------------------------------------------------------------
     torch.manual_seed(tcfg.seed)
-    model = DensePhysNet(mcfg).to(device)
+    model, mcfg = build_model(mname, mcfg)
+    model = model.to(device)
+    predicts_flow = bool(model.predicts_flow)
     optimizer = torch.optim.Adam(model.parameters(), lr=tcfg.lr, betas=tcfg.betas,
                                  weight_decay=tcfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg.lr_decay)
@@ -392,10 +425,14 @@ def run(cfg: DictConfig) -> dict:
     run_id, invocations = new_run_id(), 0
     if ckpt_path.exists():
         ckpt = load_checkpoint(ckpt_path)
+        if ckpt.get("model_name", "densephysnet") != mname:
+            raise ConfigError(
+                f"{ckpt_path} holds a checkpoint of model {ckpt.get('model_name', 'densephysnet')!r}, "
+                f"not model.name={mname!r}; use another run_name or delete the run folder")
         if ckpt["model_config"] != dataclasses.asdict(mcfg):
             raise ConfigError(
-                f"{ckpt_path} holds a checkpoint of another model config ({ckpt['model_config']}); "
-                f"use another run_name or delete the run folder")
+                f"{ckpt_path} holds a checkpoint of another {mname} config ({ckpt['model_config']}) than "
+                f"this run's ({dataclasses.asdict(mcfg)}); use another run_name or delete the run folder")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
@@ -408,8 +445,9 @@ def run(cfg: DictConfig) -> dict:
         _log(f"resumed from {ckpt_path}: epoch {epoch}, global step {global_step}, run id {run_id}")
     invocations += 1
     num_params = sum(p.numel() for p in model.parameters())
-    macs = flops_per_frame(mcfg, *res)
-    _log(f"model: {num_params / 1e3:.0f}k parameters, {macs / 1e6:.1f} MMAC/frame, memory={mcfg.memory}, "
+    macs = flops_per_frame(mcfg, *res) if isinstance(mcfg, DensePhysNetConfig) else None
+    sizes = f", {macs / 1e6:.1f} MMAC/frame, memory={mcfg.memory}" if macs is not None else ""
+    _log(f"model {mname} ({type(model).__name__}): {num_params / 1e3:.0f}k parameters{sizes}, "
          f"device {device}, {torch.get_num_threads()} threads")
 
     logger = make_logger(cfg.logger, folder, run_id, resolved, name=str(cfg.run_name))
@@ -430,11 +468,7 @@ def run(cfg: DictConfig) -> dict:
             run_loss, run_n, run_frames = 0.0, 0, 0
             t_epoch = t_log = time.perf_counter()
             for idx in iterate_batches(len(train_data), tcfg.batch_size, generator=gen):
-                td = train_data.model_input(idx, device)
-                target = train_data.flow[idx].to(device, non_blocking=True)
-                with model.set_recurrent_mode(True):
-                    td = model(td)
-                loss = F.mse_loss(td.get(keys.PRED_FLOW), target)
+                loss, _ = model.training_loss(train_data.training_input(idx, device))
                 if tcfg.debug_nan_at_step is not None and global_step + 1 == tcfg.debug_nan_at_step:
                     loss = loss * float("nan")  # test hook (see TrainConfig)
                 value = float(loss.detach())
@@ -471,29 +505,37 @@ def run(cfg: DictConfig) -> dict:
             epoch_s = time.perf_counter() - t_epoch
             scheduler.step()
             epoch += 1
-            val_out = extract_representations(model, val_data, batch_size=tcfg.eval_batch_size, features=False,
-                                              progress=tcfg.progress, desc="validate",
-                                              keep_predictions=1 if logger.enabled else 0)
-            val = val_out["flow"]
-            if logger.enabled:
-                strip = flow_strip(val_data.flow[0].numpy(), val_out["pred_flow"][0].numpy())
-                logger.log_images({"val/flow": strip}, step=global_step,
-                                  captions={"val/flow": f"test sequence {int(val_data.index[0])}: ground truth "
-                                            "(top) vs predicted (bottom) flow per step; hue = direction"})
-            entry = {"epoch": epoch, "step": global_step, "epe": val["epe"], "zero_flow_epe": val["zero_flow_epe"],
-                     "epe_ratio": val["epe_ratio"], "mse": val["mse"], "epoch_seconds": epoch_s}
+            if predicts_flow:
+                val_out = extract_representations(model, val_data, batch_size=tcfg.eval_batch_size, features=False,
+                                                  progress=tcfg.progress, desc="validate",
+                                                  keep_predictions=1 if logger.enabled else 0)
+                val = val_out["flow"]
+                if logger.enabled:
+                    strip = flow_strip(val_data.flow[0].numpy(), val_out["pred_flow"][0].numpy())
+                    logger.log_images({"val/flow": strip}, step=global_step,
+                                      captions={"val/flow": f"test sequence {int(val_data.index[0])}: ground truth "
+                                                "(top) vs predicted (bottom) flow per step; hue = direction"})
+                entry = {"epoch": epoch, "step": global_step, "epe": val["epe"],
+                         "zero_flow_epe": val["zero_flow_epe"], "epe_ratio": val["epe_ratio"], "mse": val["mse"],
+                         "epoch_seconds": epoch_s}
+                logger.log({"val/epe": val["epe"], "val/zero_flow_epe": val["zero_flow_epe"],
+                            "val/epe_ratio": val["epe_ratio"], "val/mse": val["mse"],
+                            "train/epoch_seconds": epoch_s}, step=global_step)
+                _log(f"epoch {epoch}: step {global_step}, {epoch_s:.0f} s, val EPE {val['epe']:.3f} px "
+                     f"(zero flow {val['zero_flow_epe']:.3f}, ratio {val['epe_ratio']:.3f})")
+            else:  # no flow to score: the training loss on the validation sequences
+                val_loss = evaluate_loss(model, val_data, batch_size=tcfg.eval_batch_size, progress=tcfg.progress)
+                entry = {"epoch": epoch, "step": global_step, "loss": val_loss, "epe": None, "epoch_seconds": epoch_s}
+                logger.log({"val/loss": val_loss, "train/epoch_seconds": epoch_s}, step=global_step)
+                _log(f"epoch {epoch}: step {global_step}, {epoch_s:.0f} s, val loss {val_loss:.4f} "
+                     f"(training loss on {len(val_data)} test sequences, eval mode)")
             history["val"].append(entry)
-            logger.log({"val/epe": val["epe"], "val/zero_flow_epe": val["zero_flow_epe"],
-                        "val/epe_ratio": val["epe_ratio"], "val/mse": val["mse"], "train/epoch_seconds": epoch_s},
-                       step=global_step)
-            _log(f"epoch {epoch}: step {global_step}, {epoch_s:.0f} s, val EPE {val['epe']:.3f} px "
-                 f"(zero flow {val['zero_flow_epe']:.3f}, ratio {val['epe_ratio']:.3f})")
             train_seconds += time.perf_counter() - t_epoch
             save_checkpoint(ckpt_path, {
                 "model": model.state_dict(), "optimizer": optimizer.state_dict(),
                 "scheduler": scheduler.state_dict(), "epoch": epoch, "global_step": global_step,
                 "rng": _rng_state(), "wandb_run_id": run_id, "invocations": invocations,
-                "model_config": dataclasses.asdict(mcfg), "train_seconds": train_seconds,
+                "model_name": mname, "model_config": dataclasses.asdict(mcfg), "train_seconds": train_seconds,
                 "history": history, "config": resolved,
             })
             _write_json(folder / HISTORY, history)
@@ -506,9 +548,16 @@ def run(cfg: DictConfig) -> dict:
                                         features=pcfg.enabled, progress=tcfg.progress, desc="test split",
                                         keep_predictions=tcfg.flow_examples)
         flow = final["flow"]
-        _log(f"final val EPE {flow['epe']:.3f} px on object pixels vs zero flow {flow['zero_flow_epe']:.3f} "
-             f"(ratio {flow['epe_ratio']:.3f})")
-        examples = _flow_images(test_data, final["pred_flow"], tcfg.flow_examples) if tcfg.flow_examples else []
+        examples = []
+        if flow is not None:
+            _log(f"final val EPE {flow['epe']:.3f} px on object pixels vs zero flow {flow['zero_flow_epe']:.3f} "
+                 f"(ratio {flow['epe_ratio']:.3f})")
+            examples = _flow_images(test_data, final["pred_flow"], tcfg.flow_examples) if tcfg.flow_examples else []
+        else:
+            flow = {"epe": None, "loss": evaluate_loss(model, test_data, batch_size=tcfg.eval_batch_size,
+                                                       progress=tcfg.progress, desc="test split loss")}
+            _log(f"final val loss {flow['loss']:.4f} (training loss on {len(test_data)} test sequences, eval mode; "
+                 f"model {mname} predicts no flow)")
         timings["validate"] = time.perf_counter() - t0
 
         # ---- 4. probe -------------------------------------------------------------------------
@@ -520,9 +569,9 @@ def run(cfg: DictConfig) -> dict:
             timings["probe"] = time.perf_counter() - t0
             ls = probe["last_step"]
             _log("probe D_err (last step): "
-                 f"R_p friction {ls['R_p']['friction']['d_err']:.2f} mass {ls['R_p']['mass']['d_err']:.2f}; "
-                 f"R_v friction {ls['R_v']['friction']['d_err']:.2f} mass {ls['R_v']['mass']['d_err']:.2f}; "
-                 f"random {probe['random']:.2f}, middle {probe['middle']:.2f} ({timings['probe']:.0f} s)")
+                 + "; ".join(f"{rep} friction {v['friction']['d_err']:.2f} mass {v['mass']['d_err']:.2f}"
+                             for rep, v in ls.items())
+                 + f"; random {probe['random']:.2f}, middle {probe['middle']:.2f} ({timings['probe']:.0f} s)")
 
         # ---- 5. report ------------------------------------------------------------------------
         timings["total_this_invocation"] = time.perf_counter() - t_start
@@ -532,7 +581,8 @@ def run(cfg: DictConfig) -> dict:
             "epochs": epoch, "global_step": global_step,
             "train_sequences": len(train_data), "test_sequences": len(test_data),
             "steps_per_sequence": train_data.steps, "resolution": list(res),
-            "model": {"config": dataclasses.asdict(mcfg), "parameters": num_params, "macs_per_frame": macs},
+            "model": {"name": mname, "class": type(model).__name__, "config": dataclasses.asdict(mcfg),
+                      "predicts_flow": predicts_flow, "parameters": num_params, "macs_per_frame": macs},
             "device": str(device), "threads": torch.get_num_threads(),
             "timings_s": timings, "train_seconds_all_invocations": train_seconds,
             "train_frames_per_s": train_fps,
@@ -560,7 +610,7 @@ def _ckpt_step(path: Path) -> int | str:
 
 def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, paths, train_data, final, extract, load, probe_fn):
     if pcfg.test_sequences is not None:
-        final = {k: (v[: pcfg.test_sequences] if k != "flow" and hasattr(v, "__getitem__") else v)
+        final = {k: (v[: pcfg.test_sequences] if isinstance(v, (np.ndarray, torch.Tensor)) else v)
                  for k, v in final.items()}
     if pcfg.train_split == "train":
         fit_data = train_data if pcfg.train_sequences is None else train_data.select(slice(0, pcfg.train_sequences))
@@ -574,7 +624,7 @@ def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, paths, train_data, f
         n_fit = n - n_test
         if n_fit < 2:
             raise ConfigError(f"probe.train_split=test needs more test sequences (have {n})")
-        cut = {k: v for k, v in final.items() if k in ("R_p", "R_v", "mass_bin", "friction_bin")}
+        cut = {k: v for k, v in final.items() if k in ("R_p", "R_v", "mass_bin", "friction_bin", "material")}
         fit = {k: v[:n_fit] for k, v in cut.items()}
         score = {k: v[n_fit:] for k, v in cut.items()}
         where = f"fit on {n_fit} test-split sequences, scored on the other {n_test}"
@@ -583,6 +633,7 @@ def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, paths, train_data, f
     res["protocol"] = where
     res["pool"] = pcfg.pool
     res["feature_dim"] = int(fit["R_p"].shape[-1])
+    res["feature_kind"] = dict(final.get("feature_kind", {}))
     return res
 
 
@@ -590,20 +641,25 @@ def _log_final(logger, metrics: dict, figures: dict, ckpt_path: Path, step: int)
     if not logger.enabled:
         return
     flow = metrics["val"]
-    summary = {"final/val_epe": flow["epe"], "final/zero_flow_epe": flow["zero_flow_epe"],
-               "final/epe_ratio": flow["epe_ratio"]}
+    if flow.get("epe") is not None:
+        summary = {"final/val_epe": flow["epe"], "final/zero_flow_epe": flow["zero_flow_epe"],
+                   "final/epe_ratio": flow["epe_ratio"]}
+    else:
+        summary = {"final/val_loss": flow["loss"]}
     probe = metrics.get("probe")
     if probe:
-        for rep in ("R_p", "R_v"):
+        for rep, res in probe["last_step"].items():
             for prop in ("friction", "mass"):
-                summary[f"probe/{rep}_{prop}_d_err"] = probe["last_step"][rep][prop]["d_err"]
+                summary[f"probe/{rep}_{prop}_d_err"] = res[prop]["d_err"]
         summary["probe/random"] = probe["random"]
         summary["probe/middle"] = probe["middle"]
-        rows = [[t, *(probe["per_step"].get(rep, {}).get(prop, [None] * (t + 1))[t]
-                      for rep in ("R_p", "R_v") for prop in ("friction", "mass"))]
-                for t in range(len(probe["per_step"]["R_p"]["friction"]))] if probe.get("per_step") else []
-        if rows:
-            logger.log_table("probe/d_err_per_step", ["step", "R_p friction", "R_p mass", "R_v friction", "R_v mass"],
+        per = probe.get("per_step") or {}
+        reps = [r for r in ("R_p", "R_v") if r in per]
+        if reps:
+            rows = [[t, *(per[r][prop][t] for r in reps for prop in ("friction", "mass"))]
+                    for t in range(len(per[reps[0]]["friction"]))]
+            logger.log_table("probe/d_err_per_step",
+                             ["step", *(f"{r} {prop}" for r in reps for prop in ("friction", "mass"))],
                              rows, step=step)
     logger.log(summary, step=step)
     logger.summary(summary)

@@ -4,7 +4,8 @@ Every model reads ``keys.DEPTH``, ``keys.ACTION_VECTOR`` and ``keys.IS_INIT`` ov
 (sequence mode) or ``[B]`` (step mode) and writes its representation to ``keys.R_P`` (so the
 probes treat all models alike) and, where it has one, ``keys.R_V``. Models that need the
 observation after the step read ``("next", keys.DEPTH)`` / ``("next", keys.SEGMENTATION)``.
-Each has ``training_loss(td) -> (loss, stats)`` for :mod:`densephys.train`.
+Each has ``training_loss(td) -> (loss, stats)`` for :mod:`densephys.train` and a class attribute
+``predicts_flow`` (whether it writes ``keys.PRED_FLOW``; see :mod:`densephys.models.registry`).
 
 - :class:`ForwardModel`: the single-step forward model, current frame + action -> flow of the
   step. It is DensePhysNet with its memory cut (every step starts from zeros), so its hidden
@@ -45,16 +46,12 @@ class ForwardModel(DensePhysNet):
         """One step from a zero memory, whatever ``state`` and ``is_init`` say."""
         return super().step(depth, action_vector, None, None)
 
-    def training_loss(self, td: TensorDictBase):
-        return flow_mse(self, td)
+    # training_loss: DensePhysNet's (flow MSE of every step); predicts_flow: True
 
 
 def flow_mse(model, td: TensorDictBase):
     """MSE of the predicted flow of every step (the DensePhysNet objective)."""
-    with model.set_recurrent_mode(True):
-        out = model(td)
-    loss = F.mse_loss(out.get(keys.PRED_FLOW), td.get((keys.NEXT, keys.FLOW)))
-    return loss, {"loss": loss.detach()}
+    return DensePhysNet.training_loss(model, td)
 
 
 @dataclass(frozen=True)
@@ -119,6 +116,8 @@ class _SequenceModule(TensorDictModuleBase):
 class InverseModel(_SequenceModule):
     """Frames before and after -> action parameters (module docs)."""
 
+    predicts_flow = False
+
     def __init__(self, config: BaselineConfig | None = None, **overrides):
         super().__init__()
         cfg = config or BaselineConfig(**overrides)
@@ -162,6 +161,8 @@ class InverseModel(_SequenceModule):
 
 class PushNetModel(_SequenceModule):
     """Push-Net-style recurrent action scorer over silhouettes (module docs)."""
+
+    predicts_flow = False
 
     def __init__(self, config: BaselineConfig | None = None, **overrides):
         super().__init__()

@@ -528,6 +528,8 @@ class DensePhysNet(TensorDictModuleBase):
 
     in_keys = [keys.DEPTH, keys.ACTION_VECTOR, keys.IS_INIT, keys.MODEL_STATE]
     out_keys = [keys.PRED_FLOW, keys.R_V, keys.R_P, keys.R_A, (keys.NEXT, keys.MODEL_STATE)]
+    predicts_flow: bool = True
+    """It writes ``keys.PRED_FLOW`` (see :mod:`densephys.models.registry`)."""
 
     def __init__(
         self,
@@ -598,6 +600,24 @@ class DensePhysNet(TensorDictModuleBase):
             yield self
         finally:
             self._recurrent_override = previous
+
+    # ---- training -------------------------------------------------------------------------
+
+    def training_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """MSE of the predicted flow of every step against ``("next", keys.FLOW)`` (the paper's loss).
+
+        Args:
+            tensordict: ``[B, T]`` whole sequences with :attr:`in_keys` and ``("next", keys.FLOW)``
+                ``[2, H, W]``; run in sequence mode, the outputs are written into it.
+
+        Returns:
+            ``(loss, {"loss": loss detached})``.
+        """
+        with self.set_recurrent_mode(True):
+            out = self(tensordict)
+        pred = out.get(keys.PRED_FLOW)
+        loss = F.mse_loss(pred, tensordict.get((keys.NEXT, keys.FLOW)).to(pred.dtype))
+        return loss, {"loss": loss.detach()}
 
     # ---- helpers --------------------------------------------------------------------------
 

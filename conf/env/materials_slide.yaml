@@ -1,0 +1,7 @@
+# Material classification with sliding only (paper 4.1, "R_p trained with sliding only").
+name: materials_slide
+steps_per_sequence: 19
+task:
+  interactions: [slide]
+  property_sampler: materials
+  num_objects: 1

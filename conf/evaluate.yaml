@@ -1,0 +1,7 @@
+# densephys.evaluate: `python -m densephys.evaluate experiment=decoding|ablation|materials [overrides]`.
+# Overrides that start with `experiment` configure the experiment (this node and conf/experiment/);
+# every other override (scale=, train.*, probe.*, workers=, logger.mode=, data_dir=, run_dir=, ...)
+# is passed to each training run (conf/config.yaml), which validates it.
+defaults:
+  - _self_
+  - experiment: decoding

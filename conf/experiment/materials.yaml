@@ -1,0 +1,30 @@
+# Material classification (paper 4.1, Fig. 4): plastic / wood / metal, 19 interactions per
+# sequence. DensePhysNet trained on sliding + collision (env materials) and on sliding only
+# (env materials_slide); a linear SVM on per-pixel features at the last step inside object
+# silhouettes found by OpenCV background subtraction of the depth (not the simulator's
+# segmentation), trained on `train_pixels` pixels from `train_sequences` train-split sequences
+# and tested on `test_pixels` pixels from `test_sequences` test-split sequences (novel shapes),
+# and on every silhouette pixel of those sequences; R_v of the slide + collide model is the
+# no-interaction baseline. t-SNE of `tsne_pixels` test pixels per representation (first seed).
+name: materials
+title: "Material classification: linear SVM accuracy on pixel features"
+seeds: [0, 1, 2]
+results_dir: results
+run_overrides:
+  # 19 steps per sequence: 500 train sequences (9500 frames per epoch, the frames of ~1000
+  # slide_collide sequences) x the scale's 7 epochs keep a run near 10 min on 2 cores
+  cpu: [scale.train_sequences=500, scale.test_sequences=200, probe.per_step=false]
+  smoke: [probe.per_step=false]
+runs:
+  - {env: materials, model: densephysnet}
+  - {env: materials_slide, model: densephysnet}
+train_sequences: 100
+train_pixels: 1000
+test_sequences: 100
+test_pixels: 100
+tsne_pixels: 1000
+svm_C: 1.0
+paper:            # accuracy, %
+  R_v: 34.0
+  R_p_slide: 69.0
+  R_p_slide_collide: 88.0

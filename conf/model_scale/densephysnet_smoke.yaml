@@ -1,0 +1,6 @@
+# DensePhysNet at scale=smoke (tests: 32x32 input, seconds per run).
+channels: 8
+num_res_blocks: 1
+downsample: 2
+action_hidden: [32, 32]
+predictor_channels: [8, 8, 8]

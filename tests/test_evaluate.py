@@ -1,0 +1,101 @@
+"""densephys.evaluate: each experiment end to end at scale=smoke, reuse of finished runs, overrides."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from densephys.evaluate import ExperimentError, main, mean_std, run_experiment, split_overrides
+
+
+def test_split_overrides_routes_experiment_keys():
+    exp, runs = split_overrides(["experiment=ablation", "experiment.seeds=[0]", "scale=smoke", "train.epochs=1",
+                                 "+train.foo=1"])
+    assert exp == ["experiment=ablation", "experiment.seeds=[0]"]
+    assert runs == ["scale=smoke", "train.epochs=1", "+train.foo=1"]
+    for reserved in ("env=slide", "model=forward", "train.seed=3"):
+        with pytest.raises(ExperimentError, match=reserved.split("=")[0]):
+            split_overrides([reserved])
+
+
+def test_mean_std():
+    assert mean_std([1.0, 3.0]) == {"mean": 2.0, "std": pytest.approx(math.sqrt(2)), "n": 2}
+    assert mean_std([2.0]) == {"mean": 2.0, "std": 0.0, "n": 1}
+    assert mean_std([None, float("nan")])["n"] == 0
+
+
+def test_bad_command_lines_fail_naming_the_problem(tmp_path, capsys):
+    assert main(["experiment=nonesuch"]) == 2
+    assert "nonesuch" in capsys.readouterr().err
+    assert main(["experiment=decoding", "experiment.seedz=[0]"]) == 2
+    assert "seedz" in capsys.readouterr().err
+    assert main(["experiment=decoding", "env=slide"]) == 2
+    assert "env" in capsys.readouterr().err
+    assert main(["experiment=decoding", "experiment.seeds=[]", f"run_dir={tmp_path}"]) == 2
+    assert "seeds" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def smoke_dirs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("evaluate")
+    return {"base": base, "common": [
+        "scale=smoke", f"data_dir={base / 'data'}", f"run_dir={base / 'runs'}", "workers=1",
+        "train.progress=false", "logger.mode=disabled", f"experiment.results_dir={base / 'results'}",
+    ]}
+
+
+def test_decoding_end_to_end_and_reuse(smoke_dirs):
+    over = ["experiment=decoding", "experiment.seeds=[0,1]", *smoke_dirs["common"]]
+    res = run_experiment(over)
+    out = smoke_dirs["base"] / "results" / "smoke"
+    md = (out / "decoding.md").read_text()
+    for label in ("DensePhysNet (R_p)", "R_v (no interaction)", "forward model", "inverse model",
+                  "Push-Net-style LSTM", "random", "predict the middle", "3.81", "4.67"):
+        assert label in md, label
+    assert (out / "decoding_d_err_per_step.png").stat().st_size > 1000
+    saved = json.loads((out / "decoding.json").read_text())
+    rows = {r["name"]: r for r in saved["tables"]["rows"]}
+    for name in ("densephysnet", "R_v", "forward", "inverse", "pushnet"):
+        for prop in ("friction", "mass"):
+            ms = rows[name][prop]
+            assert ms["n"] == 2 and 0 <= ms["mean"] <= 29, (name, prop, ms)
+    assert rows["random"]["friction"]["mean"] == pytest.approx(9.989, abs=1e-3)
+    assert rows["middle"]["mass"]["mean"] == pytest.approx(7.5)
+    # per-step curves: one value per step, for every model
+    steps = 3
+    for model in ("densephysnet", "forward", "inverse", "pushnet"):
+        assert len(saved["tables"]["curves"][model]["friction"]) == steps
+    assert len(res["runs"]) == 8 and not any(r["reused"] for r in res["runs"])
+    # rerun: every run is reused, the tables are the same
+    again = run_experiment(over)
+    assert all(r["reused"] for r in again["runs"])
+    assert again["tables"]["rows"] == res["tables"]["rows"]
+
+
+def test_ablation_end_to_end(smoke_dirs):
+    res = run_experiment(["experiment=ablation", "experiment.seeds=[0]", *smoke_dirs["common"]])
+    rows = {r["name"]: r for r in res["tables"]["rows"]}
+    assert set(rows) == {"slow_push", "slide", "collide", "slow_push_collide", "slide_collide"}
+    md = (smoke_dirs["base"] / "results" / "smoke" / "ablation.md").read_text()
+    assert "sliding + collision" in md and "8.87" in md and "## Targets" in md
+    # the slide_collide DensePhysNet run of the decoding experiment is reused
+    assert [r["reused"] for r in res["runs"] if r["env"] == "slide_collide"] == [True]
+
+
+def test_materials_end_to_end(smoke_dirs):
+    res = run_experiment(["experiment=materials", "experiment.seeds=[0]", "logger.mode=offline",
+                          *smoke_dirs["common"][:-2], f"experiment.results_dir={smoke_dirs['base'] / 'results'}"])
+    rows = {r["name"]: r for r in res["tables"]["rows"]}
+    assert set(rows) == {"R_v", "R_p_slide", "R_p_slide_collide"}
+    for r in rows.values():
+        assert 0.0 <= r["accuracy"]["mean"] <= 1.0
+        assert r["per_seed"][0]["train_pixels"] > 0 and r["per_seed"][0]["test_pixels"] > 0
+    # OpenCV silhouettes agree with the simulator's segmentation
+    assert res["tables"]["silhouette_iou"]["mean"] > 0.6
+    out = smoke_dirs["base"] / "results" / "smoke"
+    assert (out / "materials_tsne.png").stat().st_size > 1000
+    assert "88%" in (out / "materials.md").read_text()
+    # the offline wandb run of the experiment
+    assert list((smoke_dirs["base"] / "runs" / "experiments" / "materials-smoke" / "wandb").glob("offline-run-*"))
