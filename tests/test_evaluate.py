@@ -72,6 +72,12 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
     again = run_experiment(over)
     assert all(r["reused"] for r in again["runs"])
     assert again["tables"]["rows"] == res["tables"]["rows"]
+    # a third seed asked for without training: left out, and the table says n=2
+    partial = run_experiment([*over, "experiment.seeds=[0,1,2]", "experiment.train_missing=false"])
+    assert len(partial["missing"]) == 4 and {m["seed"] for m in partial["missing"]} == {2}
+    md = (out / "decoding.md").read_text()
+    assert "(n=2)" in md and "not finished yet" in md
+    assert not (smoke_dirs["base"] / "runs" / "slide_collide-smoke" / "densephysnet-e1-s2").exists()
 
 
 def test_ablation_end_to_end(smoke_dirs):

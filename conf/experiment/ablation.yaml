@@ -4,6 +4,7 @@ name: ablation
 title: "Action ablation: D_err of DensePhysNet's R_p per interaction set"
 seeds: [0, 1, 2]
 results_dir: results
+train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
 # (none: the scale's own budget; see conf/experiment/decoding.yaml)
 run_overrides: {}
 runs:

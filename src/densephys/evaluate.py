@@ -19,7 +19,8 @@ slide + collide DensePhysNet runs), interrupted ones resume from their checkpoin
 datasets of an env are collected once. Rerunning a finished experiment only redoes the tables.
 
 Overrides: those whose key starts with ``experiment`` configure the experiment
-(``experiment.seeds=[0]``, ``experiment.results_dir=out``); every other one (``scale=paper``,
+(``experiment.seeds=[0]``, ``experiment.results_dir=out``, ``experiment.train_missing=false``: tabulate
+the finished runs only, training nothing); every other one (``scale=paper``,
 ``train.epochs=5``, ``workers=1``, ``logger.mode=disabled``, ``data_dir=...``, ``run_dir=...``) is
 passed to every run, after the experiment's own ``run_overrides`` for that scale. ``env=``,
 ``model=`` and ``train.seed=`` are set by the experiment.
@@ -98,12 +99,15 @@ def mean_std(values: list[float | None]) -> dict[str, Any]:
     return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0, "n": int(v.size)}
 
 
-def _fmt(ms: dict | None, digits: int = 2, scale: float = 1.0) -> str:
+def _fmt(ms: dict | None, digits: int = 2, scale: float = 1.0, seeds: int | None = None) -> str:
+    """``mean ± std``; ``(n=k)`` added when ``k`` differs from the number of seeds asked for."""
     if not ms or ms.get("mean") is None:
         return "-"
     s = f"{ms['mean'] * scale:.{digits}f}"
     if ms["n"] > 1:
         s += f" ± {ms['std'] * scale:.{digits}f}"
+    if seeds is not None and ms["n"] != seeds:
+        s += f" (n={ms['n']})"
     return s
 
 
@@ -145,7 +149,8 @@ def _finished(folder: Path, cfg: DictConfig) -> dict | None:
     return m
 
 
-def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str]) -> RunResult:
+def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train: bool = True) -> RunResult | None:
+    """The run's results: reused if finished, else trained (or None when ``train`` is False)."""
     from densephys.train import run, run_folder
 
     cfg = _compose_run(env, model, seed, overrides)
@@ -154,6 +159,8 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str]) -> Ru
     metrics = _finished(folder, cfg)
     reused = metrics is not None
     if metrics is None:
+        if not train:
+            return None
         metrics = run(cfg)
     return RunResult(env, model, seed, folder, metrics, cfg, time.perf_counter() - t0, reused)
 
@@ -284,11 +291,12 @@ def _ablation_targets(t: dict) -> list[str]:
     return out
 
 
-def _d_err_table(t: dict, first_col: str) -> list[str]:
+def _d_err_table(t: dict, first_col: str, seeds: int) -> list[str]:
     lines = [f"| {first_col} | friction D_err | mass D_err | paper friction | paper mass |",
              "|---|---|---|---|---|"]
     for r in t["rows"]:
-        lines.append(f"| {r['label']} | {_fmt(r['friction'])} | {_fmt(r['mass'])} | "
+        n = None if r["name"] in ("random", "middle") else seeds
+        lines.append(f"| {r['label']} | {_fmt(r['friction'], seeds=n)} | {_fmt(r['mass'], seeds=n)} | "
                      f"{_paper(r['paper']['friction'])} | {_paper(r['paper']['mass'])} |")
     return lines
 
@@ -479,11 +487,20 @@ def run_experiment(overrides: list[str]) -> dict:
              f"run overrides {per_run}")
         t_start = time.perf_counter()
         results = []
+        missing = []
+        train_missing = bool(exp.get("train_missing", True))
         for i, (env, model, seed) in enumerate(plan):
             _log(f"run {i + 1}/{len(plan)}: env={env} model={model} seed={seed}")
-            r = _train_or_reuse(env, model, seed, per_run)
+            r = _train_or_reuse(env, model, seed, per_run, train=train_missing)
+            if r is None:
+                _log(f"run {i + 1}/{len(plan)} not finished and experiment.train_missing=false: left out")
+                missing.append({"env": env, "model": model, "seed": seed})
+                continue
             _log(f"run {i + 1}/{len(plan)} {'reused' if r.reused else 'trained'}: {r.folder} ({r.seconds:.0f} s)")
             results.append(r)
+        if not results:
+            raise ExperimentError(f"no finished runs for experiment {exp.name} at scale {scale} "
+                                  "(experiment.train_missing=false trains none)")
         cfg0 = results[0].cfg
         logger_cfg = cfg0.logger
         run_dir = Path(cfg0.run_dir)
@@ -494,21 +511,22 @@ def run_experiment(overrides: list[str]) -> dict:
     if exp.name == "decoding":
         tables = _decoding_tables(exp, results)
         targets = _decoding_targets(tables)
-        lines = _d_err_table(tables, "representation")
+        lines = _d_err_table(tables, "representation", len(seeds))
         p = _plot_decoding(out_dir, exp.name, tables)
         if p:
             figures["d_err_per_step"] = p
     elif exp.name == "ablation":
         tables = _ablation_tables(exp, results)
         targets = _ablation_targets(tables)
-        lines = _d_err_table(tables, "interactions")
+        lines = _d_err_table(tables, "interactions", len(seeds))
     else:
         tables = _materials_tables(exp, results)
         targets = _materials_targets(tables)
         lines = [f"| representation | accuracy ({int(exp.test_pixels)} test pixels) | accuracy (all test pixels) | paper |",
                  "|---|---|---|---|"]
         for r in tables["rows"]:
-            lines.append(f"| {r['label']} | {_fmt(r['accuracy'], 1, 100)}% | {_fmt(r['accuracy_all_pixels'], 1, 100)}% "
+            lines.append(f"| {r['label']} | {_fmt(r['accuracy'], 1, 100, len(seeds))}% | "
+                         f"{_fmt(r['accuracy_all_pixels'], 1, 100, len(seeds))}% "
                          f"(~{r['all_test_pixels']} px) | {_paper(r['paper'], 0)}% |")
         lines.append("| chance | 33.3% | 33.3% | 33.3% |")
         p = _plot_tsne(out_dir, exp.name, tables, min(seeds))
@@ -535,6 +553,9 @@ def run_experiment(overrides: list[str]) -> dict:
                f"segmentation on the test frames used: {_fmt(tables['silhouette_iou'], 3)}.", ""]
     if figures:
         md += [f"![{k}]({v.name})" for k, v in figures.items()] + [""]
+    if missing:
+        md += ["Runs not finished yet, left out of the tables (`experiment.train_missing=false`): "
+               + ", ".join(f"{m['env']}/{m['model']}/seed {m['seed']}" for m in missing) + ".", ""]
     md += ["## Targets (issue 4)", "", *targets, "",
            "## Runs", "",
            "| env | model | seed | epochs | train seq. | train s | reused | run folder |", "|---|---|---|---|---|---|---|---|"]
@@ -545,7 +566,7 @@ def run_experiment(overrides: list[str]) -> dict:
            f"(all their invocations): {train_s:.0f} s."]
     (out_dir / f"{exp.name}.md").write_text("\n".join(md) + "\n")
     result = {"experiment": exp.name, "scale": scale, "seeds": seeds, "run_overrides": per_run, "date": when,
-              "command": command.strip(), "tables": tables, "targets": targets, "runs": runs_info,
+              "command": command.strip(), "missing": missing, "tables": tables, "targets": targets, "runs": runs_info,
               "wall_seconds": wall, "figures": {k: str(v) for k, v in figures.items()}}
     (out_dir / f"{exp.name}.json").write_text(json.dumps(result, indent=2, default=_json_default))
     _log_wandb(logger_cfg, run_dir, exp, scale, result, lines, figures)
