@@ -20,7 +20,7 @@ train:
   batch_size: 16             # paper: 32. Measured here at equal compute (7 epochs): batch 16 reached
                              # val EPE ratio 0.38 and R_p friction D_err 5.4 vs 0.40 and 6.5 with 32
                              # (twice the optimizer steps at the same frames/s; one seed each, on a
-                             # 64x64 dataset of an earlier camera, 10% wider view than now)
+                             # 64x64 dataset of an earlier camera with a 12% narrower view)
   num_threads: 2
   val_sequences: 200         # per-epoch validation on half the test split; the final one uses all
   eval_batch_size: 50
