@@ -13,8 +13,10 @@ results_dir: results
 train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
 run_overrides:
   # 19 steps per sequence: 500 train sequences (9500 frames per epoch, the frames of ~1000
-  # slide_collide sequences) x the scale's 7 epochs keep a run near 10 min on 2 cores
-  cpu: [scale.train_sequences=500, scale.test_sequences=200, probe.per_step=false]
+  # slide_collide sequences) x the scale's 7 epochs keep a run near 10 min on 2 cores; batches of
+  # 8 sequences hold the frames of the main job's 16 x 9 (with 16, 224 optimizer steps in all
+  # left the flow error at the zero-flow baseline's after 2 of 7 epochs)
+  cpu: [scale.train_sequences=500, scale.test_sequences=200, train.batch_size=8, probe.per_step=false]
   smoke: [probe.per_step=false]
 runs:
   - {env: materials, model: densephysnet}

@@ -99,13 +99,13 @@ def mean_std(values: list[float | None]) -> dict[str, Any]:
     return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0, "n": int(v.size)}
 
 
-def _fmt(ms: dict | None, digits: int = 2, scale: float = 1.0, seeds: int | None = None) -> str:
+def _fmt(ms: dict | None, digits: int = 2, scale: float = 1.0, seeds: int | None = None, unit: str = "") -> str:
     """``mean ± std``; ``(n=k)`` added when ``k`` differs from the number of seeds asked for."""
     if not ms or ms.get("mean") is None:
         return "-"
-    s = f"{ms['mean'] * scale:.{digits}f}"
+    s = f"{ms['mean'] * scale:.{digits}f}{unit}"
     if ms["n"] > 1:
-        s += f" ± {ms['std'] * scale:.{digits}f}"
+        s += f" ± {ms['std'] * scale:.{digits}f}{unit}"
     if seeds is not None and ms["n"] != seeds:
         s += f" (n={ms['n']})"
     return s
@@ -448,7 +448,7 @@ def _plot_tsne(folder: Path, name: str, t: dict, seed: int) -> Path | None:
                 sel = y == k
                 ax.scatter(emb[sel, 0], emb[sel, 1], s=4, label=mat)
         acc = rows[rep]["accuracy"]
-        ax.set_title(f"{rows[rep]['label']}\nSVM accuracy {_fmt(acc, 1, 100)}%", fontsize=10)
+        ax.set_title(f"{rows[rep]['label']}\nSVM accuracy {_fmt(acc, 1, 100, unit='%')}", fontsize=10)
         ax.set_xticks([])
         ax.set_yticks([])
     axes[0][0].legend(markerscale=3, fontsize=8)
@@ -525,9 +525,8 @@ def run_experiment(overrides: list[str]) -> dict:
         lines = [f"| representation | accuracy ({int(exp.test_pixels)} test pixels) | accuracy (all test pixels) | paper |",
                  "|---|---|---|---|"]
         for r in tables["rows"]:
-            lines.append(f"| {r['label']} | {_fmt(r['accuracy'], 1, 100, len(seeds))}% | "
-                         f"{_fmt(r['accuracy_all_pixels'], 1, 100, len(seeds))}% "
-                         f"(~{r['all_test_pixels']} px) | {_paper(r['paper'], 0)}% |")
+            acc, acc_all = (_fmt(r[k], 1, 100, len(seeds), "%") for k in ("accuracy", "accuracy_all_pixels"))
+            lines.append(f"| {r['label']} | {acc} | {acc_all} (~{r['all_test_pixels']} px) | {_paper(r['paper'], 0)}% |")
         lines.append("| chance | 33.3% | 33.3% | 33.3% |")
         p = _plot_tsne(out_dir, exp.name, tables, min(seeds))
         if p:
