@@ -1,0 +1,111 @@
+"""How much do a dataset's motions say about mass and friction? A probe on ground truth.
+
+``python -m densephys.oracle env=slide_collide [scale=cpu] [data_dir=data]`` reads the collected
+train and test splits of an env (collect them first, e.g. with the main job) and decodes the
+friction and mass bins of object 0 from *exact* motion features instead of a learned
+representation: per sequence, the mean log displacement of the object's centroid in each kind
+of interaction (slides at each of the 4 speeds, slow pushes, collisions; the missing kinds get
+the training mean), with their squares and pairwise products. Two decoders:
+
+- the paper's 30-way linear classifier (:func:`densephys.probes.decode_properties`, D_err), fit on
+  the same number of train-split sequences as the main job's probe (``probe.train_sequences``);
+- gradient-boosted regression trees, scored as the mean absolute bin error of the rounded
+  prediction (a non-linear reference).
+
+A learned representation decoded linearly can hardly beat the first number, since these
+features hold everything the motion of the object's centroid shows; the second shows how much
+more a non-linear read-out of the same motions gets.
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from typing import Any
+
+import numpy as np
+
+from densephys import keys
+
+__all__ = ["motion_features", "oracle_probe", "main"]
+
+
+def motion_features(td) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``[N, 6]`` mean log centroid displacement per interaction kind (NaN where absent), labels."""
+    from densephys.envs import actions as A
+
+    p0 = td.get(keys.OBJECT_POSE)[:, :, 0, :2].numpy()
+    p1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, :2].numpy()
+    disp = np.log(np.linalg.norm(p1 - p0, axis=-1) + 1e-4)
+    typ = td.get(keys.ACTION_TYPE).numpy()
+    speed = td.get(keys.ACTION_SPEED).numpy()
+    kinds = [(typ == A.SLIDE) & (speed == s) for s in range(A.NUM_SPEEDS)]
+    kinds += [typ == A.SLOW_PUSH, typ == A.COLLIDE]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # mean of an empty kind: NaN
+        feats = np.stack([np.nanmean(np.where(k, disp, np.nan), 1) for k in kinds], 1)
+    phys = td.get(keys.PHYSICS)
+    labels = {"mass_bin": phys.get(keys.MASS_BIN)[:, 0, 0].numpy(),
+              "friction_bin": phys.get(keys.FRICTION_BIN)[:, 0, 0].numpy()}
+    return feats, labels
+
+
+def _expand(f: np.ndarray, fill: np.ndarray) -> np.ndarray:
+    f = np.where(np.isnan(f), fill, f)
+    pairs = (f[:, :, None] * f[:, None, :]).reshape(len(f), -1)
+    return np.concatenate([f, pairs], 1)
+
+
+def oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0) -> dict[str, Any]:
+    """D_err (linear 30-way) and mean absolute bin error (boosted trees) from exact motions."""
+    from sklearn.ensemble import HistGradientBoostingRegressor
+
+    from densephys.probes import decode_properties
+
+    ftr, ytr = motion_features(train_td if num_train is None else train_td[:num_train])
+    fte, yte = motion_features(test_td)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        fill = np.nanmean(ftr, 0)
+    fill = np.where(np.isnan(fill), 0.0, fill)  # a kind absent from the whole env
+    xtr, xte = _expand(ftr, fill), _expand(fte, fill)
+    lin = decode_properties(xtr, ytr["mass_bin"], ytr["friction_bin"], xte, yte["mass_bin"], yte["friction_bin"],
+                            C=C, max_iter=5000)
+    out: dict[str, Any] = {"num_train": len(xtr), "num_test": len(xte), "random": lin["random"], "middle": lin["middle"]}
+    for prop in ("friction", "mass"):
+        y1, y2 = ytr[f"{prop}_bin"], yte[f"{prop}_bin"]
+        gbr = HistGradientBoostingRegressor(max_iter=200, learning_rate=0.05, random_state=0).fit(xtr, y1)
+        pred = np.clip(np.round(gbr.predict(xte)), 0, 29)
+        out[prop] = {"linear_d_err": lin[prop]["d_err"], "trees_abs_bin_error": float(np.abs(pred - y2).mean())}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hydra import compose, initialize_config_module
+
+    from densephys.data import load_dataset
+    from densephys.data.splits import dataset_path
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    with initialize_config_module("densephys.conf", version_base="1.3"):
+        cfg = compose("config", overrides=args)
+    paths = {s: dataset_path(cfg, s) for s in ("train", "test")}
+    for s, p in paths.items():
+        if not (p / "densephys_dataset.json").exists():
+            print(f"error: no {s} dataset at {p}; collect it first (python -m densephys.collect "
+                  f"{' '.join(args)})", file=sys.stderr)
+            return 2
+    res = oracle_probe(load_dataset(paths["train"]), load_dataset(paths["test"]),
+                       num_train=cfg.probe.train_sequences)
+    print(f"oracle on exact centroid motions, {cfg.env.name}-{cfg.scale.name} "
+          f"(fit on {res['num_train']} train-split sequences, scored on {res['num_test']} test-split ones):")
+    for prop in ("friction", "mass"):
+        r = res[prop]
+        print(f"  {prop}: linear 30-way D_err {r['linear_d_err']:.2f}; boosted trees mean |bin error| "
+              f"{r['trees_abs_bin_error']:.2f}")
+    print(f"  (random D_err {res['random']:.2f}, predict-the-middle {res['middle']:.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""densephys.oracle: exact motion features and the ground-truth probe."""
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from densephys import keys
+from densephys.envs import actions as A
+from densephys.oracle import motion_features, oracle_probe
+
+
+def _fake(n, rng, informative=True):
+    t = 6
+    typ = np.tile([A.SLIDE, A.SLIDE, A.COLLIDE, A.SLIDE, A.COLLIDE, A.SLIDE], (n, 1))
+    speed = np.tile([0, 1, 0, 2, 0, 3], (n, 1))
+    mass_bin = rng.integers(0, 30, n)
+    fric_bin = rng.integers(0, 30, n)
+    # slides go further at low friction, collisions further for light objects
+    d = np.where(typ == A.SLIDE, 0.1 * (1 + speed) / (1 + fric_bin[:, None] / 10), 0.1 / (1 + mass_bin[:, None] / 10))
+    if not informative:
+        d = rng.uniform(0.01, 0.1, (n, t))
+    p0 = np.zeros((n, t, 4, 7), np.float32)
+    p1 = p0.copy()
+    p1[:, :, 0, 0] = d
+    phys = TensorDict({keys.MASS_BIN: torch.as_tensor(np.repeat(mass_bin[:, None, None], t, 1).repeat(4, 2)),
+                       keys.FRICTION_BIN: torch.as_tensor(np.repeat(fric_bin[:, None, None], t, 1).repeat(4, 2))},
+                      batch_size=[n, t])
+    return TensorDict({keys.OBJECT_POSE: torch.as_tensor(p0), (keys.NEXT, keys.OBJECT_POSE): torch.as_tensor(p1),
+                       keys.ACTION_TYPE: torch.as_tensor(typ), keys.ACTION_SPEED: torch.as_tensor(speed),
+                       keys.PHYSICS: phys}, batch_size=[n, t])
+
+
+def test_motion_features_per_kind():
+    td = _fake(3, np.random.default_rng(0))
+    f, labels = motion_features(td)
+    assert f.shape == (3, A.NUM_SPEEDS + 2)
+    d = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, 0].numpy()
+    np.testing.assert_allclose(f[:, 0], np.log(d[:, 0] + 1e-4), rtol=1e-5)  # slides at speed 0
+    np.testing.assert_allclose(f[:, 5], np.log(d[:, [2, 4]] + 1e-4).mean(1), rtol=1e-5)  # collisions
+    assert np.isnan(f[:, 4]).all()  # no slow push in these sequences
+    assert labels["mass_bin"].shape == (3,)
+
+
+def test_oracle_probe_reads_exact_motions_and_not_noise():
+    rng = np.random.default_rng(1)
+    good = oracle_probe(_fake(600, rng), _fake(200, rng), num_train=None)
+    bad = oracle_probe(_fake(600, rng, informative=False), _fake(200, rng, informative=False), num_train=None)
+    for prop in ("friction", "mass"):
+        assert good[prop]["trees_abs_bin_error"] < 1.0, good
+        assert good[prop]["linear_d_err"] < bad[prop]["linear_d_err"] - 2, (good, bad)
+        assert bad[prop]["linear_d_err"] > 9.0
