@@ -105,3 +105,12 @@ def test_materials_end_to_end(smoke_dirs):
     assert "88%" in (out / "materials.md").read_text()
     # the offline wandb run of the experiment
     assert list((smoke_dirs["base"] / "runs" / "experiments" / "materials-smoke" / "wandb").glob("offline-run-*"))
+
+
+def test_separation_of_means():
+    from densephys.evaluate import _separation
+
+    a = {"mean": 5.0, "std": 0.1, "n": 3}
+    assert "more than 2 standard errors" in _separation(a, {"mean": 6.0, "std": 0.1, "n": 3})
+    assert "less than 2 standard errors" in _separation(a, {"mean": 5.1, "std": 0.5, "n": 3})
+    assert "spread unknown" in _separation(a, {"mean": 6.0, "std": 0.0, "n": 1})

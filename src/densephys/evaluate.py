@@ -211,6 +211,15 @@ def _decoding_tables(exp: DictConfig, results: list[RunResult]) -> dict:
     return {"rows": rows, "curves": curves, "labels": labels}
 
 
+def _separation(a: dict, b: dict) -> str:
+    """Whether mean ``a`` < mean ``b`` by more than twice the standard error of the difference."""
+    if a["n"] < 2 or b["n"] < 2:
+        return "spread unknown (fewer than 2 seeds)"
+    se = math.sqrt(a["std"] ** 2 / a["n"] + b["std"] ** 2 / b["n"])
+    gap = b["mean"] - a["mean"]
+    return f"gap {gap:.2f}, {'more' if gap > 2 * se else 'less'} than 2 standard errors ({2 * se:.2f})"
+
+
 def _decoding_targets(t: dict) -> list[str]:
     rows = {r["name"]: r for r in t["rows"]}
     out = []
@@ -222,6 +231,10 @@ def _decoding_targets(t: dict) -> list[str]:
             worse = [n for n, v in others.items() if v <= dpn[p]["mean"]]
             out.append(f"- DensePhysNet {p} D_err {dpn[p]['mean']:.2f} below every baseline: "
                        + ("**yes**" if not worse else f"**no** (not below {', '.join(worse)})"))
+            for n in ("forward", "inverse", "pushnet"):
+                if n in rows and rows[n][p]["mean"] is not None:
+                    out.append(f"  - vs {t['labels'].get(n, n)} ({rows[n][p]['mean']:.2f}): "
+                               + _separation(dpn[p], rows[n][p]))
     c = t["curves"].get("densephysnet")
     if c:
         for p in PROPS:
@@ -288,6 +301,9 @@ def _ablation_targets(t: dict) -> list[str]:
                   and r[p]["mean"] <= best[p]["mean"]]
         out.append(f"- sliding + collision best for {p} ({best[p]['mean']:.2f}): "
                    + ("**yes**" if not better else f"**no** ({', '.join(better)} as low or lower)"))
+        for n, r in rows.items():
+            if n != "slide_collide" and r[p]["mean"] is not None:
+                out.append(f"  - vs {t['labels'].get(n, n)} ({r[p]['mean']:.2f}): " + _separation(best[p], r[p]))
     return out
 
 
