@@ -75,7 +75,7 @@ def test_resume_after_kill_9_equals_uninterrupted_run(reference, tmp_path):
     script = tmp_path / "run.py"
     script.write_text(_SCRIPT.format(cfg=SMALL, T=T, N=N))
     proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # env creation compiles shaders: minutes on a loaded machine
     while time.time() < deadline and len(finished(path)) < 3 and proc.poll() is None:
         time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
