@@ -295,6 +295,8 @@ def _ablation_targets(t: dict) -> list[str]:
     best = rows.get("slide_collide")
     if not best:
         return []
+    if len(rows) < 2:
+        return ["- sliding + collision best: **not tested** (no other interaction set has a finished run)"]
     out = []
     for p in PROPS:
         better = [n for n, r in rows.items() if n != "slide_collide" and r[p]["mean"] is not None
