@@ -78,6 +78,21 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
     md = (out / "decoding.md").read_text()
     assert "(n=2)" in md and "not finished yet" in md
     assert not (smoke_dirs["base"] / "runs" / "slide_collide-smoke" / "densephysnet-e1-s2").exists()
+    # a changed probe config re-runs the probe only (same step count); a changed training
+    # config is refused, naming the key, instead of reusing or resuming the run
+    folder = smoke_dirs["base"] / "runs" / "slide_collide-smoke" / "inverse-e1-s0"
+    before = json.loads((folder / "metrics.json").read_text())
+    reprobed = run_experiment([*over, "experiment.seeds=[0]", "probe.C=0.5"])
+    after = json.loads((folder / "metrics.json").read_text())
+    assert not any(r["reused"] for r in reprobed["runs"])
+    assert after["config"]["probe"]["C"] == 0.5 and after["global_step"] == before["global_step"]
+    assert after["timings_s"]["train"] < before["timings_s"]["train"] / 2 + 1
+    with pytest.raises(ExperimentError, match=r"train\.lr.*another run_dir"):
+        run_experiment([*over, "experiment.seeds=[0]", "train.lr=0.01"])
+    # back to the default probe (the ablation test below reuses these runs)
+    restored = run_experiment([*over, "experiment.seeds=[0]"])
+    assert not any(r["reused"] for r in restored["runs"])
+    assert json.loads((folder / "metrics.json").read_text())["config"]["probe"]["C"] == 1.0
 
 
 def test_ablation_end_to_end(smoke_dirs):
@@ -103,6 +118,10 @@ def test_materials_end_to_end(smoke_dirs):
     out = smoke_dirs["base"] / "results" / "smoke"
     assert (out / "materials_tsne.png").stat().st_size > 1000
     assert "88%" in (out / "materials.md").read_text()
+    # the exact-motion oracle beside the learned R_p rows (not for R_v)
+    for name in ("R_p_slide", "R_p_slide_collide"):
+        assert 0.0 <= rows[name]["oracle"]["linear_svm_accuracy"] <= 1.0
+    assert rows["R_v"]["oracle"] is None and "exact-motion oracle" in (out / "materials.md").read_text()
     # the offline wandb run of the experiment
     assert list((smoke_dirs["base"] / "runs" / "experiments" / "materials-smoke" / "wandb").glob("offline-run-*"))
 

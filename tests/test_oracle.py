@@ -49,3 +49,24 @@ def test_oracle_probe_reads_exact_motions_and_not_noise():
         assert good[prop]["trees_abs_bin_error"] < 1.0, good
         assert good[prop]["linear_d_err"] < bad[prop]["linear_d_err"] - 2, (good, bad)
         assert bad[prop]["linear_d_err"] > 9.0
+
+
+def _with_material(td, rng):
+    """Label each sequence by its bins as the materials sampler would: wood (high friction),
+    metal (heavy), plastic (neither)."""
+    phys = td.get(keys.PHYSICS)
+    fric, mass = phys.get(keys.FRICTION_BIN), phys.get(keys.MASS_BIN)
+    mat = torch.where(fric >= 15, 1, torch.where(mass >= 15, 2, 0))
+    phys.set(keys.MATERIAL, mat)
+    return td
+
+
+def test_material_oracle_separates_materials_from_motions_and_not_from_noise():
+    rng = np.random.default_rng(2)
+    good = oracle_probe(_with_material(_fake(600, rng), rng), _with_material(_fake(200, rng), rng), num_train=None)
+    bad = oracle_probe(_with_material(_fake(600, rng, informative=False), rng),
+                       _with_material(_fake(200, rng, informative=False), rng), num_train=None)
+    assert good["material"]["linear_svm_accuracy"] > 0.9 and good["material"]["trees_accuracy"] > 0.9, good
+    assert bad["material"]["linear_svm_accuracy"] < bad["material"]["chance"] + 0.1, bad
+    # no material labels (the grid sampler): no material entry
+    assert "material" not in oracle_probe(_fake(100, rng), _fake(50, rng), num_train=None)

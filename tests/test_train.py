@@ -111,6 +111,22 @@ def test_resume_continues_the_curve(smoke_run):
     # a finished run rerun does no more training
     m4 = run(_compose(_overrides(smoke_run, "resume", "train.epochs=2")))
     assert m4["global_step"] == 4 and load_checkpoint(folder / "checkpoint.pt")["global_step"] == 4
+    assert m4["config"]["train"]["epochs"] == 2 and m4["config"]["probe"]["C"] == 1.0
+    # resuming with another training config is refused, naming the key; threads / bars may change
+    with pytest.raises(ConfigError, match=r"train\.lr: 0\.001 there, 0\.01 asked"):
+        run(_compose(_overrides(smoke_run, "resume", "train.epochs=3", "train.lr=0.01")))
+    with pytest.raises(ConfigError, match=r"train\.batch_size"):
+        run(_compose(_overrides(smoke_run, "resume", "train.epochs=3", "train.batch_size=2")))
+    assert load_checkpoint(folder / "checkpoint.pt")["global_step"] == 4
+
+
+def test_config_differences_skip_non_semantic_and_unshared_keys():
+    from densephys.train import config_differences
+
+    a = {"train": {"lr": 1e-3, "num_threads": 1, "epochs": 7}, "probe": {"pool": 4}, "run_dir": "/x", "old": 1}
+    b = {"train": {"lr": 1e-3, "num_threads": 2, "epochs": 14}, "probe": {"pool": 2}, "run_dir": "y", "new": 2}
+    assert config_differences(a, b) == [("probe.pool", 4, 2), ("train.epochs", 7, 14)]
+    assert config_differences(a, b, ignore=("train.epochs", "probe")) == []
 
 
 def test_nan_loss_stops_nonzero_and_keeps_checkpoint(smoke_run):

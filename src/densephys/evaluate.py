@@ -139,11 +139,34 @@ def _compose_run(env: str, model: str, seed: int, overrides: list[str]) -> DictC
 
 
 def _finished(folder: Path, cfg: DictConfig) -> dict | None:
-    """The metrics of a finished run with this config's epochs and a probe, else None."""
+    """The metrics of a finished run of exactly this config (up to non-semantic keys), else None.
+
+    A run is finished when its ``metrics.json`` and checkpoint exist, it has the requested
+    epochs and a probe, and its stored config (``metrics.json``'s, or the checkpoint's for
+    runs written before metrics kept it) agrees with ``cfg`` on every key that changes what it
+    computes (:func:`densephys.train.config_differences`). A run that differs only in
+    ``probe.*`` is not finished: training it again re-runs the probe alone. One that differs in
+    anything else raises :class:`ExperimentError` naming the keys (train would refuse to resume it).
+    """
+    from densephys.train import config_differences, format_differences, load_checkpoint
+
     path = folder / "metrics.json"
     if not path.exists() or not (folder / "checkpoint.pt").exists():
         return None
     m = json.loads(path.read_text())
+    requested = OmegaConf.to_container(cfg, resolve=True)
+    stored = m.get("config") or load_checkpoint(folder / "checkpoint.pt").get("config")
+    if stored is not None:
+        trained = config_differences(stored, requested, ignore=("train.epochs", "probe"))
+        if trained:
+            raise ExperimentError(
+                f"run folder {folder} holds a run of another config than this experiment asks: "
+                f"{format_differences(trained)}. Delete the folder to retrain it, or give the experiment "
+                "another run_dir=")
+        probe = [d for d in config_differences(stored, requested) if d[0].startswith("probe.")]
+        if probe:
+            _log(f"{folder}: probe config changed ({format_differences(probe)}): the probe runs again")
+            return None
     if int(m.get("epochs", -1)) != int(cfg.train.epochs) or not m.get("probe"):
         return None
     return m
@@ -421,15 +444,35 @@ def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
                 if r.seed == first_seed:
                     tsne_inputs[name] = probe["tsne"][rep]
     paper = OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}
+    oracle = {env: _material_oracle(exp, next(r for r in results if r.env == env))
+              for env in sorted({r.env for r in results})}
     rows = []
-    for name, _, _, label in rows_def:
+    for name, env, rep, label in rows_def:
         vals = per_seed[name]
         rows.append({"name": name, "label": label,
                      "accuracy": mean_std([v["accuracy"] for v in vals]),
                      "accuracy_all_pixels": mean_std([v["accuracy_all_pixels"] for v in vals]),
                      "all_test_pixels": int(np.mean([v["all_test_pixels"] for v in vals])) if vals else 0,
-                     "paper": paper.get(name), "per_seed": vals})
+                     "paper": paper.get(name), "per_seed": vals,
+                     "oracle": oracle.get(env) if rep == keys.R_P else None})
     return {"rows": rows, "silhouette_iou": mean_std(iou), "tsne_inputs": tsne_inputs}
+
+
+def _material_oracle(exp: DictConfig, res: RunResult) -> dict | None:
+    """Per-sequence material accuracy of a linear SVM on the *exact* centroid motions of the
+    same train / test sequences (:mod:`densephys.oracle`): what the motions allow a linear read-out."""
+    from densephys.data import load_dataset
+    from densephys.data.splits import dataset_path
+    from densephys.oracle import oracle_probe
+
+    t0 = time.perf_counter()
+    tr = load_dataset(dataset_path(res.cfg, "train"))[: int(exp.train_sequences)]
+    te = load_dataset(dataset_path(res.cfg, "test"))[: int(exp.test_sequences)]
+    out = oracle_probe(tr, te, num_train=None, C=float(exp.svm_C)).get("material")
+    if out:
+        _log(f"material oracle {res.env}: linear SVM on exact motions {out['linear_svm_accuracy'] * 100:.1f}% "
+             f"({time.perf_counter() - t0:.0f} s)")
+    return out
 
 
 def _materials_targets(t: dict) -> list[str]:
@@ -540,12 +583,15 @@ def run_experiment(overrides: list[str]) -> dict:
     else:
         tables = _materials_tables(exp, results)
         targets = _materials_targets(tables)
-        lines = [f"| representation | accuracy ({int(exp.test_pixels)} test pixels) | accuracy (all test pixels) | paper |",
-                 "|---|---|---|---|"]
+        lines = [f"| representation | accuracy ({int(exp.test_pixels)} test pixels) | accuracy (all test pixels) | "
+                 "exact-motion oracle | paper |", "|---|---|---|---|---|"]
         for r in tables["rows"]:
             acc, acc_all = (_fmt(r[k], 1, 100, len(seeds), "%") for k in ("accuracy", "accuracy_all_pixels"))
-            lines.append(f"| {r['label']} | {acc} | {acc_all} (~{r['all_test_pixels']} px) | {_paper(r['paper'], 0)}% |")
-        lines.append("| chance | 33.3% | 33.3% | 33.3% |")
+            orc = f"{r['oracle']['linear_svm_accuracy'] * 100:.1f}%" if r.get("oracle") else "–"
+            lines.append(f"| {r['label']} | {acc} | {acc_all} (~{r['all_test_pixels']} px) | {orc} | "
+                         f"{_paper(r['paper'], 0)}% |")
+        lines.append("| chance | 33.3% | 33.3% | – | 33.3% |")
+
         p = _plot_tsne(out_dir, exp.name, tables, min(seeds))
         if p:
             figures["tsne"] = p
@@ -567,7 +613,11 @@ def run_experiment(overrides: list[str]) -> dict:
           "", *lines, ""]
     if exp.name == "materials":
         md += [f"Silhouettes by OpenCV background subtraction of the depth; IoU with the simulator's "
-               f"segmentation on the test frames used: {_fmt(tables['silhouette_iou'], 3)}.", ""]
+               f"segmentation on the test frames used: {_fmt(tables['silhouette_iou'], 3)}.", "",
+               "Exact-motion oracle: a linear SVM on the true centroid motions of each sequence "
+               f"(`densephys.oracle`; fit on the same {int(exp.train_sequences)} train sequences, scored on the same "
+               f"{int(exp.test_sequences)} test sequences, one sample per sequence): about the best a linear "
+               "read-out of the motions can do with this much data.", ""]
     if figures:
         md += [f"![{k}]({v.name})" for k, v in figures.items()] + [""]
     if missing:

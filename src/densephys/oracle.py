@@ -15,6 +15,10 @@ the training mean), with their squares and pairwise products. Two decoders:
 A learned representation decoded linearly can hardly beat the first number, since these
 features hold everything the motion of the object's centroid shows; the second shows how much
 more a non-linear read-out of the same motions gets.
+
+On a dataset with material labels (``env=materials``) it also classifies the material of each
+sequence from the same features (linear SVM and boosted trees): a reference for the pixel SVM
+of the materials experiment.
 """
 
 from __future__ import annotations
@@ -47,6 +51,8 @@ def motion_features(td) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     phys = td.get(keys.PHYSICS)
     labels = {"mass_bin": phys.get(keys.MASS_BIN)[:, 0, 0].numpy(),
               "friction_bin": phys.get(keys.FRICTION_BIN)[:, 0, 0].numpy()}
+    if keys.MATERIAL in phys.keys():
+        labels["material"] = phys.get(keys.MATERIAL)[:, 0, 0].numpy()
     return feats, labels
 
 
@@ -77,7 +83,23 @@ def oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0
         gbr = HistGradientBoostingRegressor(max_iter=200, learning_rate=0.05, random_state=0).fit(xtr, y1)
         pred = np.clip(np.round(gbr.predict(xte)), 0, 29)
         out[prop] = {"linear_d_err": lin[prop]["d_err"], "trees_abs_bin_error": float(np.abs(pred - y2).mean())}
+    if "material" in ytr and (ytr["material"] >= 0).all() and (yte["material"] >= 0).all():
+        out["material"] = _material_oracle(xtr, ytr["material"], xte, yte["material"], C=C)
     return out
+
+
+def _material_oracle(xtr, ytr, xte, yte, C: float = 1.0) -> dict[str, float]:
+    """Accuracy of a linear SVM (standardised features) and of boosted trees on the material label."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import LinearSVC
+
+    svm = make_pipeline(StandardScaler(), LinearSVC(C=C, max_iter=20000)).fit(xtr, ytr)
+    trees = HistGradientBoostingClassifier(max_iter=200, learning_rate=0.05, random_state=0).fit(xtr, ytr)
+    return {"linear_svm_accuracy": float((svm.predict(xte) == yte).mean()),
+            "trees_accuracy": float((trees.predict(xte) == yte).mean()),
+            "chance": float(np.bincount(yte).max() / len(yte))}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -104,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {prop}: linear 30-way D_err {r['linear_d_err']:.2f}; boosted trees mean |bin error| "
               f"{r['trees_abs_bin_error']:.2f}")
     print(f"  (random D_err {res['random']:.2f}, predict-the-middle {res['middle']:.2f})")
+    if "material" in res:
+        r = res["material"]
+        print(f"  material: linear SVM accuracy {100 * r['linear_svm_accuracy']:.1f}%, boosted trees "
+              f"{100 * r['trees_accuracy']:.1f}% (majority class {100 * r['chance']:.1f}%)")
     return 0
 
 

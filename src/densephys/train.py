@@ -286,6 +286,46 @@ def probe_config_from(node: Any) -> ProbeConfig:
     return _from_node(ProbeConfig, node, "probe")
 
 
+# Keys of a run's resolved config that do not change what it computes: where it runs and how
+# it reports (threads, device, bars, logging, folder names). Every other key is compared when a
+# run is resumed (:func:`run`) or reused (:mod:`densephys.evaluate`).
+NON_SEMANTIC_KEYS = ("run_name", "run_dir", "data_dir", "workers", "logger", "train.num_threads",
+                     "train.device", "train.progress", "train.eval_batch_size", "train.log_every",
+                     "train.flow_examples", "train.debug_nan_at_step", "hydra")
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix.rstrip("."): d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flatten(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+    return out
+
+
+def config_differences(stored: dict, requested: dict, ignore: tuple[str, ...] = ()) -> list[tuple[str, Any, Any]]:
+    """``(key, stored value, requested value)`` for every semantic key where two resolved configs differ.
+
+    Keys under :data:`NON_SEMANTIC_KEYS` and ``ignore`` (dotted prefixes) are skipped, and so
+    are keys only one side has: a key added to the configs after a run was trained is taken to
+    keep its old behaviour by default (a model of another name is caught by its name).
+    """
+    skip = NON_SEMANTIC_KEYS + tuple(ignore)
+    a, b = _flatten(stored), _flatten(requested)
+    out = []
+    for key in sorted(set(a) & set(b)):
+        if any(key == s or key.startswith(s + ".") for s in skip):
+            continue
+        if a[key] != b[key]:
+            out.append((key, a[key], b[key]))
+    return out
+
+
+def format_differences(diffs: list[tuple[str, Any, Any]], limit: int = 6) -> str:
+    shown = ", ".join(f"{k}: {a!r} there, {b!r} asked" for k, a, b in diffs[:limit])
+    return shown + (f" (and {len(diffs) - limit} more)" if len(diffs) > limit else "")
+
+
 def run_folder(cfg: DictConfig) -> Path:
     """``<run_dir>/<run_name>`` (default ``runs/<env>-<scale>/<model>-e<epochs>-s<seed>``)."""
     return Path(cfg.run_dir) / str(cfg.run_name)
@@ -433,6 +473,13 @@ def run(cfg: DictConfig) -> dict:
             raise ConfigError(
                 f"{ckpt_path} holds a checkpoint of another {mname} config ({ckpt['model_config']}) than "
                 f"this run's ({dataclasses.asdict(mcfg)}); use another run_name or delete the run folder")
+        if "config" in ckpt:  # checkpoints of every version since the config was stored
+            diffs = config_differences(ckpt["config"], resolved, ignore=("train.epochs", "probe"))
+            if diffs:
+                raise ConfigError(
+                    f"{ckpt_path} was trained with another config than this run's: {format_differences(diffs)}; "
+                    "resuming would mix the two. Use another run_name or delete the run folder "
+                    "(only train.epochs and probe.* may change when a run is resumed)")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
@@ -587,6 +634,7 @@ def run(cfg: DictConfig) -> dict:
             "timings_s": timings, "train_seconds_all_invocations": train_seconds,
             "train_frames_per_s": train_fps,
             "val": flow, "val_history": history["val"], "probe": probe,
+            "config": resolved,
         }
         t0 = time.perf_counter()
         _write_json(folder / METRICS, metrics)
