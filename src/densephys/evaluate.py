@@ -538,7 +538,11 @@ def run_experiment(overrides: list[str]) -> dict:
         if exp.name not in EXPERIMENTS:
             raise ExperimentError(f"experiment.name {exp.name!r}: expected one of {EXPERIMENTS}")
         scale = _scale_of(run_over)
-        extra = list((exp.get("run_overrides") or {}).get(scale) or [])
+        by_scale = exp.get("run_overrides") or {}
+        extra = list(by_scale.get(scale) or [])
+        if by_scale and scale not in by_scale:
+            _log(f"experiment.run_overrides has no entry for scale {scale!r} (only {sorted(by_scale)}): its runs "
+                 f"use the scale's own sizes; add experiment.run_overrides.{scale}=[...] to change them")
         per_run = [*extra, *run_over]
         seeds = [int(s) for s in exp.seeds]
         if not seeds:

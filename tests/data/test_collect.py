@@ -126,3 +126,37 @@ def test_two_workers_equal_one(reference, tmp_path):
     path = tmp_path / "two"
     collect(path, CFG, steps=T, num_sequences=N, seed=7, workers=2, progress=False, min_interactions_per_worker=0, chunk_size=2)
     _assert_same(load_dataset(reference), load_dataset(path))
+
+
+@pytest.mark.slow
+def test_sequences_marked_by_another_process_meanwhile_do_not_hang_the_parent(reference, tmp_path, monkeypatch):
+    """The parent waits for chunks, not sequence counts: sequences that another process (an
+    orphaned worker, say) marked after the parent listed its work are skipped by the workers,
+    and the collection still ends (it used to wait forever), with the same dataset."""
+    import importlib
+    import shutil
+    import threading
+
+    collect_mod = importlib.import_module("densephys.data.collect")  # the module, not the function
+
+    path = tmp_path / "stale"
+    shutil.copytree(reference, path)
+    for i in (0, 1, 2):  # unmark all but the sequences of the last chunks: those are redone
+        (path / "done" / f"{i:07d}").unlink()
+    real = collect_mod.finished
+    calls = []
+
+    def stale_then_real(p):
+        calls.append(p)
+        return real(p)[:0] if len(calls) == 1 else real(p)  # first look: nothing done yet
+
+    monkeypatch.setattr(collect_mod, "finished", stale_then_real)
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("path", collect(
+        path, CFG, steps=T, num_sequences=N, seed=7, workers=2, progress=False, min_interactions_per_worker=0,
+        chunk_size=2)), daemon=True)
+    t.start()
+    t.join(timeout=600)
+    assert not t.is_alive(), "collection hung waiting for sequences that were already marked"
+    assert out["path"] == path
+    _assert_same(load_dataset(reference), load_dataset(path))

@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import queue
 import shutil
 import time
 from pathlib import Path
@@ -133,7 +134,8 @@ def _allocate(path: Path, env, steps: int, num_sequences: int) -> dict:
     return env.camera_info()
 
 
-def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_done) -> None:
+def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_done, on_chunk=None,
+                    should_stop=None) -> None:
     """Generate the given chunks, each with a fresh env; write and mark unfinished sequences.
 
     PhysX keeps internal caches from one episode to the next (contact pairs, island order), so a
@@ -141,6 +143,9 @@ def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_d
     consecutive sequences therefore starts from a freshly built scene and runs its sequences in
     order: its content depends only on ``(seed, chunk)``, and a resumed chunk replays the
     finished sequences (without rewriting them) to reproduce the same state.
+
+    ``on_done(i, steps)`` follows each sequence this call wrote, ``on_chunk(chunk)`` each chunk
+    finished (written here or found marked), and ``should_stop()`` is asked before each chunk.
     """
     from densephys.envs.torchrl_env import DensePhysEnv
     from densephys.policies import BalancedRandomPolicy
@@ -150,6 +155,8 @@ def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_d
     env = None
     try:
         for chunk in chunks:
+            if should_stop is not None and should_stop():
+                return
             new = DensePhysEnv(task_config)  # built before the old one closes: no shader recompilation
             if env is not None:
                 env.close()
@@ -162,16 +169,22 @@ def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_d
                     storage[i].update_(_to_storage(td))
                     marker.touch()
                     on_done(i, steps)
+            if on_chunk is not None:
+                on_chunk(chunk)
     finally:
         if env is not None:
             env.close()
 
 
 def _worker(path: str, task_config_dict: dict, steps: int, seed: int, todo, results, threads: int = 1) -> None:
+    """A collection process: chunks from ``todo`` until ``None``; reports ``("seq", i, steps)`` per
+    sequence written, ``("chunk", chunk)`` per chunk finished, ``("error", text)`` on failure.
+    It stops by itself when its parent is gone (killed, say), instead of writing on as an orphan."""
     torch.set_num_threads(threads)
     from densephys.envs.task import TaskConfig
 
     cfg = TaskConfig.from_dict(task_config_dict)
+    parent = os.getppid()
 
     def chunks():
         while True:
@@ -181,7 +194,9 @@ def _worker(path: str, task_config_dict: dict, steps: int, seed: int, todo, resu
             yield chunk
 
     try:
-        _collect_chunks(Path(path), cfg, steps, seed, chunks(), lambda i, n: results.put((i, n)))
+        _collect_chunks(Path(path), cfg, steps, seed, chunks(), lambda i, n: results.put(("seq", i, n)),
+                        on_chunk=lambda ch: results.put(("chunk", list(ch))),
+                        should_stop=lambda: os.getppid() != parent)
     except BaseException as e:  # report and stop
         results.put(("error", repr(e)))
         raise
@@ -293,14 +308,26 @@ def _collect(path, task_config, steps, num_sequences, seed, workers, progress, m
                                  daemon=True) for _ in range(workers)]
             for p in procs:
                 p.start()
-            remaining = len(todo)
+            # wait for every chunk (not every sequence: another process may have marked some of
+            # them meanwhile), and never on a worker that died without a word (a crash, the OOM killer)
+            remaining = len(todo_chunks)
             try:
                 while remaining:
-                    msg = res_q.get()
+                    try:
+                        msg = res_q.get(timeout=5.0)
+                    except queue.Empty:
+                        if not any(p.is_alive() for p in procs) and res_q.empty():
+                            codes = [p.exitcode for p in procs]
+                            raise RuntimeError(f"every collection worker exited (exit codes {codes}) with "
+                                               f"{remaining} chunk(s) of {path} left; run the collection again "
+                                               "to resume") from None
+                        continue
                     if msg[0] == "error":
                         raise RuntimeError(f"a collection worker failed: {msg[1]}")
-                    remaining -= 1
-                    tick(msg[1])
+                    if msg[0] == "chunk":
+                        remaining -= 1
+                    else:
+                        tick(msg[2])
             finally:
                 for p in procs:
                     p.join(timeout=10)
@@ -308,6 +335,10 @@ def _collect(path, task_config, steps, num_sequences, seed, workers, progress, m
                         p.terminate()
     finally:
         bar.close()
+    left = num_sequences - len(finished(path))
+    if left:
+        raise RuntimeError(f"collection of {path} ended with {left} of {num_sequences} sequences unfinished; "
+                           "run it again to resume")
     return path
 
 
