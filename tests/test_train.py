@@ -305,3 +305,21 @@ def test_main_job_trains_the_baselines(smoke_run):
     # a run folder holds one model: another one there fails, naming both
     with pytest.raises(ConfigError, match=r"model 'pushnet'.*model.name='inverse'"):
         run(_compose(_overrides(smoke_run, "baseline-pushnet", "model=inverse")))
+
+
+def test_a_run_folder_in_use_is_refused(smoke_run):
+    import fcntl
+
+    from densephys.train import LOCK, RunInUseError
+
+    folder = smoke_run["run_dir"] / "locked"
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / LOCK, "a+") as held:  # another process's lock (flock is per open file)
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write("12345")
+        held.flush()
+        with pytest.raises(RunInUseError, match=r"in use by another process \(pid 12345\)"):
+            run(_compose(_overrides(smoke_run, "locked", "train.epochs=1")))
+        assert not (folder / "checkpoint.pt").exists()
+    # released: the run goes ahead
+    assert run(_compose(_overrides(smoke_run, "locked", "train.epochs=1")))["epochs"] == 1

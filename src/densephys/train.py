@@ -93,6 +93,7 @@ __all__ = [
     "probe_config_from",
     "run_folder",
     "run",
+    "RunInUseError",
     "main",
 ]
 
@@ -411,8 +412,43 @@ def _flow_images(data, pred: torch.Tensor, count: int) -> list[dict]:
     return out
 
 
+LOCK = ".run.lock"
+
+
+class RunInUseError(RuntimeError):
+    """Another process is training in the same run folder."""
+
+
 def run(cfg: DictConfig) -> dict:
-    """Run the main job for a composed config; returns the final metrics (see module docs)."""
+    """Run the main job for a composed config; returns the final metrics (see module docs).
+
+    The run folder is locked for the duration (an advisory ``flock`` on ``.run.lock``, released
+    when the process ends, however it ends): a second process asked for the same run fails at
+    once with :class:`RunInUseError` instead of training the same checkpoint twice.
+    """
+    import fcntl
+
+    folder = run_folder(cfg)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / LOCK, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "?"
+            raise RunInUseError(f"run folder {folder} is in use by another process (pid {holder}); wait for it "
+                                "to finish, or use another run_name") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(str(os.getpid()))
+        lock.flush()
+        try:
+            return _run(cfg)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _run(cfg: DictConfig) -> dict:
     from densephys import report as report_mod
     from densephys.data.splits import collect_splits
     from densephys.evaluate_utils import evaluate_loss, extract_representations, iterate_batches, \
@@ -723,7 +759,7 @@ def main(cfg: DictConfig) -> None:
     """Entry point of ``python -m densephys.train`` (hydra overrides from the command line)."""
     try:
         run(cfg)
-    except NonFiniteLossError as e:
+    except (NonFiniteLossError, RunInUseError) as e:
         print(f"ERROR: {e}", file=sys.stderr, flush=True)
         sys.exit(1)
 
