@@ -63,6 +63,7 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
             assert ms["n"] == 2 and 0 <= ms["mean"] <= 29, (name, prop, ms)
     assert rows["random"]["friction"]["mean"] == pytest.approx(9.989, abs=1e-3)
     assert rows["middle"]["mass"]["mean"] == pytest.approx(7.5)
+    assert 0 <= rows["oracle"]["friction"]["mean"] <= 29 and "exact-motion oracle" in md
     # per-step curves: one value per step, for every model
     steps = 3
     for model in ("densephysnet", "forward", "inverse", "pushnet"):
@@ -101,6 +102,7 @@ def test_ablation_end_to_end(smoke_dirs):
     assert set(rows) == {"slow_push", "slide", "collide", "slow_push_collide", "slide_collide"}
     md = (smoke_dirs["base"] / "results" / "smoke" / "ablation.md").read_text()
     assert "sliding + collision" in md and "8.87" in md and "## Targets" in md
+    assert all(0 <= r["oracle"]["mass"] <= 29 for r in rows.values()) and "exact-motion oracle" in md
     # the slide_collide DensePhysNet run of the decoding experiment is reused
     assert [r["reused"] for r in res["runs"] if r["env"] == "slide_collide"] == [True]
 

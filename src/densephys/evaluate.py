@@ -202,6 +202,24 @@ def _per_step(metrics: dict, rep: str, prop: str) -> list[float] | None:
     return ((metrics.get("probe") or {}).get("per_step", {}).get(rep) or {}).get(prop)
 
 
+def _motion_oracle(res: RunResult) -> dict[str, float]:
+    """D_err of the run's own probe (30-way linear, same train sequences, same C) on the *exact*
+    centroid motions of its datasets (:mod:`densephys.oracle`): what a linear read-out of the
+    motions gets from this data, a reference for the learned representations."""
+    from densephys.data import load_dataset
+    from densephys.data.splits import dataset_path
+    from densephys.oracle import oracle_probe
+
+    t0 = time.perf_counter()
+    n = res.cfg.probe.train_sequences
+    out = oracle_probe(load_dataset(dataset_path(res.cfg, "train")), load_dataset(dataset_path(res.cfg, "test")),
+                       num_train=None if n is None else int(n), C=float(res.cfg.probe.C))
+    d = {p: out[p]["linear_d_err"] for p in PROPS}
+    _log(f"exact-motion oracle {res.env}: friction {d['friction']:.2f}, mass {d['mass']:.2f} "
+         f"({time.perf_counter() - t0:.0f} s)")
+    return d
+
+
 def _decoding_tables(exp: DictConfig, results: list[RunResult]) -> dict:
     by_model: dict[str, list[RunResult]] = {}
     for r in results:
@@ -223,6 +241,10 @@ def _decoding_tables(exp: DictConfig, results: list[RunResult]) -> dict:
         pp = paper.get(name, [None, None])
         rows.append({"name": name, "label": labels.get(name, name), **{p: ms[p] for p in PROPS},
                      "paper": {"friction": pp[0], "mass": pp[1]}})
+    oracle = _motion_oracle(results[0])
+    labels["oracle"] = "exact-motion oracle (reference)"
+    rows.append({"name": "oracle", "label": labels["oracle"],
+                 **{p: {"mean": oracle[p], "std": 0.0, "n": 1} for p in PROPS}, "paper": {"friction": None, "mass": None}})
     # per step
     curves = {}
     for model, rs in by_model.items():
@@ -309,7 +331,7 @@ def _ablation_tables(exp: DictConfig, results: list[RunResult]) -> dict:
         pp = paper.get(env, [None, None])
         rows.append({"name": env, "label": labels.get(env, env),
                      **{p: mean_std([_d_err(r.metrics, "R_p", p) for r in rs]) for p in PROPS},
-                     "paper": {"friction": pp[0], "mass": pp[1]}})
+                     "paper": {"friction": pp[0], "mass": pp[1]}, "oracle": _motion_oracle(rs[0])})
     return {"rows": rows, "labels": labels}
 
 
@@ -333,12 +355,19 @@ def _ablation_targets(t: dict) -> list[str]:
 
 
 def _d_err_table(t: dict, first_col: str, seeds: int) -> list[str]:
-    lines = [f"| {first_col} | friction D_err | mass D_err | paper friction | paper mass |",
-             "|---|---|---|---|---|"]
+    """The D_err table; an ``oracle`` column where the rows carry one (the ablation's, per env)."""
+    col = any(r.get("oracle") for r in t["rows"])
+    lines = [f"| {first_col} | friction D_err | mass D_err | paper friction | paper mass |"
+             + (" exact-motion oracle (friction / mass) |" if col else ""),
+             "|---|---|---|---|---|" + ("---|" if col else "")]
     for r in t["rows"]:
-        n = None if r["name"] in ("random", "middle") else seeds
-        lines.append(f"| {r['label']} | {_fmt(r['friction'], seeds=n)} | {_fmt(r['mass'], seeds=n)} | "
-                     f"{_paper(r['paper']['friction'])} | {_paper(r['paper']['mass'])} |")
+        n = None if r["name"] in ("random", "middle", "oracle") else seeds
+        line = (f"| {r['label']} | {_fmt(r['friction'], seeds=n)} | {_fmt(r['mass'], seeds=n)} | "
+                f"{_paper(r['paper']['friction'])} | {_paper(r['paper']['mass'])} |")
+        if col:
+            o = r.get("oracle")
+            line += f" {o['friction']:.2f} / {o['mass']:.2f} |" if o else " – |"
+        lines.append(line)
     return lines
 
 
@@ -615,6 +644,11 @@ def run_experiment(overrides: list[str]) -> dict:
           f"`{command.strip()}` — {when}; scale `{scale}`, seeds {seeds}, run overrides `{per_run}`.",
           f"Mean ± standard deviation over {len(seeds)} training seed(s) (datasets shared); paper: simulation numbers.",
           "", *lines, ""]
+    if exp.name in ("decoding", "ablation"):
+        md += ["Exact-motion oracle: the same 30-way linear probe (same train sequences, same C) on the *true* "
+               "centroid motions of each sequence (mean log displacement per interaction kind, their squares and "
+               "products; `python -m densephys.oracle`): about what a linear read-out of the motions gets from "
+               "this much data. A learned representation is not bounded by it, but rarely beats it.", ""]
     if exp.name == "materials":
         md += [f"Silhouettes by OpenCV background subtraction of the depth; IoU with the simulator's "
                f"segmentation on the test frames used: {_fmt(tables['silhouette_iou'], 3)}.", "",
