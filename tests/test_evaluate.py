@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -35,6 +36,8 @@ def test_bad_command_lines_fail_naming_the_problem(tmp_path, capsys):
     assert "env" in capsys.readouterr().err
     assert main(["experiment=decoding", "experiment.seeds=[]", f"run_dir={tmp_path}"]) == 2
     assert "seeds" in capsys.readouterr().err
+    assert main(["experiment=decoding", "experiment.jobs=0", f"run_dir={tmp_path}"]) == 2
+    assert "experiment.jobs=0" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +100,11 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
 
 
 def test_ablation_end_to_end(smoke_dirs):
-    res = run_experiment(["experiment=ablation", "experiment.seeds=[0]", *smoke_dirs["common"]])
+    # two training processes at once: the 4 new runs train in subprocesses (datasets collected first)
+    res = run_experiment(["experiment=ablation", "experiment.seeds=[0]", "experiment.jobs=2", *smoke_dirs["common"]])
+    for r in res["runs"]:
+        if r["env"] != "slide_collide":
+            assert not r["reused"] and "done in" in (Path(r["folder"]) / "train.log").read_text()
     rows = {r["name"]: r for r in res["tables"]["rows"]}
     assert set(rows) == {"slow_push", "slide", "collide", "slow_push_collide", "slide_collide"}
     md = (smoke_dirs["base"] / "results" / "smoke" / "ablation.md").read_text()

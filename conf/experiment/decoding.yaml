@@ -7,6 +7,7 @@ title: "Property decoding: D_err of friction and mass (30 bins), last step"
 seeds: [0, 1, 2]           # training seeds (model init, batch order); the datasets are shared
 results_dir: results       # tables and figures go to <results_dir>/<scale>/
 train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
+jobs: 1                   # training processes at once (each with cores // jobs threads; logs in <run folder>/train.log)
 # extra overrides of every run, per scale name (then the command line's, which win)
 # (none: each run is the main job of its env and model at the scale's own budget; at scale=cpu a
 # DensePhysNet or forward run takes ~20 min on 2 cores, inverse / pushnet ~5 min. Fewer epochs

@@ -11,6 +11,7 @@ title: "Material classification: linear SVM accuracy on pixel features"
 seeds: [0, 1, 2]
 results_dir: results
 train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
+jobs: 1                   # training processes at once (each with cores // jobs threads; logs in <run folder>/train.log)
 run_overrides:
   # 19 steps per sequence: 500 train sequences (9500 frames per epoch, the frames of ~1000
   # slide_collide sequences) x the scale's 7 epochs keep a run near 10 min on 2 cores; batches of

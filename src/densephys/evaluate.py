@@ -20,7 +20,8 @@ datasets of an env are collected once. Rerunning a finished experiment only redo
 
 Overrides: those whose key starts with ``experiment`` configure the experiment
 (``experiment.seeds=[0]``, ``experiment.results_dir=out``, ``experiment.train_missing=false``: tabulate
-the finished runs only, training nothing); every other one (``scale=paper``,
+the finished runs only, training nothing; ``experiment.jobs=2``: train the missing runs two at a
+time, each in its own process with half the cores, logging to ``<run folder>/train.log``); every other one (``scale=paper``,
 ``train.epochs=5``, ``workers=1``, ``logger.mode=disabled``, ``data_dir=...``, ``run_dir=...``) is
 passed to every run, after the experiment's own ``run_overrides`` for that scale. ``env=``,
 ``model=`` and ``train.seed=`` are set by the experiment.
@@ -186,6 +187,57 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
             return None
         metrics = run(cfg)
     return RunResult(env, model, seed, folder, metrics, cfg, time.perf_counter() - t0, reused)
+
+
+def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], jobs: int) -> dict:
+    """Train the unfinished runs of ``plan`` in ``jobs`` processes at once (``experiment.jobs``).
+
+    The datasets are collected first, here, one env at a time (two processes must not collect
+    the same dataset); then each run is ``python -m densephys.train`` in a subprocess, with
+    ``train.num_threads`` = CPU cores // jobs unless the overrides set it, its output in
+    ``<run folder>/train.log``. Returns ``{(env, model, seed): log path}`` of the runs that failed
+    and the set of those trained.
+    """
+    import os
+    import subprocess
+    from concurrent.futures import ThreadPoolExecutor
+
+    from densephys.data.splits import collect_splits, dataset_path
+    from densephys.train import run_folder
+
+    todo, collected = [], set()
+    for env, model, seed in plan:
+        cfg = _compose_run(env, model, seed, overrides)
+        if _finished(run_folder(cfg), cfg) is not None:
+            continue
+        key = str(dataset_path(cfg, "train"))
+        if key not in collected:
+            _log(f"collecting the datasets of env {env} (if missing) before the parallel runs")
+            collect_splits(cfg, progress=bool(cfg.train.progress))
+            collected.add(key)
+        todo.append((env, model, seed, run_folder(cfg)))
+    if not todo:
+        return {}, set()
+    extra = [] if any(_key_of(o) == "train.num_threads" for o in overrides) else \
+        [f"train.num_threads={max(1, (os.cpu_count() or 1) // jobs)}"]
+    _log(f"training {len(todo)} run(s), {jobs} at a time ({extra or 'threads as given'})")
+
+    def one(item):
+        env, model, seed, folder = item
+        folder.mkdir(parents=True, exist_ok=True)
+        log = folder / "train.log"
+        cmd = [sys.executable, "-m", "densephys.train", *overrides, *extra, f"env={env}", f"model={model}",
+               f"train.seed={seed}"]
+        t0 = time.perf_counter()
+        _log(f"start {env}/{model}/seed {seed}: {log}")
+        with open(log, "a") as f:
+            rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, HYDRA_FULL_ERROR="1")).returncode
+        _log(f"end {env}/{model}/seed {seed}: exit {rc} ({time.perf_counter() - t0:.0f} s)")
+        return (env, model, seed), rc, log
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        done = list(pool.map(one, todo))
+    return {k: log for k, rc, log in done if rc != 0}, {k for k, rc, _ in done if rc == 0}
 
 
 # --------------------------------------------------------------------------------------------
@@ -583,13 +635,23 @@ def run_experiment(overrides: list[str]) -> dict:
         results = []
         missing = []
         train_missing = bool(exp.get("train_missing", True))
+        jobs = exp.get("jobs", 1)
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+            raise ExperimentError(f"experiment.jobs={jobs!r}: expected a positive integer (training processes at once)")
+        failed, trained = _train_in_parallel(plan, per_run, jobs) if (train_missing and jobs > 1) else ({}, set())
         for i, (env, model, seed) in enumerate(plan):
             _log(f"run {i + 1}/{len(plan)}: env={env} model={model} seed={seed}")
+            if (env, model, seed) in failed:
+                _log(f"run {i + 1}/{len(plan)} failed in its own process (log: {failed[env, model, seed]}): left out")
+                missing.append({"env": env, "model": model, "seed": seed, "failed": str(failed[env, model, seed])})
+                continue
             r = _train_or_reuse(env, model, seed, per_run, train=train_missing)
             if r is None:
                 _log(f"run {i + 1}/{len(plan)} not finished and experiment.train_missing=false: left out")
                 missing.append({"env": env, "model": model, "seed": seed})
                 continue
+            if (env, model, seed) in trained:
+                r.reused = False
             _log(f"run {i + 1}/{len(plan)} {'reused' if r.reused else 'trained'}: {r.folder} ({r.seconds:.0f} s)")
             results.append(r)
         if not results:
@@ -659,8 +721,9 @@ def run_experiment(overrides: list[str]) -> dict:
     if figures:
         md += [f"![{k}]({v.name})" for k, v in figures.items()] + [""]
     if missing:
-        md += ["Runs not finished yet, left out of the tables (`experiment.train_missing=false`): "
-               + ", ".join(f"{m['env']}/{m['model']}/seed {m['seed']}" for m in missing) + ".", ""]
+        md += ["Runs not finished yet, left out of the tables (`experiment.train_missing=false`, or failed): "
+               + ", ".join(f"{m['env']}/{m['model']}/seed {m['seed']}"
+                           + (f" (failed, log `{m['failed']}`)" if m.get("failed") else "") for m in missing) + ".", ""]
     md += ["## Targets (issue 4)", "", *targets, "",
            "## Runs", "",
            "| env | model | seed | epochs | train seq. | train s | reused | run folder |", "|---|---|---|---|---|---|---|---|"]
