@@ -85,11 +85,10 @@ def split_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
 
 
 def _scale_of(run_overrides: list[str]) -> str:
-    scale = "cpu"
-    for o in run_overrides:
-        if _key_of(o) == "scale":
-            scale = o.split("=", 1)[1]
-    return scale
+    """The name of the scale the runs use (``conf/config.yaml``'s default unless overridden)."""
+    from hydra import compose
+
+    return str(compose("config", overrides=list(run_overrides)).scale.name)
 
 
 def mean_std(values: list[float | None]) -> dict[str, Any]:
