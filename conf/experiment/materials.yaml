@@ -14,10 +14,11 @@ train_missing: true       # false: tabulate the finished runs only (n per row), 
 jobs: 1                   # training processes at once (each with cores // jobs threads; logs in <run folder>/train.log)
 run_overrides:
   # 19 steps per sequence: 500 train sequences (9500 frames per epoch, the frames of ~1000
-  # slide_collide sequences) x the scale's 7 epochs keep a run near 10 min on 2 cores; batches of
-  # 8 sequences hold the frames of the main job's 16 x 9 (with 16, 224 optimizer steps in all
-  # left the flow error at the zero-flow baseline's after 2 of 7 epochs)
-  cpu: [scale.train_sequences=500, scale.test_sequences=200, train.batch_size=8, probe.per_step=false]
+  # slide_collide sequences); batches of 8 sequences hold the frames of the main job's 16 x 9
+  # (with 16, 224 optimizer steps in all left the flow error at the zero-flow baseline's after 2
+  # of 7 epochs). 14 epochs, not the scale's 7: measured 2026-12-15 (seed 0), R_p slide + collide
+  # went from 42% at 7 epochs to 60% at 14 (flow EPE ratio 0.56 -> 0.42); ~36 min a run on 1 of 2 cores
+  cpu: [scale.train_sequences=500, scale.test_sequences=200, train.batch_size=8, probe.per_step=false, train.epochs=14]
   smoke: [probe.per_step=false]
 runs:
   - {env: materials, model: densephysnet}
