@@ -139,6 +139,9 @@ def test_separation_of_means():
     from densephys.evaluate import _separation
 
     a = {"mean": 5.0, "std": 0.1, "n": 3}
-    assert "more than 2 standard errors" in _separation(a, {"mean": 6.0, "std": 0.1, "n": 3})
-    assert "less than 2 standard errors" in _separation(a, {"mean": 5.1, "std": 0.5, "n": 3})
+    assert "below by more than 2 standard errors" in _separation(a, {"mean": 6.0, "std": 0.1, "n": 3})
+    assert "within 2 standard errors" in _separation(a, {"mean": 5.1, "std": 0.5, "n": 3})
+    assert "within 2 standard errors" in _separation(a, {"mean": 4.9, "std": 0.5, "n": 3})
+    # a clearly higher mean is not "less than 2 standard errors" away: it is above by more
+    assert "above by more than 2 standard errors" in _separation(a, {"mean": 4.0, "std": 0.1, "n": 3})
     assert "spread unknown" in _separation(a, {"mean": 6.0, "std": 0.0, "n": 1})

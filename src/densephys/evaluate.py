@@ -308,12 +308,19 @@ def _decoding_tables(exp: DictConfig, results: list[RunResult]) -> dict:
 
 
 def _separation(a: dict, b: dict) -> str:
-    """Whether mean ``a`` < mean ``b`` by more than twice the standard error of the difference."""
+    """Whether mean ``a`` is below (or above) mean ``b`` by more than twice the standard error of
+    the difference ``b - a`` (the gap; positive when ``a`` is lower)."""
     if a["n"] < 2 or b["n"] < 2:
         return "spread unknown (fewer than 2 seeds)"
     se = math.sqrt(a["std"] ** 2 / a["n"] + b["std"] ** 2 / b["n"])
     gap = b["mean"] - a["mean"]
-    return f"gap {gap:.2f}, {'more' if gap > 2 * se else 'less'} than 2 standard errors ({2 * se:.2f})"
+    if gap > 2 * se:
+        verdict = "below by more than 2 standard errors"
+    elif gap < -2 * se:
+        verdict = "above by more than 2 standard errors"
+    else:
+        verdict = "within 2 standard errors"
+    return f"gap {gap:.2f}, {verdict} ({2 * se:.2f})"
 
 
 def _decoding_targets(t: dict) -> list[str]:
