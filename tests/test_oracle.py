@@ -70,3 +70,16 @@ def test_material_oracle_separates_materials_from_motions_and_not_from_noise():
     assert bad["material"]["linear_svm_accuracy"] < bad["material"]["chance"] + 0.1, bad
     # no material labels (the grid sampler): no material entry
     assert "material" not in oracle_probe(_fake(100, rng), _fake(50, rng), num_train=None)
+
+
+def test_main_help_and_bad_arguments(capsys, tmp_path):
+    from densephys.oracle import main
+
+    assert main(["--help"]) == 0
+    assert "ground truth" in capsys.readouterr().out
+    assert main(["slide_collide"]) == 2
+    assert "key=value" in capsys.readouterr().err
+    assert main(["env.task.no_such_field=1"]) == 2
+    assert "no_such_field" in capsys.readouterr().err
+    assert main([f"data_dir={tmp_path}"]) == 2
+    assert "no train dataset" in capsys.readouterr().err

@@ -109,8 +109,21 @@ def main(argv: list[str] | None = None) -> int:
     from densephys.data.splits import dataset_path
 
     args = list(sys.argv[1:] if argv is None else argv)
-    with initialize_config_module("densephys.conf", version_base="1.3"):
-        cfg = compose("config", overrides=args)
+    if any(a in ("-h", "--help") for a in args):
+        print(__doc__)
+        return 0
+    bad = [a for a in args if "=" not in a]
+    if bad:
+        print(f"error: arguments must be hydra overrides key=value, got {bad}", file=sys.stderr)
+        return 2
+    from hydra.errors import HydraException
+
+    try:
+        with initialize_config_module("densephys.conf", version_base="1.3"):
+            cfg = compose("config", overrides=args)
+    except HydraException as e:  # a typo in an override: one line naming it, no traceback
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     paths = {s: dataset_path(cfg, s) for s in ("train", "test")}
     for s, p in paths.items():
         if not (p / "densephys_dataset.json").exists():
