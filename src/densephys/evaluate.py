@@ -782,13 +782,10 @@ def _log_wandb(logger_cfg, run_dir: Path, exp, scale: str, result: dict, lines: 
 def main(argv: list[str] | None = None) -> int:
     """``python -m densephys.evaluate experiment=<name> [overrides]``."""
     args = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help") for a in args):
-        print(__doc__)
-        return 0
-    bad = [a for a in args if "=" not in a]
-    if bad:
-        print(f"error: arguments must be hydra overrides key=value, got {bad}", file=sys.stderr)
-        return 2
+    from densephys.cli import check_overrides
+
+    if (code := check_overrides(args, __doc__)) is not None:
+        return code
     try:
         run_experiment(args)
     except Exception as e:  # noqa: BLE001 - a one-line reason for config errors; a traceback otherwise

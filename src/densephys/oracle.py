@@ -109,13 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     from densephys.data.splits import dataset_path
 
     args = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help") for a in args):
-        print(__doc__)
-        return 0
-    bad = [a for a in args if "=" not in a]
-    if bad:
-        print(f"error: arguments must be hydra overrides key=value, got {bad}", file=sys.stderr)
-        return 2
+    from densephys.cli import check_overrides
+
+    if (code := check_overrides(args, __doc__)) is not None:
+        return code
     from hydra.errors import HydraException
 
     try:
