@@ -65,6 +65,7 @@ INTERACTION_SETS = {
 """Named interaction sets (the ``env=`` configs)."""
 
 MIN_RESOLUTION = 16
+PUSHER_SHAPES = ("sphere", "paddle")
 _PARK = np.array([5.0, 5.0, 0.0])
 _STRIKER_PARK = np.array([5.0, 3.0, 1.0])
 
@@ -91,14 +92,33 @@ class TaskConfig:
     camera_height: float = 0.7
     table_friction: float = 0.5
     slide_speeds: tuple[float, ...] = (0.4, 0.55, 0.7, 0.85)
-    slide_contact_stroke: float = 0.005
+    slide_contact_stroke: float = 0.03
+    """Distance (m) the pusher keeps moving at the slide speed after the object first moves."""
+    slide_align_distance: float = 0.02
+    """Before a slide's stroke the pusher moves this far (m) after first contact at
+    ``slow_push_speed``, squaring the object up against it; 0: straight in at the slide speed."""
     slow_push_speed: float = 0.05
     slow_push_distance: float = 0.04
+    pusher_shape: str = "paddle"
+    """``sphere`` (radius ``pusher_radius``) or ``paddle``: a flat kinematic plate facing the push
+    direction, ``2 * paddle_half_width`` wide, ``2 * pusher_radius`` thick and tall."""
     pusher_radius: float = 0.012
-    striker_mass: float = 0.4
+    paddle_half_width: float = 0.03
+    """Half the paddle's width (m), across the push direction."""
+    striker_mass: float = 0.04
     striker_radius: float = 0.02
     striker_length: float = 0.04
-    ramp_height: float = 0.04
+    collision_restitution: float = 0.8
+    """Coefficient of restitution (1) of the striker-object impact. PhysX averages the two
+    materials' restitutions, so during a collision both the striker's and the object's material
+    get this value, and the object's goes back to 0 afterwards: pusher, table and ramp contacts
+    stay inelastic."""
+    bounce_threshold: float = 1.0
+    """PhysX treats impacts slower than this (m/s, normal speed) as inelastic."""
+    striker_park_on_bounce: bool = True
+    """Take the striker out of the scene as soon as it moves back towards its ramp after the hit,
+    so that it can neither roll back nor hit the object twice."""
+    ramp_height: float = 0.2
     ramp_angle_deg: float = 25.0
     ramp_start: float = 0.2
     """|x| where each ramp meets the table (beyond the camera's view)."""
@@ -133,9 +153,14 @@ class TaskConfig:
         if len(self.slide_speeds) != A.NUM_SPEEDS or min(self.slide_speeds) <= 0:
             raise ValueError(f"slide_speeds must be {A.NUM_SPEEDS} positive speeds, got {self.slide_speeds}")
         for name in ("workspace_half", "start_half", "camera_height", "striker_mass", "ramp_height", "sim_freq",
-                     "max_interaction_time", "slow_push_speed", "slow_push_distance"):
+                     "max_interaction_time", "slow_push_speed", "slow_push_distance", "slide_contact_stroke",
+                     "pusher_radius", "paddle_half_width", "bounce_threshold"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.pusher_shape not in PUSHER_SHAPES:
+            raise ValueError(f"pusher_shape must be one of {PUSHER_SHAPES}, got {self.pusher_shape!r}")
+        if not 0.0 <= self.collision_restitution <= 1.0:
+            raise ValueError(f"collision_restitution must be in [0, 1], got {self.collision_restitution}")
         if self.start_half >= self.workspace_half:
             raise ValueError(f"start_half ({self.start_half}) must be < workspace_half ({self.workspace_half})")
         if self.ramp_start <= self.view_half:
@@ -206,6 +231,7 @@ class DensePhysTask(BaseEnv):
         self._props = Properties(np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
         self._active: list[int] = []  # shape index of the object in each slot
         self.physx_seconds = 0.0
+        self.last_release: dict | None = None  # see _push: the object's launch in the last slide
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
         m = self.cfg.max_objects
         self.single_action_space = gym.spaces.MultiDiscrete([A.NUM_TYPES, m, A.NUM_DIRECTIONS, A.NUM_SPEEDS, A.NUM_SIDES])
@@ -229,7 +255,7 @@ class DensePhysTask(BaseEnv):
         return SimConfig(
             sim_freq=self.cfg.sim_freq,
             control_freq=self.cfg.sim_freq,
-            scene_config=SceneConfig(bounce_threshold=0.2, enable_enhanced_determinism=True),
+            scene_config=SceneConfig(bounce_threshold=self.cfg.bounce_threshold, enable_enhanced_determinism=True),
         )
 
     @property
@@ -270,10 +296,16 @@ class DensePhysTask(BaseEnv):
             self._materials.append(mat)
         self._base_mass = [o._bodies[0].mass for o in self.objects]
         self._base_inertia = [np.array(o._bodies[0].inertia) for o in self.objects]
-        # pusher (kinematic sphere)
+        # pusher (kinematic sphere or paddle; a paddle's face normal is its local +x)
         b = scene.create_actor_builder()
-        b.add_sphere_collision(radius=c.pusher_radius, material=sapien.physx.PhysxMaterial(0.3, 0.3, 0.0))
-        b.add_sphere_visual(radius=c.pusher_radius)
+        pusher_mat = sapien.physx.PhysxMaterial(0.3, 0.3, 0.0)
+        if c.pusher_shape == "sphere":
+            b.add_sphere_collision(radius=c.pusher_radius, material=pusher_mat)
+            b.add_sphere_visual(radius=c.pusher_radius)
+        else:
+            half = [c.pusher_radius, c.paddle_half_width, c.pusher_radius]
+            b.add_box_collision(half_size=half, material=pusher_mat)
+            b.add_box_visual(half_size=half)
         b.initial_pose = sapien.Pose(_PARK + [0, -1, c.pusher_radius])
         self.pusher = b.build_kinematic("pusher")
         # striker (dynamic cylinder, axis along world y)
@@ -283,7 +315,8 @@ class DensePhysTask(BaseEnv):
         # mass and inertia of the solid cylinder, and it renders as the cylinder.
         b = scene.create_actor_builder()
         r, L, m = c.striker_radius, c.striker_length, c.striker_mass
-        b.add_capsule_collision(radius=r, half_length=max(0.0, L / 2 - r), material=sapien.physx.PhysxMaterial(0.8, 0.8, 0.0))
+        self._striker_material = sapien.physx.PhysxMaterial(0.8, 0.8, c.collision_restitution)
+        b.add_capsule_collision(radius=r, half_length=max(0.0, L / 2 - r), material=self._striker_material)
         b.add_cylinder_visual(radius=r, half_length=L / 2)
         b.initial_pose = sapien.Pose(_STRIKER_PARK, _quat_z(math.pi / 2))
         self.striker = b.build("striker")
@@ -456,23 +489,38 @@ class DensePhysTask(BaseEnv):
         r_obj = self.shapes[self._active[slot]].radius
         z = c.pusher_radius + 0.002
         start = np.array([centre[0], centre[1], z]) - u * (r_obj + c.pusher_radius + 0.01)
+        q = _quat_z(ang)
         pusher = self.pusher._bodies[0]
-        self.pusher._objs[0].set_pose(sapien.Pose(start))
-        pusher.set_kinematic_target(sapien.Pose(start))
+        self.pusher._objs[0].set_pose(sapien.Pose(start, q))
+        pusher.set_kinematic_target(sapien.Pose(start, q))
+        # phases (speed, distance after first contact): a slide first squares the object up against
+        # the pusher at the slow-push speed (``slide_align_distance``), then strokes at its speed
+        phases = [(speed, stroke)]
+        if speed != c.slow_push_speed and c.slide_align_distance > 0:
+            phases = [(c.slow_push_speed, c.slide_align_distance), (speed, stroke)]
         travelled, contact_at, steps = 0.0, None, 0
-        max_travel = 2 * r_obj + c.pusher_radius + 0.02 + stroke
-        while steps < max_steps:
-            travelled += speed * dt
-            pusher.set_kinematic_target(sapien.Pose(start + u * travelled))
-            self._simulate(1)
-            steps += 1
-            if contact_at is None and _sq(obj.linear_velocity) > 1e-4:  # the object started moving
-                contact_at = travelled
-            if (contact_at is not None and travelled - contact_at >= stroke) or travelled >= max_travel:
-                break
+        max_travel = 2 * r_obj + c.pusher_radius + 0.02 + sum(d for _, d in phases)
+        goal = 0.0
+        for v, dist in phases:
+            while steps < max_steps:
+                travelled += v * dt
+                pusher.set_kinematic_target(sapien.Pose(start + u * travelled, q))
+                self._simulate(1)
+                steps += 1
+                if contact_at is None and _sq(obj.linear_velocity) > 1e-4:  # the object started moving
+                    contact_at = travelled
+                if (contact_at is not None and travelled - contact_at >= goal + dist) or travelled >= max_travel:
+                    break
+            goal += dist
+            if contact_at is None:
+                break  # missed the object: no stroke
+        # the object's speed along the push and its position as the pusher stops: its launch
+        self.last_release = dict(speed=float(np.asarray(obj.linear_velocity) @ u),
+                                 position=np.asarray(obj.entity_pose.p, dtype=np.float64).copy(),
+                                 contact=contact_at is not None)
         # stop the pusher; let the object separate (slide) or settle (slow push), then park it
         stop = start + u * travelled
-        pusher.set_kinematic_target(sapien.Pose(stop))
+        pusher.set_kinematic_target(sapien.Pose(stop, q))
         self._simulate(1)
         steps += 1
         steps = self._settle(steps, max_steps)
@@ -493,6 +541,9 @@ class DensePhysTask(BaseEnv):
         striker = self.striker._bodies[0]
         striker.enable()
         self._set_body(self.striker, p, _quat_z(math.pi / 2))
+        mat = self._materials[self._active[slot]]
+        mat.set_restitution(c.collision_restitution)  # elastic against the striker only (see TaskConfig)
+        travel = 1.0 if side == 0 else -1.0  # +x from the left ramp
         steps = 0
         # roll until the striker has reached the workspace, then until everything rests
         while steps < max_steps and abs(float(striker.entity_pose.p[0])) > c.workspace_half + 0.02:
@@ -500,9 +551,17 @@ class DensePhysTask(BaseEnv):
             steps += 4
             if np.linalg.norm(striker.linear_velocity) < 1e-3 and steps > 40:
                 break  # stuck on the ramp
-        steps = self._settle(steps, max_steps, extra_moving=lambda: (
+        if c.striker_park_on_bounce:
+            # step singly until the striker turns back (it bounced off the object) or has passed
+            while steps < max_steps and striker.is_enabled:
+                self._simulate(1)
+                steps += 1
+                if travel * float(striker.linear_velocity[0]) < 0 or abs(float(striker.entity_pose.p[0])) > c.ramp_start:
+                    self._park_striker()
+        steps = self._settle(steps, max_steps, extra_moving=lambda: striker.is_enabled and (
             np.linalg.norm(striker.linear_velocity) > 0.05 and abs(float(striker.entity_pose.p[0])) < c.workspace_half + 0.03))
         self._park_striker()
+        mat.set_restitution(0.0)
         return steps
 
     def _park_striker(self) -> None:

@@ -68,7 +68,7 @@ class BalancedRandomPolicy(TensorDictModuleBase):
         c = self.config
         if type_idx == A.SLIDE:
             v = c.slide_speeds[speed_idx]
-            return v * v / (2 * FRICTION_MIN * G) + c.slide_contact_stroke + 0.02
+            return v * v / (2 * FRICTION_MIN * G) + c.slide_align_distance + c.slide_contact_stroke + 0.02
         if type_idx == A.SLOW_PUSH:
             return c.slow_push_distance + 0.01
         return self.collide_reach

@@ -17,6 +17,8 @@ Observations (written by :class:`densephys.envs.DensePhysEnv` at reset and in ``
                      ``MATERIAL`` / ``MASS_BIN`` / ``FRICTION_BIN`` / ``SHAPE_ID``
                      ``[max_objects]`` int64 (-1 where absent or not defined), ``PRESENT`` bool.
 - ``IS_INIT``        ``[1]`` bool, True on the first observation of a sequence.
+- ``REDRAWS``        int64 scalar, in collected datasets only: how often the collector re-drew
+                     this sequence because an object left the workspace (same in every step).
 
 Action (the env's action spec is the composite ``ACTION``; see :mod:`densephys.envs.actions`):
 
@@ -44,6 +46,7 @@ MASS_BIN = "mass_bin"
 FRICTION_BIN = "friction_bin"
 SHAPE_ID = "shape_id"
 PRESENT = "present"
+REDRAWS = "redraws"
 
 # torchrl standard keys
 NEXT = "next"

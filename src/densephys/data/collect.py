@@ -64,8 +64,14 @@ def rollout_sequence(env, policy, steps: int, seed: int, index: int) -> TensorDi
         policy.set_seed(s)
         td = env.rollout(steps, policy, auto_reset=True, break_when_any_done=False)
         if not bool(td.get((keys.NEXT, OUT_OF_WORKSPACE)).any()):
-            return td
+            return _with_redraws(td, attempt)
     raise RuntimeError(f"sequence {index}: an object left the workspace in {MAX_ATTEMPTS} attempts; check the env config")
+
+
+def _with_redraws(td: TensorDict, attempt: int) -> TensorDict:
+    """Record in every step how often the sequence was re-drawn (``keys.REDRAWS``)."""
+    td.set(keys.REDRAWS, torch.full(td.batch_size, attempt, dtype=torch.int64))
+    return td
 
 
 def _to_storage(td: TensorDict) -> TensorDict:
@@ -127,7 +133,7 @@ def _allocate(path: Path, env, steps: int, num_sequences: int) -> dict:
     """Pre-allocate the memmap storage from one probe rollout's structure (zeros); returns the camera info."""
     from densephys.policies import BalancedRandomPolicy
 
-    td = _to_storage(env.rollout(1, BalancedRandomPolicy(env.config), auto_reset=True))
+    td = _to_storage(_with_redraws(env.rollout(1, BalancedRandomPolicy(env.config), auto_reset=True), 0))
     template = td[0].zero_()
     storage = template.unsqueeze(0).unsqueeze(0).expand(num_sequences, steps).clone()
     storage.memmap_(path, num_threads=0)
