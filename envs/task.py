@@ -353,6 +353,11 @@ class DensePhysTask(BaseEnv):
         rng = np.random.default_rng(int(self._episode_seed[0]))
         pool = shape_ids(c.shape_split, c.num_train_shapes, c.num_test_shapes)
         chosen = [int(k) for k in rng.choice(pool, size=c.num_objects, replace=False)]
+        if options.get("shape_ids") is not None:  # reset(options={"shape_ids": [...]}) names the shapes
+            chosen = [int(k) for k in options["shape_ids"]]
+            if len(chosen) != c.num_objects or not all(0 <= k < c.num_shapes for k in chosen):
+                raise ValueError(f"options['shape_ids'] must name {c.num_objects} shape id(s) in "
+                                 f"0..{c.num_shapes - 1}, got {options['shape_ids']}")
         self._props = sample_properties(c.property_sampler, rng, c.num_objects)
         # Unused objects are taken out of the physics scene (disabled: no contacts, no cost) and
         # parked off camera. An episode can still inherit traces of earlier ones in the same scene
@@ -382,6 +387,12 @@ class DensePhysTask(BaseEnv):
         self._set_body(self.pusher, _PARK + [0, -1, c.pusher_radius], [1, 0, 0, 0])
         self.pusher._bodies[0].set_kinematic_target(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
         self._seg_lut = None
+
+    def set_object_pose(self, slot: int, xy, yaw: float) -> None:
+        """Put the object in ``slot`` at rest at table position ``xy`` (m) with ``yaw`` (rad)."""
+        if not 0 <= slot < len(self._active):
+            raise ValueError(f"slot must be in 0..{len(self._active) - 1}, got {slot}")
+        self._set_body(self.objects[self._active[slot]], [float(xy[0]), float(xy[1]), 0.0], _quat_z(float(yaw)))
 
     def _set_body(self, actor, p, q):
         ent = actor._objs[0]

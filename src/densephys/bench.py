@@ -1,4 +1,7 @@
-"""Benchmarks that print figures: ``python -m densephys.bench env`` and ``python -m densephys.bench model``.
+"""Benchmarks that print figures: ``python -m densephys.bench env``, ``... model`` and ``... physics``.
+
+``physics``: what the interactions reveal (:mod:`densephys.envs.calibration`): launch speeds,
+distances and their slopes on friction and mass, over the training shapes.
 
 ``env``: interactions per second of one process (the balanced-random policy on the
 slide+collide env, one object) at each resolution, split into physics, rendering, flow and
@@ -129,10 +132,47 @@ def bench_env(resolutions=(64, 160), sequences: int = 20, steps: int = 9) -> lis
     return rows
 
 
+def bench_physics(num_shapes: int = 24, grid: int = 6, **task_fields) -> dict[str, dict]:
+    """Slide and collision figures of merit (:mod:`densephys.envs.calibration`) of the default task
+    (with ``task_fields`` overridden) over the first ``num_shapes`` training shapes and a
+    ``grid`` x ``grid`` friction x mass grid; prints them and returns them."""
+    from densephys.envs.calibration import run_trials, summarise
+    from densephys.envs.properties import FRICTION_GRID, MASS_GRID
+    from densephys.envs.task import DensePhysTask, TaskConfig
+
+    cfg = TaskConfig(interactions=("slide", "collide"), **task_fields)
+    task = DensePhysTask(task_config=cfg, obs_mode="none")
+    mus = np.linspace(FRICTION_GRID[0], FRICTION_GRID[-1], grid)
+    ms = np.linspace(MASS_GRID[0], MASS_GRID[-1], grid)
+    shapes = range(min(num_shapes, cfg.num_train_shapes))
+    t0 = time.perf_counter()
+    out = {k: summarise(run_trials(task, k, shapes, mus, ms)) for k in ("slide", "collide")}
+    task.close()
+    s, c = out["slide"], out["collide"]
+    print(f"\n## physics ({s['trials']} slides at {cfg.slide_speeds[3]} m/s and {c['trials']} collisions; "
+          f"{len(shapes)} shapes x {grid} frictions x {grid} masses; {time.perf_counter() - t0:.1f} s)\n")
+    print(f"slide: launch {s['launch_mean']:.3f} m/s, CV {s['launch_cv']:.3f}, slope on log friction "
+          f"{s['launch_slope_friction']:+.3f}; by family " + ", ".join(f"{k} {v:.3f}" for k, v in s["launch_by_family"].items()))
+    print(f"slide: free slide / v^2/(2 mu g) {s['free_to_theory']:.3f}; slope of log free distance on log friction at the "
+          f"known launch {s['free_slope_friction']:.2f}; total distance {1e3 * s['distance_mean']:.1f} mm, residual sd of "
+          f"log distance {s['sd_log_distance']:.3f}; tipped {100 * s['tipped']:.1f}%")
+    print(f"collide: distance {1e3 * c['distance_mean']:.1f} mm (min {1e3 * c['distance_min']:.1f}); slope of log distance "
+          f"on log mass at fixed friction {c['slope_mass_fixed_friction']:.2f}, on log friction {c['slope_friction']:.2f}; "
+          f"residual sd {c['sd_log_distance']:.3f}; tipped {100 * c['tipped']:.1f}%")
+    return out
+
+
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv or argv[0] not in ("env", "model"):
-        sys.exit("usage: python -m densephys.bench {env,model} [options]")
+    if not argv or argv[0] not in ("env", "model", "physics"):
+        sys.exit("usage: python -m densephys.bench {env,model,physics} [options]")
+    if argv[0] == "physics":
+        p = argparse.ArgumentParser(prog="python -m densephys.bench physics")
+        p.add_argument("--shapes", type=int, default=24)
+        p.add_argument("--grid", type=int, default=6)
+        a = p.parse_args(argv[1:])
+        bench_physics(a.shapes, a.grid)
+        return None
     if argv[0] == "model":
         from densephys.bench_model import main as model_main
 

@@ -5,7 +5,9 @@ train and test splits of an env (collect them first, e.g. with the main job) and
 friction and mass bins of object 0 from *exact* motion features instead of a learned
 representation: per sequence, the mean log displacement of the object's centroid in each kind
 of interaction (slides at each of the 4 speeds, slow pushes, collisions; the missing kinds get
-the training mean), with their squares and pairwise products. Two decoders:
+the training mean), with their squares and pairwise products. The *rich* feature set adds, per
+kind, the mean displacement along and across the push (the slide direction, or +-x for a
+collision) and the mean absolute yaw change. Two decoders on each:
 
 - the paper's 30-way linear classifier (:func:`densephys.probes.decode_properties`, D_err), fit on
   the same number of train-split sequences as the main job's probe (``probe.train_sequences``);
@@ -15,6 +17,9 @@ the training mean), with their squares and pairwise products. Two decoders:
 A learned representation decoded linearly can hardly beat the first number, since these
 features hold everything the motion of the object's centroid shows; the second shows how much
 more a non-linear read-out of the same motions gets.
+
+It also reports the fraction of sequences the collector re-drew because an object left the
+workspace (``keys.REDRAWS``), a check that the kept data is not censored.
 
 On a dataset with material labels (``env=materials``) it also classifies the material of each
 sequence from the same features (linear SVM and boosted trees): a reference for the pixel SVM
@@ -31,20 +36,15 @@ import numpy as np
 
 from densephys import keys
 
-__all__ = ["motion_features", "oracle_probe", "main"]
+__all__ = ["motion_features", "rich_motion_features", "oracle_probe", "redrawn_fraction", "main"]
 
 
 def motion_features(td) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """``[N, 6]`` mean log centroid displacement per interaction kind (NaN where absent), labels."""
-    from densephys.envs import actions as A
-
     p0 = td.get(keys.OBJECT_POSE)[:, :, 0, :2].numpy()
     p1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, :2].numpy()
     disp = np.log(np.linalg.norm(p1 - p0, axis=-1) + 1e-4)
-    typ = td.get(keys.ACTION_TYPE).numpy()
-    speed = td.get(keys.ACTION_SPEED).numpy()
-    kinds = [(typ == A.SLIDE) & (speed == s) for s in range(A.NUM_SPEEDS)]
-    kinds += [typ == A.SLOW_PUSH, typ == A.COLLIDE]
+    kinds = _kinds(td)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # mean of an empty kind: NaN
         feats = np.stack([np.nanmean(np.where(k, disp, np.nan), 1) for k in kinds], 1)
@@ -56,20 +56,78 @@ def motion_features(td) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return feats, labels
 
 
+def _kinds(td) -> list[np.ndarray]:
+    from densephys.envs import actions as A
+
+    typ = td.get(keys.ACTION_TYPE).numpy()
+    speed = td.get(keys.ACTION_SPEED).numpy()
+    return [(typ == A.SLIDE) & (speed == s) for s in range(A.NUM_SPEEDS)] + [typ == A.SLOW_PUSH, typ == A.COLLIDE]
+
+
+def _yaw(q: np.ndarray) -> np.ndarray:
+    """Yaw (rad) of wxyz quaternions ``[..., 4]``."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def rich_motion_features(td) -> np.ndarray:
+    """``[N, 18]``: per interaction kind (as :func:`motion_features`) the mean signed log of the
+    displacement along the push, the mean displacement across it (m) and the mean absolute yaw
+    change (rad); NaN where a kind is absent."""
+    from densephys.envs import actions as A
+
+    pose0 = td.get(keys.OBJECT_POSE)[:, :, 0].double().numpy()
+    pose1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0].double().numpy()
+    d = pose1[..., :2] - pose0[..., :2]
+    typ = td.get(keys.ACTION_TYPE).numpy()
+    ang = A.direction_angle(td.get(keys.ACTION_DIRECTION)).double().numpy()
+    side = td.get(keys.ACTION_SIDE).numpy()
+    ang = np.where(typ == A.COLLIDE, np.where(side == 0, 0.0, np.pi), ang)  # side 0 pushes towards +x
+    ux, uy = np.cos(ang), np.sin(ang)
+    along = d[..., 0] * ux + d[..., 1] * uy
+    across = -d[..., 0] * uy + d[..., 1] * ux
+    turn = np.abs(np.angle(np.exp(1j * (_yaw(pose1[..., 3:]) - _yaw(pose0[..., 3:])))))
+    per_step = [np.sign(along) * np.log1p(np.abs(along) / 1e-3), across, turn]
+    cols = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for k in _kinds(td):
+            cols += [np.nanmean(np.where(k, f, np.nan), 1) for f in per_step]
+    return np.stack(cols, 1)
+
+
+def redrawn_fraction(td) -> float | None:
+    """Fraction of sequences that the collector re-drew at least once (None: not recorded)."""
+    if keys.REDRAWS not in td.keys():
+        return None
+    return float((td.get(keys.REDRAWS)[:, 0] > 0).float().mean())
+
+
 def _expand(f: np.ndarray, fill: np.ndarray) -> np.ndarray:
     f = np.where(np.isnan(f), fill, f)
     pairs = (f[:, :, None] * f[:, None, :]).reshape(len(f), -1)
     return np.concatenate([f, pairs], 1)
 
 
-def oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0) -> dict[str, Any]:
-    """D_err (linear 30-way) and mean absolute bin error (boosted trees) from exact motions."""
+def oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0,
+                 features: str = "centroid") -> dict[str, Any]:
+    """D_err (linear 30-way) and mean absolute bin error (boosted trees) from exact motions.
+
+    ``features``: ``centroid`` (:func:`motion_features`) or ``rich`` (those and
+    :func:`rich_motion_features`).
+    """
     from sklearn.ensemble import HistGradientBoostingRegressor
 
     from densephys.probes import decode_properties
 
-    ftr, ytr = motion_features(train_td if num_train is None else train_td[:num_train])
+    if features not in ("centroid", "rich"):
+        raise ValueError(f"features must be 'centroid' or 'rich', got {features!r}")
+    train_td = train_td if num_train is None else train_td[:num_train]
+    ftr, ytr = motion_features(train_td)
     fte, yte = motion_features(test_td)
+    if features == "rich":
+        ftr = np.concatenate([ftr, rich_motion_features(train_td)], 1)
+        fte = np.concatenate([fte, rich_motion_features(test_td)], 1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         fill = np.nanmean(ftr, 0)
@@ -77,7 +135,8 @@ def oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0
     xtr, xte = _expand(ftr, fill), _expand(fte, fill)
     lin = decode_properties(xtr, ytr["mass_bin"], ytr["friction_bin"], xte, yte["mass_bin"], yte["friction_bin"],
                             C=C, max_iter=5000)
-    out: dict[str, Any] = {"num_train": len(xtr), "num_test": len(xte), "random": lin["random"], "middle": lin["middle"]}
+    out: dict[str, Any] = {"num_train": len(xtr), "num_test": len(xte), "random": lin["random"], "middle": lin["middle"],
+                           "features": features}
     for prop in ("friction", "mass"):
         y1, y2 = ytr[f"{prop}_bin"], yte[f"{prop}_bin"]
         gbr = HistGradientBoostingRegressor(max_iter=200, learning_rate=0.05, random_state=0).fit(xtr, y1)
@@ -127,15 +186,22 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: no {s} dataset at {p}; collect it first (python -m densephys.collect "
                   f"{' '.join(args)})", file=sys.stderr)
             return 2
-    res = oracle_probe(load_dataset(paths["train"]), load_dataset(paths["test"]),
-                       num_train=cfg.probe.train_sequences)
-    print(f"oracle on exact centroid motions, {cfg.env.name}-{cfg.scale.name} "
-          f"(fit on {res['num_train']} train-split sequences, scored on {res['num_test']} test-split ones):")
-    for prop in ("friction", "mass"):
-        r = res[prop]
-        print(f"  {prop}: linear 30-way D_err {r['linear_d_err']:.2f}; boosted trees mean |bin error| "
-              f"{r['trees_abs_bin_error']:.2f}")
+    train_td, test_td = load_dataset(paths["train"]), load_dataset(paths["test"])
+    for features in ("centroid", "rich"):
+        res = oracle_probe(train_td, test_td, num_train=cfg.probe.train_sequences, features=features)
+        print(f"oracle on exact {features} motion features, {cfg.env.name}-{cfg.scale.name} "
+              f"(fit on {res['num_train']} train-split sequences, scored on {res['num_test']} test-split ones):")
+        for prop in ("friction", "mass"):
+            r = res[prop]
+            print(f"  {prop}: linear 30-way D_err {r['linear_d_err']:.2f}; boosted trees mean |bin error| "
+                  f"{r['trees_abs_bin_error']:.2f}")
     print(f"  (random D_err {res['random']:.2f}, predict-the-middle {res['middle']:.2f})")
+    fr = {s: redrawn_fraction(td) for s, td in (("train", train_td), ("test", test_td))}
+    if None in fr.values():
+        print("  re-drawn sequences: not recorded in this dataset")
+    else:
+        print(f"  re-drawn sequences (an object left the workspace): train {100 * fr['train']:.1f}%, "
+              f"test {100 * fr['test']:.1f}%")
     if "material" in res:
         r = res["material"]
         print(f"  material: linear SVM accuracy {100 * r['linear_svm_accuracy']:.1f}%, boosted trees "

@@ -71,17 +71,14 @@ def test_camera_matrices_available(env):
 
 
 # ---------------------------------------------------------------- physics
-def test_slide_goes_less_far_on_higher_friction(env):
-    slide = _act(type=A.SLIDE, direction=4, speed=2)
-    d_low = _displacement(env, slide, friction=0.45, mass=0.15)
-    d_high = _displacement(env, slide, friction=0.65, mass=0.15)
-    assert d_low > 1.25 * d_high, (d_low, d_high)
+# friction against the table, v^2 / (2 mu g) and the launch speed: tests/envs/test_calibration.py
 
 
 def test_slide_goes_further_at_higher_speed(env):
     d_slow = _displacement(env, _act(type=A.SLIDE, direction=4, speed=0), friction=0.55, mass=0.15)
     d_fast = _displacement(env, _act(type=A.SLIDE, direction=4, speed=3), friction=0.55, mass=0.15)
-    assert d_fast > 2.0 * d_slow, (d_slow, d_fast)
+    push = env.config.slide_align_distance + env.config.slide_contact_stroke  # moved with the pusher
+    assert d_fast - push > 3.0 * (d_slow - push), (d_slow, d_fast)  # (0.85 / 0.4)^2 = 4.5 for the free slide
 
 
 def test_slide_distance_nearly_independent_of_mass(env):
@@ -89,14 +86,6 @@ def test_slide_distance_nearly_independent_of_mass(env):
     d_light = _displacement(env, slide, mass=0.11, friction=0.55)
     d_heavy = _displacement(env, slide, mass=0.20, friction=0.55)
     assert abs(d_light - d_heavy) < 0.1 * (d_light + d_heavy) / 2, (d_light, d_heavy)
-
-
-def test_slide_distance_close_to_sliding_theory(env):
-    v = env.config.slide_speeds[3]
-    mu = 0.5
-    d = _displacement(env, _act(type=A.SLIDE, direction=4, speed=3), friction=mu, mass=0.15)
-    theory = v * v / (2 * mu * 9.81)
-    assert 0.6 * theory < d < 1.3 * theory + env.config.slide_contact_stroke, (d, theory)
 
 
 def test_heavier_object_moves_less_after_collision(env):
