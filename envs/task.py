@@ -423,7 +423,7 @@ class DensePhysTask(BaseEnv):
     # ------------------------------------------------------------------ stepping
     def parse_action(self, action) -> dict[str, int]:
         """Turn a ``[type, object, direction, speed, side]`` array or a dict into checked ints."""
-        names = ("type", "object", "direction", "speed", "side")
+        names = A.FIELD_NAMES
         if isinstance(action, dict):
             a = {n: int(np.asarray(action.get(n, 0)).reshape(-1)[0]) for n in names}
         else:

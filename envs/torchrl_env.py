@@ -38,8 +38,7 @@ from densephys.envs import actions as A
 from densephys.envs.flow import ground_truth_flow
 from densephys.envs.task import DensePhysTask, TaskConfig
 
-OUT_OF_WORKSPACE = "out_of_workspace"
-"""Key of a ``[1]`` bool flag: an object's centroid left the workspace during this step."""
+OUT_OF_WORKSPACE = keys.OUT_OF_WORKSPACE  # kept for imports from densephys.envs
 
 
 class DensePhysEnv(EnvBase):
@@ -162,7 +161,7 @@ class DensePhysEnv(EnvBase):
         """Check an action (``"action"`` sub-tensordict or dict of ints); raises ValueError if invalid."""
         if action is None:
             raise ValueError("the tensordict has no 'action' entry: expected ('action', type|object|direction|speed|side)")
-        return self.task.parse_action({n: action[n] for n in ("type", "object", "direction", "speed", "side")})
+        return self.task.parse_action({n: action[n] for n in A.FIELD_NAMES})
 
     def _observe(self, flow) -> TensorDict:
         t0 = time.perf_counter()

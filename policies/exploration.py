@@ -83,7 +83,7 @@ class BalancedRandomPolicy(TensorDictModuleBase):
             self.counts = torch.zeros(n, nt, no)
         self.counts[is_init] = 0
         poses = flat.get(keys.OBJECT_POSE)[:, :no, :2].double()
-        out = {k: torch.zeros(n, dtype=torch.int64) for k in ("type", "object", "direction", "speed", "side")}
+        out = {k: torch.zeros(n, dtype=torch.int64) for k in A.FIELD_NAMES}
         for b in range(n):
             w = (0.5 ** self.counts[b]).flatten()
             pick = int(torch.multinomial(w, 1, generator=self.generator))

@@ -6,7 +6,7 @@ from tensordict import TensorDict
 
 from densephys import keys
 from densephys.envs import actions as A
-from densephys.oracle import motion_features, oracle_probe
+from densephys.motion import motion_features, oracle_probe
 
 
 def _fake(n, rng, informative=True):

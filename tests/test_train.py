@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from densephys.train import ConfigError, load_checkpoint, run
+from densephys.runs import ConfigError, load_checkpoint
+from densephys.training import run
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ["scale=smoke", "logger.mode=disabled", "train.progress=false"]
@@ -121,7 +122,7 @@ def test_resume_continues_the_curve(smoke_run):
 
 
 def test_config_differences_skip_non_semantic_and_unshared_keys():
-    from densephys.train import config_differences
+    from densephys.runs import config_differences
 
     a = {"train": {"lr": 1e-3, "num_threads": 1, "epochs": 7}, "probe": {"pool": 4}, "run_dir": "/x", "old": 1}
     b = {"train": {"lr": 1e-3, "num_threads": 2, "epochs": 14}, "probe": {"pool": 2}, "run_dir": "y", "new": 2}
@@ -168,7 +169,7 @@ def test_overfits_a_batch_of_real_sequences(smoke_run):
     from densephys.data.splits import dataset_path
     from densephys.evaluate_utils import load_sequences
     from densephys.models import DensePhysNet
-    from densephys.train import model_config_from
+    from densephys.training import model_config_from
 
     cfg = _compose(_overrides(smoke_run, "overfit"))
     data = load_sequences(dataset_path(cfg, "train"))
@@ -192,7 +193,7 @@ def test_extract_representations_shapes(smoke_run):
     from densephys.data.splits import dataset_path
     from densephys.evaluate_utils import extract_representations, load_sequences
     from densephys.models import DensePhysNet
-    from densephys.train import model_config_from
+    from densephys.training import model_config_from
 
     cfg = _compose(_overrides(smoke_run, "extract"))
     data = load_sequences(dataset_path(cfg, "test"))
@@ -215,7 +216,7 @@ def test_extract_representations_shapes(smoke_run):
 @pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
 def test_scales_compose_to_valid_configs(scale):
     from densephys.models import DensePhysNetConfig
-    from densephys.train import model_config_from, probe_config_from, train_config_from
+    from densephys.training import model_config_from, probe_config_from, train_config_from
 
     cfg = _compose([f"scale={scale}"])
     mcfg = model_config_from(cfg.model)
@@ -261,7 +262,7 @@ def test_group_norm_model_is_the_same_in_train_and_eval_mode():
 @pytest.mark.parametrize("model", ["forward", "inverse", "pushnet"])
 def test_every_model_composes_at_every_scale(model, scale):
     from densephys.models import MODELS
-    from densephys.train import model_config_from, model_name_from
+    from densephys.training import model_config_from, model_name_from
 
     cfg = _compose([f"model={model}", f"scale={scale}"])
     assert model_name_from(cfg.model) == model
@@ -270,7 +271,7 @@ def test_every_model_composes_at_every_scale(model, scale):
 
 
 def test_cli_model_override_wins_over_the_scale_file():
-    from densephys.train import model_config_from
+    from densephys.training import model_config_from
 
     assert model_config_from(_compose(["scale=smoke"]).model).channels == 8  # model_scale/densephysnet_smoke
     for model in ("densephysnet", "inverse"):
@@ -310,7 +311,7 @@ def test_main_job_trains_the_baselines(smoke_run):
 def test_a_run_folder_in_use_is_refused(smoke_run):
     import fcntl
 
-    from densephys.train import LOCK, RunInUseError
+    from densephys.runs import LOCK, RunInUseError
 
     folder = smoke_run["run_dir"] / "locked"
     folder.mkdir(parents=True, exist_ok=True)

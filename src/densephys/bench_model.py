@@ -93,7 +93,7 @@ def conv_gflops(batch: int, channels: int, height: int, width: int, device: torc
 def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.device,
                     iters: int = 5, warmup: int = 2) -> float:
     """Seconds of one training step (forward, MSE, backward, Adam) on ``batch`` frames."""
-    from densephys.envs.actions import ACTION_VECTOR_DIM
+    from densephys.actions import ACTION_VECTOR_DIM
     from densephys.models import DensePhysNet
 
     torch.manual_seed(0)
@@ -118,7 +118,7 @@ def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.dev
 def bench_scale(scale: str, device: torch.device, iters: int, max_batch_cpu: int,
                 batch_override: int | None, conv_ref: dict[bool, float]) -> list[dict[str, Any]]:
     from densephys.models import flops_per_frame
-    from densephys.train import model_config_from, train_config_from
+    from densephys.training import model_config_from, train_config_from
 
     cfg = compose_scale(scale)
     mcfg = model_config_from(cfg.model)

@@ -12,7 +12,7 @@ Experiments (``conf/experiment/<name>.yaml``):
   (background subtraction of the depth), plastic / wood / metal; t-SNE figures.
 
 One command runs a whole experiment: every ``(run, seed)`` of the experiment is a run of the
-main job (``densephys.train.run``) in its own run folder (the default ``run_name``:
+main job (``densephys.training.run``) in its own run folder (the default ``run_name``:
 ``<env>-<scale>/<model>-e<epochs>-s<seed>``), so finished runs are reused (also those of the
 main job and of other experiments: the decoding and ablation experiments share their
 slide + collide DensePhysNet runs), interrupted ones resume from their checkpoints, and the
@@ -48,6 +48,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from densephys import keys
+from densephys.runs import load_trained_model
 
 __all__ = ["EXPERIMENTS", "ExperimentError", "split_overrides", "run_experiment", "main", "mean_std"]
 
@@ -144,11 +145,11 @@ def _finished(folder: Path, cfg: DictConfig) -> dict | None:
     A run is finished when its ``metrics.json`` and checkpoint exist, it has the requested
     epochs and a probe, and its stored config (``metrics.json``'s, or the checkpoint's for
     runs written before metrics kept it) agrees with ``cfg`` on every key that changes what it
-    computes (:func:`densephys.train.config_differences`). A run that differs only in
+    computes (:func:`densephys.runs.config_differences`). A run that differs only in
     ``probe.*`` is not finished: training it again re-runs the probe alone. One that differs in
     anything else raises :class:`ExperimentError` naming the keys (train would refuse to resume it).
     """
-    from densephys.train import config_differences, format_differences, load_checkpoint
+    from densephys.runs import config_differences, format_differences, load_checkpoint
 
     path = folder / "metrics.json"
     if not path.exists() or not (folder / "checkpoint.pt").exists():
@@ -174,7 +175,8 @@ def _finished(folder: Path, cfg: DictConfig) -> dict | None:
 
 def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train: bool = True) -> RunResult | None:
     """The run's results: reused if finished, else trained (or None when ``train`` is False)."""
-    from densephys.train import run, run_folder
+    from densephys.runs import run_folder
+    from densephys.training import run
 
     cfg = _compose_run(env, model, seed, overrides)
     folder = run_folder(cfg)
@@ -202,7 +204,7 @@ def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], j
     from concurrent.futures import ThreadPoolExecutor
 
     from densephys.data.splits import collect_splits, dataset_path
-    from densephys.train import run_folder
+    from densephys.runs import run_folder
 
     todo, collected = [], set()
     for env, model, seed in plan:
@@ -259,7 +261,7 @@ def _motion_oracle(res: RunResult) -> dict[str, float]:
     motions gets from this data, a reference for the learned representations."""
     from densephys.data import load_dataset
     from densephys.data.splits import dataset_path
-    from densephys.oracle import oracle_probe
+    from densephys.motion import oracle_probe
 
     t0 = time.perf_counter()
     n = res.cfg.probe.train_sequences
@@ -432,17 +434,6 @@ def _d_err_table(t: dict, first_col: str, seeds: int) -> list[str]:
 # ---- materials -----------------------------------------------------------------------------
 
 
-def load_trained_model(folder: Path, device: str | torch.device = "cpu") -> torch.nn.Module:
-    """The model of a run folder's checkpoint (eval mode)."""
-    from densephys.models import build_model
-    from densephys.train import load_checkpoint
-
-    ckpt = load_checkpoint(Path(folder) / "checkpoint.pt")
-    model, _ = build_model(ckpt.get("model_name", "densephysnet"), ckpt["model_config"])
-    model.load_state_dict(ckpt["model"])
-    return model.to(device).eval()
-
-
 @torch.no_grad()
 def last_step_maps(model, data, batch_size: int = 25) -> dict[str, torch.Tensor]:
     """R_p and R_v ``[N, C, h, w]`` at the last step of each sequence (eval mode, no flow given)."""
@@ -550,7 +541,7 @@ def _material_oracle(exp: DictConfig, res: RunResult) -> dict | None:
     same train / test sequences (:mod:`densephys.oracle`): what the motions allow a linear read-out."""
     from densephys.data import load_dataset
     from densephys.data.splits import dataset_path
-    from densephys.oracle import oracle_probe
+    from densephys.motion import oracle_probe
 
     t0 = time.perf_counter()
     tr = load_dataset(dataset_path(res.cfg, "train"))[: int(exp.train_sequences)]
@@ -792,7 +783,7 @@ def main(argv: list[str] | None = None) -> int:
         from hydra.errors import HydraException
 
         from densephys.data.collect import DatasetMismatchError
-        from densephys.train import ConfigError
+        from densephys.runs import ConfigError
 
         if isinstance(e, (ConfigError, HydraException, ExperimentError, DatasetMismatchError)):
             print(f"error: {e}", file=sys.stderr)

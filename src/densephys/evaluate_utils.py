@@ -106,7 +106,7 @@ class Sequences:
     def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
         """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``)."""
         td = self.model_input(idx, device)
-        td.set((keys.NEXT, keys.FLOW), self.flow[idx].to(td.device))
+        td.set(keys.NEXT_FLOW, self.flow[idx].to(td.device))
         return td
 
     def nbytes(self) -> int:
@@ -134,10 +134,10 @@ def load_sequences(path: str | Path, max_sequences: int | None = None, start: in
         depth=td.get(keys.DEPTH).to(torch.float32).contiguous(),
         action=td.get(keys.ACTION_VECTOR).to(torch.float32).contiguous(),
         is_init=td.get(keys.IS_INIT).to(torch.bool).contiguous(),
-        flow=td.get((keys.NEXT, keys.FLOW)).to(torch.float32).contiguous(),
+        flow=td.get(keys.NEXT_FLOW).to(torch.float32).contiguous(),
         segmentation=td.get(keys.SEGMENTATION).to(torch.uint8).contiguous(),
-        next_depth=td.get((keys.NEXT, keys.DEPTH)).to(torch.float32).contiguous(),
-        next_segmentation=td.get((keys.NEXT, keys.SEGMENTATION)).to(torch.uint8).contiguous(),
+        next_depth=td.get(keys.NEXT_DEPTH).to(torch.float32).contiguous(),
+        next_segmentation=td.get(keys.NEXT_SEGMENTATION).to(torch.uint8).contiguous(),
         # properties are constant within a sequence: read them at step 0
         mass_bin=phys.get(keys.MASS_BIN)[:, 0].to(torch.int64).clone(),
         friction_bin=phys.get(keys.FRICTION_BIN)[:, 0].to(torch.int64).clone(),

@@ -17,6 +17,7 @@ Observations (written by :class:`densephys.envs.DensePhysEnv` at reset and in ``
                      ``MATERIAL`` / ``MASS_BIN`` / ``FRICTION_BIN`` / ``SHAPE_ID``
                      ``[max_objects]`` int64 (-1 where absent or not defined), ``PRESENT`` bool.
 - ``IS_INIT``        ``[1]`` bool, True on the first observation of a sequence.
+- ``OUT_OF_WORKSPACE`` ``[1]`` bool: an object's centroid left the workspace during this step.
 - ``REDRAWS``        int64 scalar, in collected datasets only: how often the collector re-drew
                      this sequence because an object left the workspace (same in every step).
 
@@ -27,7 +28,8 @@ Action (the env's action spec is the composite ``ACTION``; see :mod:`densephys.e
 - ``ACTION_VECTOR``  ``[ACTION_VECTOR_DIM]`` float32, the encoded action the model reads; written
   by policies with :func:`densephys.envs.actions.encode_action`.
 
-Model outputs (:mod:`densephys.models`): ``PRED_FLOW`` ``[2, H, W]``, ``R_V`` / ``R_P`` / ``R_A``
+Model outputs (:mod:`densephys.models`): ``PRED_FLOW`` ``[2, H, W]``, ``ACTION_LOGITS`` (inverse
+model), ``R_V`` / ``R_P`` / ``R_A``
 ``[C, H', W']`` and the recurrent state ``MODEL_STATE`` (R_a of the previous step), which is read
 at the root and written to ``("next", MODEL_STATE)``.
 """
@@ -47,9 +49,13 @@ FRICTION_BIN = "friction_bin"
 SHAPE_ID = "shape_id"
 PRESENT = "present"
 REDRAWS = "redraws"
+OUT_OF_WORKSPACE = "out_of_workspace"
 
 # torchrl standard keys
 NEXT = "next"
+NEXT_DEPTH = (NEXT, DEPTH)
+NEXT_SEGMENTATION = (NEXT, SEGMENTATION)
+NEXT_FLOW = (NEXT, FLOW)
 DONE = "done"
 TERMINATED = "terminated"
 TRUNCATED = "truncated"
@@ -70,3 +76,5 @@ R_V = "R_v"
 R_P = "R_p"
 R_A = "R_a"
 MODEL_STATE = "densephys_state"
+ACTION_LOGITS = "action_logits"
+"""Inverse model: nested ``(ACTION_LOGITS, field)`` logits of each action field."""

@@ -12,6 +12,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from densephys import actions as A
 from densephys import keys
 from densephys.data import DatasetMismatchError, collect, finished, load_dataset
 from densephys.envs import TaskConfig
@@ -43,7 +44,7 @@ def test_dataset_loads_with_load_memmap(reference):
     assert td[keys.SEGMENTATION].shape == (N, T, h, h)
     assert td[keys.NEXT, keys.FLOW].shape == (N, T, 2, h, h)
     assert td[keys.ACTION_VECTOR].shape[-1] == 27
-    for k in ("type", "object", "direction", "speed", "side"):
+    for k in A.FIELD_NAMES:
         assert td[keys.ACTION, k].shape == (N, T)
     assert td[keys.PHYSICS, keys.MASS].shape == (N, T, CFG.max_objects)
     assert td[keys.IS_INIT][:, 0].all() and not td[keys.IS_INIT][:, 1:].any()

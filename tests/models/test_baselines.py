@@ -77,7 +77,7 @@ def test_inverse_model_outputs_and_fits():
     td = _batch()
     out = m(td.clone())
     assert out[keys.R_P].shape == (B, T, 8, H, H)
-    assert out["action_logits", "direction"].shape == (B, T, 16)
+    assert out[keys.ACTION_LOGITS, "direction"].shape == (B, T, 16)
     first, last = _fits(m, td)
     assert last < 0.5 * first
 

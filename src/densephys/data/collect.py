@@ -56,14 +56,12 @@ def sequence_seed(seed: int, index: int, attempt: int = 0) -> int:
 
 def rollout_sequence(env, policy, steps: int, seed: int, index: int) -> TensorDict:
     """Roll out sequence ``index``: ``[steps]`` TensorDict, re-drawn while an object leaves the workspace."""
-    from densephys.envs.torchrl_env import OUT_OF_WORKSPACE
-
     for attempt in range(MAX_ATTEMPTS):
         s = sequence_seed(seed, index, attempt)
         env.set_seed(s)
         policy.set_seed(s)
         td = env.rollout(steps, policy, auto_reset=True, break_when_any_done=False)
-        if not bool(td.get((keys.NEXT, OUT_OF_WORKSPACE)).any()):
+        if not bool(td.get((keys.NEXT, keys.OUT_OF_WORKSPACE)).any()):
             return _with_redraws(td, attempt)
     raise RuntimeError(f"sequence {index}: an object left the workspace in {MAX_ATTEMPTS} attempts; check the env config")
 

@@ -32,11 +32,9 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from densephys import keys
-from densephys.envs import actions as A
+from densephys import actions as A
 from densephys.models.densephysnet import DensePhysNet, normalize_depth
 
-NEXT_DEPTH = (keys.NEXT, keys.DEPTH)
-NEXT_SEGMENTATION = (keys.NEXT, keys.SEGMENTATION)
 
 
 class ForwardModel(DensePhysNet):
@@ -122,8 +120,8 @@ class InverseModel(_SequenceModule):
         super().__init__()
         cfg = config or BaselineConfig(**overrides)
         self.config = cfg
-        self.in_keys = [keys.DEPTH, NEXT_DEPTH]
-        self.out_keys = [keys.R_P, "action_logits"]
+        self.in_keys = [keys.DEPTH, keys.NEXT_DEPTH]
+        self.out_keys = [keys.R_P, keys.ACTION_LOGITS]
         self.encoder = _encoder(2, cfg.channels, cfg.downsample)
         sizes = {"type": A.NUM_TYPES, "direction": A.NUM_DIRECTIONS, "speed": A.NUM_SPEEDS, "side": A.NUM_SIDES}
         self.heads = nn.ModuleDict({f"{n}_head": nn.Linear(cfg.channels, k) for n, k in sizes.items()})
@@ -131,14 +129,14 @@ class InverseModel(_SequenceModule):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         batch = td.batch_size
         d0 = td.get(keys.DEPTH).reshape(-1, *td.get(keys.DEPTH).shape[len(batch):])
-        d1 = td.get(NEXT_DEPTH).reshape(d0.shape)
+        d1 = td.get(keys.NEXT_DEPTH).reshape(d0.shape)
         s = self.config.depth_scale
         x = torch.cat([normalize_depth(d0, s), normalize_depth(d1, s)], 1)
         feat = self.encoder(x)  # [N, C, h, w]
         pooled = F.relu(feat).amax((-1, -2))
         td.set(keys.R_P, feat.reshape(*batch, *feat.shape[1:]))
         for name, head in self.heads.items():
-            td.set(("action_logits", name.removesuffix("_head")), head(pooled).reshape(*batch, -1))
+            td.set((keys.ACTION_LOGITS, name.removesuffix("_head")), head(pooled).reshape(*batch, -1))
         return td
 
     def training_loss(self, td: TensorDictBase):
@@ -150,7 +148,7 @@ class InverseModel(_SequenceModule):
         loss = 0.0
         stats = {}
         for name, m in masks.items():
-            logits = out.get(("action_logits", name))
+            logits = out.get((keys.ACTION_LOGITS, name))
             if m.any():
                 ce = F.cross_entropy(logits[m], tgt[name][m])
                 loss = loss + ce
@@ -168,7 +166,7 @@ class PushNetModel(_SequenceModule):
         super().__init__()
         cfg = config or BaselineConfig(**overrides)
         self.config = cfg
-        self.in_keys = [keys.SEGMENTATION, NEXT_SEGMENTATION, keys.ACTION_VECTOR, keys.IS_INIT]
+        self.in_keys = [keys.SEGMENTATION, keys.NEXT_SEGMENTATION, keys.ACTION_VECTOR, keys.IS_INIT]
         self.out_keys = [keys.R_P]
         c, h = cfg.channels, cfg.hidden
         self.encoder = nn.Sequential(_encoder(2, c, cfg.downsample), nn.ReLU(), nn.AdaptiveAvgPool2d(4), nn.Flatten(),
@@ -182,7 +180,7 @@ class PushNetModel(_SequenceModule):
             raise ValueError(f"PushNetModel runs on [B, T] sequences, got batch size {tuple(td.batch_size)}")
         b, t = td.batch_size
         m0 = (td.get(keys.SEGMENTATION) > 0).float().reshape(b * t, 1, *td.get(keys.SEGMENTATION).shape[-2:])
-        m1 = (td.get(NEXT_SEGMENTATION) > 0).float().reshape(m0.shape)
+        m1 = (td.get(keys.NEXT_SEGMENTATION) > 0).float().reshape(m0.shape)
         e = self.encoder(torch.cat([m0, m1], 1)).reshape(b, t, -1)
         a = self.action_mlp(td.get(keys.ACTION_VECTOR).float())
         return e, a

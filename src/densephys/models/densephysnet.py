@@ -78,7 +78,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from densephys import keys
-from densephys.envs.actions import ACTION_VECTOR_DIM
+from densephys.actions import ACTION_VECTOR_DIM
 
 __all__ = [
     "DensePhysNet",
@@ -114,7 +114,7 @@ class DensePhysNetConfig:
             ``ceil(W / downsample)``. 1 is the paper (full 160x160 features).
         num_res_blocks: residual blocks after the gate of the aggregator (paper: 50).
         action_dim: length of the action vector (``ACTION_VECTOR_DIM`` of
-            :mod:`densephys.envs.actions`).
+            :mod:`densephys.actions`).
         action_hidden: hidden widths of the action encoder MLP (paper: 64, 128, 256, 256, 256,
             512; its output layer has ``channels * kernel_size**2`` units, 800 in the paper).
         kernel_size: size of the action kernels of the cross-convolution (paper: 5); odd.
@@ -496,7 +496,7 @@ class DensePhysNet(TensorDictModuleBase):
 
     - ``keys.DEPTH`` ``[1, H, W]`` float, metres (0 where nothing is hit); normalised inside
       with :func:`normalize_depth`.
-    - ``keys.ACTION_VECTOR`` ``[action_dim]`` float (:func:`densephys.envs.actions.encode_action`).
+    - ``keys.ACTION_VECTOR`` ``[action_dim]`` float (:func:`densephys.actions.encode_action`).
     - ``keys.IS_INIT`` ``[1]`` bool, optional (False if absent): True zeroes the memory.
     - ``keys.MODEL_STATE`` ``[C, H', W']`` float, optional (zeros if absent): the memory written
       by the previous step. In sequence mode only time index 0 is read.
@@ -616,7 +616,7 @@ class DensePhysNet(TensorDictModuleBase):
         with self.set_recurrent_mode(True):
             out = self(tensordict)
         pred = out.get(keys.PRED_FLOW)
-        loss = F.mse_loss(pred, tensordict.get((keys.NEXT, keys.FLOW)).to(pred.dtype))
+        loss = F.mse_loss(pred, tensordict.get(keys.NEXT_FLOW).to(pred.dtype))
         return loss, {"loss": loss.detach()}
 
     # ---- helpers --------------------------------------------------------------------------

@@ -1,0 +1,159 @@
+"""Exact-motion features and the oracle probe (a library; the app is :mod:`densephys.oracle`).
+
+Decodes, from collected train and test splits of an env, the
+friction and mass bins of object 0 from *exact* motion features instead of a learned
+representation: per sequence, the mean log displacement of the object's centroid in each kind
+of interaction (slides at each of the 4 speeds, slow pushes, collisions; the missing kinds get
+the training mean), with their squares and pairwise products. The *rich* feature set adds, per
+kind, the mean displacement along and across the push (the slide direction, or +-x for a
+collision) and the mean absolute yaw change. Two decoders on each:
+
+- the paper's 30-way linear classifier (:func:`densephys.probes.decode_properties`, D_err), fit on
+  the same number of train-split sequences as the main job's probe (``probe.train_sequences``);
+- gradient-boosted regression trees, scored as the mean absolute bin error of the rounded
+  prediction (a non-linear reference).
+
+A learned representation decoded linearly can hardly beat the first number, since these
+features hold everything the motion of the object's centroid shows; the second shows how much
+more a non-linear read-out of the same motions gets.
+
+It also reports the fraction of sequences the collector re-drew because an object left the
+workspace (``keys.REDRAWS``), a check that the kept data is not censored.
+
+On a dataset with material labels (``env=materials``) it also classifies the material of each
+sequence from the same features (linear SVM and boosted trees): a reference for the pixel SVM
+of the materials experiment.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+
+from densephys import keys
+
+__all__ = ["motion_features", "rich_motion_features", "oracle_probe", "redrawn_fraction"]
+
+
+def motion_features(td) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``[N, 6]`` mean log centroid displacement per interaction kind (NaN where absent), labels."""
+    p0 = td.get(keys.OBJECT_POSE)[:, :, 0, :2].numpy()
+    p1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, :2].numpy()
+    disp = np.log(np.linalg.norm(p1 - p0, axis=-1) + 1e-4)
+    kinds = _kinds(td)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # mean of an empty kind: NaN
+        feats = np.stack([np.nanmean(np.where(k, disp, np.nan), 1) for k in kinds], 1)
+    phys = td.get(keys.PHYSICS)
+    labels = {"mass_bin": phys.get(keys.MASS_BIN)[:, 0, 0].numpy(),
+              "friction_bin": phys.get(keys.FRICTION_BIN)[:, 0, 0].numpy()}
+    if keys.MATERIAL in phys.keys():
+        labels["material"] = phys.get(keys.MATERIAL)[:, 0, 0].numpy()
+    return feats, labels
+
+
+def _kinds(td) -> list[np.ndarray]:
+    from densephys import actions as A
+
+    typ = td.get(keys.ACTION_TYPE).numpy()
+    speed = td.get(keys.ACTION_SPEED).numpy()
+    return [(typ == A.SLIDE) & (speed == s) for s in range(A.NUM_SPEEDS)] + [typ == A.SLOW_PUSH, typ == A.COLLIDE]
+
+
+def _yaw(q: np.ndarray) -> np.ndarray:
+    """Yaw (rad) of wxyz quaternions ``[..., 4]``."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def rich_motion_features(td) -> np.ndarray:
+    """``[N, 18]``: per interaction kind (as :func:`motion_features`) the mean signed log of the
+    displacement along the push, the mean displacement across it (m) and the mean absolute yaw
+    change (rad); NaN where a kind is absent."""
+    from densephys import actions as A
+
+    pose0 = td.get(keys.OBJECT_POSE)[:, :, 0].double().numpy()
+    pose1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0].double().numpy()
+    d = pose1[..., :2] - pose0[..., :2]
+    typ = td.get(keys.ACTION_TYPE).numpy()
+    ang = A.direction_angle(td.get(keys.ACTION_DIRECTION)).double().numpy()
+    side = td.get(keys.ACTION_SIDE).numpy()
+    ang = np.where(typ == A.COLLIDE, np.where(side == 0, 0.0, np.pi), ang)  # side 0 pushes towards +x
+    ux, uy = np.cos(ang), np.sin(ang)
+    along = d[..., 0] * ux + d[..., 1] * uy
+    across = -d[..., 0] * uy + d[..., 1] * ux
+    turn = np.abs(np.angle(np.exp(1j * (_yaw(pose1[..., 3:]) - _yaw(pose0[..., 3:])))))
+    per_step = [np.sign(along) * np.log1p(np.abs(along) / 1e-3), across, turn]
+    cols = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for k in _kinds(td):
+            cols += [np.nanmean(np.where(k, f, np.nan), 1) for f in per_step]
+    return np.stack(cols, 1)
+
+
+def redrawn_fraction(td) -> float | None:
+    """Fraction of sequences that the collector re-drew at least once (None: not recorded)."""
+    if keys.REDRAWS not in td.keys():
+        return None
+    return float((td.get(keys.REDRAWS)[:, 0] > 0).float().mean())
+
+
+def _expand(f: np.ndarray, fill: np.ndarray) -> np.ndarray:
+    f = np.where(np.isnan(f), fill, f)
+    pairs = (f[:, :, None] * f[:, None, :]).reshape(len(f), -1)
+    return np.concatenate([f, pairs], 1)
+
+
+def oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0,
+                 features: str = "centroid") -> dict[str, Any]:
+    """D_err (linear 30-way) and mean absolute bin error (boosted trees) from exact motions.
+
+    ``features``: ``centroid`` (:func:`motion_features`) or ``rich`` (those and
+    :func:`rich_motion_features`).
+    """
+    from sklearn.ensemble import HistGradientBoostingRegressor
+
+    from densephys.probes import decode_properties
+
+    if features not in ("centroid", "rich"):
+        raise ValueError(f"features must be 'centroid' or 'rich', got {features!r}")
+    train_td = train_td if num_train is None else train_td[:num_train]
+    ftr, ytr = motion_features(train_td)
+    fte, yte = motion_features(test_td)
+    if features == "rich":
+        ftr = np.concatenate([ftr, rich_motion_features(train_td)], 1)
+        fte = np.concatenate([fte, rich_motion_features(test_td)], 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        fill = np.nanmean(ftr, 0)
+    fill = np.where(np.isnan(fill), 0.0, fill)  # a kind absent from the whole env
+    xtr, xte = _expand(ftr, fill), _expand(fte, fill)
+    lin = decode_properties(xtr, ytr["mass_bin"], ytr["friction_bin"], xte, yte["mass_bin"], yte["friction_bin"],
+                            C=C, max_iter=5000)
+    out: dict[str, Any] = {"num_train": len(xtr), "num_test": len(xte), "random": lin["random"], "middle": lin["middle"],
+                           "features": features}
+    for prop in ("friction", "mass"):
+        y1, y2 = ytr[f"{prop}_bin"], yte[f"{prop}_bin"]
+        gbr = HistGradientBoostingRegressor(max_iter=200, learning_rate=0.05, random_state=0).fit(xtr, y1)
+        pred = np.clip(np.round(gbr.predict(xte)), 0, 29)
+        out[prop] = {"linear_d_err": lin[prop]["d_err"], "trees_abs_bin_error": float(np.abs(pred - y2).mean())}
+    if "material" in ytr and (ytr["material"] >= 0).all() and (yte["material"] >= 0).all():
+        out["material"] = _material_oracle(xtr, ytr["material"], xte, yte["material"], C=C)
+    return out
+
+
+def _material_oracle(xtr, ytr, xte, yte, C: float = 1.0) -> dict[str, float]:
+    """Accuracy of a linear SVM (standardised features) and of boosted trees on the material label."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import LinearSVC
+
+    svm = make_pipeline(StandardScaler(), LinearSVC(C=C, max_iter=20000)).fit(xtr, ytr)
+    trees = HistGradientBoostingClassifier(max_iter=200, learning_rate=0.05, random_state=0).fit(xtr, ytr)
+    return {"linear_svm_accuracy": float((svm.predict(xte) == yte).mean()),
+            "trees_accuracy": float((trees.predict(xte) == yte).mean()),
+            "chance": float(np.bincount(yte).max() / len(yte))}

@@ -1,0 +1,126 @@
+"""Run folders, checkpoints and config comparison: the library behind every app.
+
+A *run* is one training of one model on one env at one scale, in its own folder
+``<run_dir>/<run_name>/`` (default ``runs/<env>-<scale>/<model>-e<epochs>-s<seed>/``): its
+``checkpoint.pt``, ``metrics.json``, ``history.json``, report and logs. The training pipeline
+(:mod:`densephys.training`) writes runs; the evaluation suite, the benchmarks and the oracle read
+them through this module, so that no app imports another.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+__all__ = [
+    "CHECKPOINT", "METRICS", "HISTORY", "LOCK", "ConfigError", "RunInUseError", "NON_SEMANTIC_KEYS",
+    "config_differences", "format_differences", "run_folder", "save_checkpoint", "load_checkpoint",
+    "write_json", "load_trained_model",
+]
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.json"
+HISTORY = "history.json"
+
+class ConfigError(ValueError):
+    """A config node holds an unknown key or a bad value (the message names it)."""
+
+
+LOCK = ".run.lock"
+
+
+class RunInUseError(RuntimeError):
+    """Another process is training in the same run folder."""
+
+
+# Keys of a run's resolved config that do not change what it computes: where it runs and how
+# it reports (threads, device, bars, logging, folder names). Every other key is compared when a
+# run is resumed (:func:`densephys.training.run`) or reused (:mod:`densephys.evaluate`).
+NON_SEMANTIC_KEYS = ("run_name", "run_dir", "data_dir", "workers", "logger", "train.num_threads",
+                     "train.device", "train.progress", "train.eval_batch_size", "train.log_every",
+                     "train.flow_examples", "train.debug_nan_at_step", "hydra")
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix.rstrip("."): d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flatten(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+    return out
+
+
+def config_differences(stored: dict, requested: dict, ignore: tuple[str, ...] = ()) -> list[tuple[str, Any, Any]]:
+    """``(key, stored value, requested value)`` for every semantic key where two resolved configs differ.
+
+    Keys under :data:`NON_SEMANTIC_KEYS` and ``ignore`` (dotted prefixes) are skipped, and so
+    are keys only one side has: a key added to the configs after a run was trained is taken to
+    keep its old behaviour by default (a model of another name is caught by its name).
+    """
+    skip = NON_SEMANTIC_KEYS + tuple(ignore)
+    a, b = _flatten(stored), _flatten(requested)
+    out = []
+    for key in sorted(set(a) & set(b)):
+        if any(key == s or key.startswith(s + ".") for s in skip):
+            continue
+        if a[key] != b[key]:
+            out.append((key, a[key], b[key]))
+    return out
+
+
+def format_differences(diffs: list[tuple[str, Any, Any]], limit: int = 6) -> str:
+    shown = ", ".join(f"{k}: {a!r} there, {b!r} asked" for k, a, b in diffs[:limit])
+    return shown + (f" (and {len(diffs) - limit} more)" if len(diffs) > limit else "")
+
+
+def run_folder(cfg: DictConfig) -> Path:
+    """``<run_dir>/<run_name>`` (default ``runs/<env>-<scale>/<model>-e<epochs>-s<seed>``)."""
+    return Path(cfg.run_dir) / str(cfg.run_name)
+
+
+def save_checkpoint(path: Path, payload: dict) -> None:
+    """Write ``payload`` to ``path`` atomically (a temporary file, then ``os.replace``)."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, torch.Tensor):
+        return o.tolist()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def load_trained_model(folder: str | Path, device: str | torch.device = "cpu") -> torch.nn.Module:
+    """The model of a run folder's checkpoint, in eval mode on ``device``."""
+    from densephys.models import build_model
+
+    path = Path(folder) / CHECKPOINT
+    if not path.exists():
+        raise FileNotFoundError(f"no {CHECKPOINT} in {folder}; train the run first (python -m densephys.train ...)")
+    ck = load_checkpoint(path)
+    model, _ = build_model(ck.get("model_name", "densephysnet"), ck["model_config"])
+    model.load_state_dict(ck["model"])
+    return model.to(device).eval()

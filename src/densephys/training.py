@@ -1,0 +1,666 @@
+"""The main job's pipeline, a library: :func:`run` on a composed config.
+
+The app is ``python -m densephys.train env=slide_collide [model=densephysnet]`` (:mod:`densephys.train`).
+
+``model=`` picks any registered model (:mod:`densephys.models.registry`): ``densephysnet``
+(default), ``forward``, ``inverse`` or ``pushnet``; its config is ``conf/model/<model>.yaml``
+with the scale's sizes from ``conf/model_scale/<model>_<scale>.yaml``.
+
+Stages, each timed (``metrics.json["timings_s"]``):
+
+1. **collect**: the train and test datasets of the config, if missing
+   (:func:`densephys.data.splits.collect_splits`; resumable).
+2. **load**: both splits into RAM as float32 tensors (:func:`densephys.evaluate_utils.load_sequences`).
+3. **train**: the model on batches of whole train-split sequences
+   (:meth:`~densephys.evaluate_utils.Sequences.training_input`), loss ``model.training_loss``
+   (DensePhysNet: sequence mode, every step of a sequence, the memory reset where ``is_init``,
+   MSE on the flow of each step), Adam (``train.betas``), lr ``train.lr`` x ``train.lr_decay``
+   per epoch; after each epoch a validation on the test split (novel shapes) and a checkpoint.
+   The validation of a model that predicts flow (``predicts_flow``: densephysnet, forward) is
+   the flow endpoint error (EPE) on object pixels (segmentation > 0 at t) beside the zero-flow
+   baseline's; of the others (inverse, pushnet) the mean training loss on those sequences in
+   eval mode (``history.json`` val entries then carry ``loss`` and ``epe: null``).
+4. **probe**: the model is rolled over held-out sequences in eval mode without flow
+   supervision; 30-way linear decoders of friction and mass on features of R_p and, where the
+   model has one, R_v (bounding-box features of slot 0, segmentation of that step, for feature
+   maps; vector representations such as Push-Net's as they are) give D_err at the last step
+   and per step (:func:`densephys.evaluate_utils.probe_properties`). Where the decoders are trained is
+   ``probe.train_split``: ``train`` (default, as the paper): on the first
+   ``probe.train_sequences`` train-split sequences (seen by the model in training, their
+   labels never), scored on the test split (novel shapes); ``test``: on a
+   ``1 - probe.test_fraction`` part of the test split, scored on the rest.
+5. **report**: ``metrics.json`` (every final number; ``val`` is the final flow validation on
+   the whole test split, or ``{"epe": null, "loss": ...}`` for a model without flow),
+   ``report.md`` + PNG plots, wandb (offline by default: config, losses, validation EPEs or
+   losses, flow images, probe results, the final checkpoint as an artifact).
+
+Run folder ``<run_dir>/<run_name>/``, by default
+``runs/<env>-<scale>/<model>-e<train.epochs>-s<train.seed>/`` (e.g.
+``runs/slide_collide-cpu/densephysnet-e7-s0/``; the evaluation suite reuses these folders):
+``checkpoint.pt`` (written atomically after every epoch: model, model name and config,
+optimizer, scheduler, epoch, global step, RNG states, wandb run id, history), ``metrics.json``
+(``model``: name, class, config, parameters, ``macs_per_frame`` for DensePhysNet configs),
+``history.json``, ``report.md``, ``*.png``, ``wandb/``, ``hydra/``.
+
+Resuming: rerun the same command. Training continues after the last finished epoch, at the
+same global step numbers (the batch order of epoch ``e`` depends only on ``(train.seed, e)``).
+A checkpoint of another model name or config in the run folder fails the run, naming both.
+Extending a finished run to more epochs: the default run name holds the epoch count, so name
+the old folder, ``run_name=slide_collide-cpu/densephysnet-e7-s0 train.epochs=10`` (a plain
+``train.epochs=10`` starts a new run ``...-e10-s0``). Offline wandb cannot append to an earlier
+offline run, so a resumed job starts a new offline run under the *same* run id (kept in the
+checkpoint) and logs from the step where the last one stopped (see :mod:`densephys.logging`).
+
+A non-finite loss stops the run (exit status 1) with a message naming the step, before any
+optimizer step or checkpoint write, so the last good checkpoint stays as it was.
+Rerunning a finished run trains no further; it redoes the final validation, probe and report.
+Steps an interrupted invocation logged after its last checkpoint are logged again (same step
+numbers) by the resumed one; ``history.json`` holds only those of the checkpoint.
+``train.debug_nan_at_step`` is a **test hook**: it turns the loss at that global step into NaN.
+
+Config validation: the composed config is in hydra's struct mode, so ``train.epoch=3`` fails
+naming the key; the ``model``, ``train`` and ``probe`` nodes are also checked against the
+model's config dataclass (:func:`densephys.models.build_config`; e.g.
+:class:`~densephys.models.DensePhysNetConfig`), :class:`TrainConfig` and :class:`ProbeConfig`
+(``+train.foo=1`` fails too, naming ``train.foo``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from densephys.models import DensePhysNetConfig, available_models, build_config, build_model, flops_per_frame
+from densephys.runs import (CHECKPOINT, HISTORY, LOCK, METRICS, ConfigError, RunInUseError, config_differences,
+                            format_differences, load_checkpoint, run_folder, save_checkpoint, write_json)
+
+__all__ = [
+    "TrainConfig",
+    "ProbeConfig",
+    "ConfigError",
+    "NonFiniteLossError",
+    "model_name_from",
+    "model_config_from",
+    "train_config_from",
+    "probe_config_from",
+    "run_folder",
+    "run",
+    "RunInUseError",
+]
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+class NonFiniteLossError(RuntimeError):
+    """The training loss became NaN or infinite."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The ``train`` config node (defaults in ``conf/config.yaml``, sizes in ``conf/scale/``).
+
+    Attributes:
+        epochs: passes over the train split.
+        batch_size: whole sequences per batch (paper: 32).
+        lr: Adam learning rate (paper: 1e-3).
+        lr_decay: multiplicative lr decay per epoch (paper: 0.9).
+        betas: Adam betas (paper: 0.9, 0.95).
+        weight_decay: Adam weight decay.
+        grad_clip: max global gradient norm (null: no clipping).
+        num_threads: torch CPU threads (null: torch's default).
+        device: ``auto`` (cuda if available), ``cpu`` or ``cuda``.
+        seed: seed of the model init and the batch order.
+        max_train_sequences: use only the first this many train sequences (null: all).
+        val_sequences: test-split sequences validated after each epoch (null: all); the final
+            validation always uses all.
+        eval_batch_size: sequences per forward pass in validation and the probe.
+        log_every: log the training loss every this many steps.
+        flow_examples: sequences shown in the flow images.
+        progress: tqdm progress bars.
+        debug_nan_at_step: TEST HOOK: make the loss of this global step NaN (null: off). Steps
+            count optimizer steps from 1, as logged (``history.json``, wandb's step axis).
+    """
+
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 1e-3
+    lr_decay: float = 0.9
+    betas: tuple[float, float] = (0.9, 0.95)
+    weight_decay: float = 0.0
+    grad_clip: float | None = None
+    num_threads: int | None = None
+    device: str = "auto"
+    seed: int = 0
+    max_train_sequences: int | None = None
+    val_sequences: int | None = None
+    eval_batch_size: int = 32
+    log_every: int = 10
+    flow_examples: int = 3
+    progress: bool = True
+    debug_nan_at_step: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        for name in ("epochs", "batch_size", "eval_batch_size", "log_every"):
+            _positive_int("train", name, getattr(self, name), minimum=1 if name != "epochs" else 0)
+        _positive_int("train", "flow_examples", self.flow_examples, minimum=0)
+        for name in ("num_threads", "max_train_sequences", "val_sequences"):
+            if getattr(self, name) is not None:
+                _positive_int("train", name, getattr(self, name), minimum=1)
+        if self.debug_nan_at_step is not None:
+            _positive_int("train", "debug_nan_at_step", self.debug_nan_at_step, minimum=0)
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ConfigError(f"train.lr must be a positive number, got {self.lr!r}")
+        if not 0 < self.lr_decay <= 1:
+            raise ConfigError(f"train.lr_decay must be in (0, 1], got {self.lr_decay!r}")
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise ConfigError(f"train.betas must be two numbers in [0, 1), got {list(self.betas)!r}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ConfigError(f"train.grad_clip must be > 0 or null, got {self.grad_clip!r}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"train.device must be one of {DEVICES}, got {self.device!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeConfig:
+    """The ``probe`` config node: the property-decoding probe at the end of every run.
+
+    Attributes:
+        enabled: run the probe.
+        train_split: ``train`` (decoders fit on train-split sequences, scored on the test
+            split) or ``test`` (fit and scored on disjoint parts of the test split).
+        train_sequences: sequences the decoders are fit on (``train_split=train``: the first
+            this many of the train split; null: all).
+        test_sequences: test-split sequences used (null: all).
+        test_fraction: with ``train_split=test``, the fraction of the test split scored (the
+            rest is fit).
+        pool: bounding-box features are ``channels x pool x pool``.
+        C: inverse L2 strength of the logistic regressions.
+        max_iter: lbfgs iterations.
+        per_step: also decode at every step 0..T-1 (one decoder per step).
+        per_step_reps: the representations decoded per step (``R_p``, ``R_v``).
+    """
+
+    enabled: bool = True
+    train_split: str = "train"
+    train_sequences: int | None = 1000
+    test_sequences: int | None = None
+    test_fraction: float = 0.5
+    pool: int = 4
+    C: float = 1.0
+    max_iter: int = 2000
+    per_step: bool = True
+    per_step_reps: tuple[str, ...] = ("R_p", "R_v")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "per_step_reps", tuple(self.per_step_reps))
+        bad = [r for r in self.per_step_reps if r not in ("R_p", "R_v")]
+        if bad:
+            raise ConfigError(f"probe.per_step_reps must name R_p and/or R_v, got {list(self.per_step_reps)!r}")
+        if self.train_split not in ("train", "test"):
+            raise ConfigError(f"probe.train_split must be 'train' or 'test', got {self.train_split!r}")
+        for name in ("train_sequences", "test_sequences"):
+            if getattr(self, name) is not None:
+                _positive_int("probe", name, getattr(self, name), minimum=2)
+        _positive_int("probe", "pool", self.pool, minimum=1)
+        _positive_int("probe", "max_iter", self.max_iter, minimum=1)
+        if not 0 < self.test_fraction < 1:
+            raise ConfigError(f"probe.test_fraction must be in (0, 1), got {self.test_fraction!r}")
+        if not self.C > 0:
+            raise ConfigError(f"probe.C must be > 0, got {self.C!r}")
+
+
+def _positive_int(node: str, name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"{node}.{name} must be an int >= {minimum}, got {value!r}")
+
+
+def _container(node: Any) -> dict:
+    if node is None:
+        return {}
+    if isinstance(node, DictConfig):
+        return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
+    return dict(node)
+
+
+def _from_node(cls, node: Any, prefix: str, ignore: tuple[str, ...] = ()) -> Any:
+    d = {k: v for k, v in _container(node).items() if k not in ignore}
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(
+            f"unknown config key(s) {[f'{prefix}.{k}' for k in unknown]}; "
+            f"{prefix} accepts {sorted(names | set(ignore))}"
+        )
+    try:
+        return cls(**d)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"bad {prefix} config: {e}") from e
+
+
+def model_name_from(node: Any) -> str:
+    """The registered model the ``model`` node names (its ``name`` key; default ``densephysnet``)."""
+    name = _container(node).get("name", "densephysnet")
+    if name not in available_models():
+        raise ConfigError(f"model.name {name!r} is not a registered model; available: {available_models()} "
+                          "(see densephys.models.register_model)")
+    return name
+
+
+def model_config_from(node: Any) -> Any:
+    """The config dataclass of the model the ``model`` node names (:func:`model_name_from`).
+
+    E.g. a :class:`~densephys.models.DensePhysNetConfig` for ``densephysnet`` and ``forward``, a
+    :class:`~densephys.models.BaselineConfig` for ``inverse`` and ``pushnet``. Unknown keys and
+    bad values raise :class:`ConfigError`, naming them (``model.<key>``).
+    """
+    name = model_name_from(node)
+    try:
+        return build_config(name, _container(node))
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
+
+
+def train_config_from(node: Any) -> TrainConfig:
+    return _from_node(TrainConfig, node, "train")
+
+
+def probe_config_from(node: Any) -> ProbeConfig:
+    return _from_node(ProbeConfig, node, "probe")
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("train.device=cuda but no CUDA device is available")
+    return torch.device(name)
+
+
+# --------------------------------------------------------------------------------------------
+# checkpoints
+# --------------------------------------------------------------------------------------------
+
+
+def _rng_state() -> dict:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+# --------------------------------------------------------------------------------------------
+# the job
+# --------------------------------------------------------------------------------------------
+
+
+def _log(msg: str) -> None:
+    print(f"[densephys.train] {msg}", flush=True)
+
+
+def _flow_images(data, pred: torch.Tensor, count: int) -> list[dict]:
+    """Per example sequence and step: depth, ground-truth and predicted flow (numpy)."""
+    out = []
+    for i in range(min(count, pred.shape[0])):
+        for t in range(pred.shape[1]):
+            out.append({
+                "sequence": int(data.index[i]), "step": t,
+                "depth": data.depth[i, t, 0].numpy(),
+                "gt": data.flow[i, t].numpy(),
+                "pred": pred[i, t].numpy(),
+            })
+    return out
+
+
+def run(cfg: DictConfig) -> dict:
+    """Run the main job for a composed config; returns the final metrics (see module docs).
+
+    The run folder is locked for the duration (an advisory ``flock`` on ``.run.lock``, released
+    when the process ends, however it ends): a second process asked for the same run fails at
+    once with :class:`RunInUseError` instead of training the same checkpoint twice.
+    """
+    import fcntl
+
+    folder = run_folder(cfg)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / LOCK, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "?"
+            raise RunInUseError(f"run folder {folder} is in use by another process (pid {holder}); wait for it "
+                                "to finish, or use another run_name") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(str(os.getpid()))
+        lock.flush()
+        try:
+            return _run(cfg)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _run(cfg: DictConfig) -> dict:
+    from densephys import report as report_mod
+    from densephys.data.splits import collect_splits
+    from densephys.evaluate_utils import evaluate_loss, extract_representations, iterate_batches, \
+        load_sequences, probe_properties
+    from densephys.logging import flow_strip, make_logger, new_run_id
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    mname = model_name_from(cfg.model)
+    mcfg = model_config_from(cfg.model)
+    tcfg = train_config_from(cfg.train)
+    pcfg = probe_config_from(cfg.probe)
+    folder = run_folder(cfg)
+    folder.mkdir(parents=True, exist_ok=True)
+    ckpt_path = folder / CHECKPOINT
+    if tcfg.num_threads is not None:
+        torch.set_num_threads(tcfg.num_threads)
+    device = resolve_device(tcfg.device)
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+
+    # ---- 1. collect -------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    paths = collect_splits(cfg, progress=tcfg.progress)
+    timings["collect"] = time.perf_counter() - t0
+    _log(f"datasets: train {paths['train']}, test {paths['test']} ({timings['collect']:.1f} s)")
+
+    # ---- 2. load ----------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    train_data = load_sequences(paths["train"], tcfg.max_train_sequences)
+    test_data = load_sequences(paths["test"])
+    res = train_data.resolution
+    if hasattr(mcfg, "image_size") and tuple(mcfg.image_size) != res:
+        mcfg = dataclasses.replace(mcfg, image_size=res)
+    timings["load"] = time.perf_counter() - t0
+    _log(f"loaded {len(train_data)} train / {len(test_data)} test sequences of {train_data.steps} steps "
+         f"at {res[0]}x{res[1]} ({(train_data.nbytes() + test_data.nbytes()) / 2**20:.0f} MiB, "
+         f"{timings['load']:.1f} s)")
+    val_data = test_data if tcfg.val_sequences is None else test_data.select(slice(0, tcfg.val_sequences))
+
+    # ---- model, optimizer, resume ------------------------------------------------------------
+    torch.manual_seed(tcfg.seed)
+    model, mcfg = build_model(mname, mcfg)
+    model = model.to(device)
+    predicts_flow = bool(model.predicts_flow)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tcfg.lr, betas=tcfg.betas,
+                                 weight_decay=tcfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg.lr_decay)
+    epoch, global_step, train_seconds = 0, 0, 0.0
+    history: dict[str, list] = {"train": [], "val": []}
+    run_id, invocations = new_run_id(), 0
+    if ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path)
+        if ckpt.get("model_name", "densephysnet") != mname:
+            raise ConfigError(
+                f"{ckpt_path} holds a checkpoint of model {ckpt.get('model_name', 'densephysnet')!r}, "
+                f"not model.name={mname!r}; use another run_name or delete the run folder")
+        if ckpt["model_config"] != dataclasses.asdict(mcfg):
+            raise ConfigError(
+                f"{ckpt_path} holds a checkpoint of another {mname} config ({ckpt['model_config']}) than "
+                f"this run's ({dataclasses.asdict(mcfg)}); use another run_name or delete the run folder")
+        if "config" in ckpt:  # checkpoints of every version since the config was stored
+            diffs = config_differences(ckpt["config"], resolved, ignore=("train.epochs", "probe"))
+            if diffs:
+                raise ConfigError(
+                    f"{ckpt_path} was trained with another config than this run's: {format_differences(diffs)}; "
+                    "resuming would mix the two. Use another run_name or delete the run folder "
+                    "(only train.epochs and probe.* may change when a run is resumed)")
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        epoch, global_step = int(ckpt["epoch"]), int(ckpt["global_step"])
+        train_seconds = float(ckpt.get("train_seconds", 0.0))
+        history = ckpt["history"]
+        run_id = ckpt["wandb_run_id"]
+        invocations = int(ckpt.get("invocations", 0))
+        _set_rng_state(ckpt["rng"])
+        _log(f"resumed from {ckpt_path}: epoch {epoch}, global step {global_step}, run id {run_id}")
+    invocations += 1
+    num_params = sum(p.numel() for p in model.parameters())
+    macs = flops_per_frame(mcfg, *res) if isinstance(mcfg, DensePhysNetConfig) else None
+    sizes = f", {macs / 1e6:.1f} MMAC/frame, memory={mcfg.memory}" if macs is not None else ""
+    _log(f"model {mname} ({type(model).__name__}): {num_params / 1e3:.0f}k parameters{sizes}, "
+         f"device {device}, {torch.get_num_threads()} threads")
+
+    logger = make_logger(cfg.logger, folder, run_id, resolved, name=str(cfg.run_name))
+    exit_code = 1
+    try:
+        # ---- 3. train -------------------------------------------------------------------------
+        t0 = time.perf_counter()
+        steps_per_epoch = math.ceil(len(train_data) / tcfg.batch_size)
+        frames = 0
+        while epoch < tcfg.epochs:
+            model.train()
+            gen = torch.Generator().manual_seed(tcfg.seed * 100003 + epoch)
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{tcfg.epochs}", unit="batch",
+                       disable=not tcfg.progress, dynamic_ncols=True)
+            lr = optimizer.param_groups[0]["lr"]
+            run_loss, run_n, run_frames = 0.0, 0, 0
+            t_epoch = t_log = time.perf_counter()
+            for idx in iterate_batches(len(train_data), tcfg.batch_size, generator=gen):
+                loss, _ = model.training_loss(train_data.training_input(idx, device))
+                if tcfg.debug_nan_at_step is not None and global_step + 1 == tcfg.debug_nan_at_step:
+                    loss = loss * float("nan")  # test hook (see TrainConfig)
+                value = float(loss.detach())
+                if not math.isfinite(value):
+                    raise NonFiniteLossError(
+                        f"non-finite training loss ({value}) at global step {global_step + 1} "
+                        f"(epoch {epoch + 1}); stopping. The last good checkpoint "
+                        + (f"({ckpt_path}, epoch {epoch}, step {_ckpt_step(ckpt_path)}) is left untouched."
+                           if ckpt_path.exists() else "does not exist (no epoch finished)."))
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if tcfg.grad_clip is not None:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+                optimizer.step()
+                global_step += 1
+                frames += idx.numel() * train_data.steps
+                run_loss += value
+                run_n += 1
+                run_frames += idx.numel() * train_data.steps
+                if global_step % tcfg.log_every == 0:
+                    mean = run_loss / run_n
+                    now = time.perf_counter()
+                    fps = run_frames / max(now - t_log, 1e-9)
+                    history["train"].append({"step": global_step, "epoch": epoch + 1, "loss": mean, "lr": lr,
+                                             "frames_per_s": fps})
+                    logger.log({"train/loss": mean, "train/lr": lr, "train/epoch": epoch + 1,
+                                "train/frames_per_s": fps}, step=global_step)
+                    if not tcfg.progress:
+                        _log(f"step {global_step}: loss {mean:.4f}, {fps:.0f} frames/s")
+                    run_loss, run_n, run_frames, t_log = 0.0, 0, 0, now
+                bar.update(1)
+                bar.set_postfix(loss=f"{value:.4f}")
+            bar.close()
+            epoch_s = time.perf_counter() - t_epoch
+            scheduler.step()
+            epoch += 1
+            if predicts_flow:
+                val_out = extract_representations(model, val_data, batch_size=tcfg.eval_batch_size, features=False,
+                                                  progress=tcfg.progress, desc="validate",
+                                                  keep_predictions=1 if logger.enabled else 0)
+                val = val_out["flow"]
+                if logger.enabled:
+                    strip = flow_strip(val_data.flow[0].numpy(), val_out["pred_flow"][0].numpy())
+                    logger.log_images({"val/flow": strip}, step=global_step,
+                                      captions={"val/flow": f"test sequence {int(val_data.index[0])}: ground truth "
+                                                "(top) vs predicted (bottom) flow per step; hue = direction"})
+                entry = {"epoch": epoch, "step": global_step, "epe": val["epe"],
+                         "zero_flow_epe": val["zero_flow_epe"], "epe_ratio": val["epe_ratio"], "mse": val["mse"],
+                         "epoch_seconds": epoch_s}
+                logger.log({"val/epe": val["epe"], "val/zero_flow_epe": val["zero_flow_epe"],
+                            "val/epe_ratio": val["epe_ratio"], "val/mse": val["mse"],
+                            "train/epoch_seconds": epoch_s}, step=global_step)
+                _log(f"epoch {epoch}: step {global_step}, {epoch_s:.0f} s, val EPE {val['epe']:.3f} px "
+                     f"(zero flow {val['zero_flow_epe']:.3f}, ratio {val['epe_ratio']:.3f})")
+            else:  # no flow to score: the training loss on the validation sequences
+                val_loss = evaluate_loss(model, val_data, batch_size=tcfg.eval_batch_size, progress=tcfg.progress)
+                entry = {"epoch": epoch, "step": global_step, "loss": val_loss, "epe": None, "epoch_seconds": epoch_s}
+                logger.log({"val/loss": val_loss, "train/epoch_seconds": epoch_s}, step=global_step)
+                _log(f"epoch {epoch}: step {global_step}, {epoch_s:.0f} s, val loss {val_loss:.4f} "
+                     f"(training loss on {len(val_data)} test sequences, eval mode)")
+            history["val"].append(entry)
+            train_seconds += time.perf_counter() - t_epoch
+            save_checkpoint(ckpt_path, {
+                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(), "epoch": epoch, "global_step": global_step,
+                "rng": _rng_state(), "wandb_run_id": run_id, "invocations": invocations,
+                "model_name": mname, "model_config": dataclasses.asdict(mcfg), "train_seconds": train_seconds,
+                "history": history, "config": resolved,
+            })
+            write_json(folder / HISTORY, history)
+        timings["train"] = time.perf_counter() - t0
+        train_fps = frames / timings["train"] if frames else None
+
+        # ---- final validation ------------------------------------------------------------------
+        t0 = time.perf_counter()
+        final = extract_representations(model, test_data, batch_size=tcfg.eval_batch_size, pool=pcfg.pool,
+                                        features=pcfg.enabled, progress=tcfg.progress, desc="test split",
+                                        keep_predictions=tcfg.flow_examples)
+        flow = final["flow"]
+        examples = []
+        if flow is not None:
+            _log(f"final val EPE {flow['epe']:.3f} px on object pixels vs zero flow {flow['zero_flow_epe']:.3f} "
+                 f"(ratio {flow['epe_ratio']:.3f})")
+            examples = _flow_images(test_data, final["pred_flow"], tcfg.flow_examples) if tcfg.flow_examples else []
+        else:
+            flow = {"epe": None, "loss": evaluate_loss(model, test_data, batch_size=tcfg.eval_batch_size,
+                                                       progress=tcfg.progress, desc="test split loss")}
+            _log(f"final val loss {flow['loss']:.4f} (training loss on {len(test_data)} test sequences, eval mode; "
+                 f"model {mname} predicts no flow)")
+        timings["validate"] = time.perf_counter() - t0
+
+        # ---- 4. probe -------------------------------------------------------------------------
+        probe = None
+        if pcfg.enabled:
+            t0 = time.perf_counter()
+            probe = _run_probe(model, pcfg, tcfg, paths, train_data, final, extract_representations,
+                               load_sequences, probe_properties)
+            timings["probe"] = time.perf_counter() - t0
+            ls = probe["last_step"]
+            _log("probe D_err (last step): "
+                 + "; ".join(f"{rep} friction {v['friction']['d_err']:.2f} mass {v['mass']['d_err']:.2f}"
+                             for rep, v in ls.items())
+                 + f"; random {probe['random']:.2f}, middle {probe['middle']:.2f} ({timings['probe']:.0f} s)")
+
+        # ---- 5. report ------------------------------------------------------------------------
+        timings["total_this_invocation"] = time.perf_counter() - t_start
+        metrics = {
+            "env": str(cfg.env.name), "scale": str(cfg.scale.name), "run_name": str(cfg.run_name),
+            "run_id": run_id, "invocations": invocations,
+            "epochs": epoch, "global_step": global_step,
+            "train_sequences": len(train_data), "test_sequences": len(test_data),
+            "steps_per_sequence": train_data.steps, "resolution": list(res),
+            "model": {"name": mname, "class": type(model).__name__, "config": dataclasses.asdict(mcfg),
+                      "predicts_flow": predicts_flow, "parameters": num_params, "macs_per_frame": macs},
+            "device": str(device), "threads": torch.get_num_threads(),
+            "timings_s": timings, "train_seconds_all_invocations": train_seconds,
+            "train_frames_per_s": train_fps,
+            "val": flow, "val_history": history["val"], "probe": probe,
+            "config": resolved,
+        }
+        t0 = time.perf_counter()
+        write_json(folder / METRICS, metrics)
+        figures = report_mod.write_report(folder, metrics, history, examples)
+        metrics["timings_s"]["report"] = time.perf_counter() - t0
+        write_json(folder / METRICS, metrics)
+        _log_final(logger, metrics, figures, ckpt_path, global_step)
+        _log(f"done in {timings['total_this_invocation']:.0f} s: {folder / 'report.md'}")
+        exit_code = 0
+        return metrics
+    finally:
+        logger.finish(exit_code=exit_code)
+
+
+def _ckpt_step(path: Path) -> int | str:
+    try:
+        return int(load_checkpoint(path)["global_step"])
+    except Exception:  # noqa: BLE001 - only for a message
+        return "?"
+
+
+def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, paths, train_data, final, extract, load, probe_fn):
+    if pcfg.test_sequences is not None:
+        final = {k: (v[: pcfg.test_sequences] if isinstance(v, (np.ndarray, torch.Tensor)) else v)
+                 for k, v in final.items()}
+    if pcfg.train_split == "train":
+        fit_data = train_data if pcfg.train_sequences is None else train_data.select(slice(0, pcfg.train_sequences))
+        fit = extract(model, fit_data, batch_size=tcfg.eval_batch_size, pool=pcfg.pool, progress=tcfg.progress,
+                      desc="probe train split")
+        score = final
+        where = f"fit on {len(fit_data)} train-split sequences, scored on {len(score['R_p'])} test-split sequences"
+    else:
+        n = len(final["R_p"])
+        n_test = max(1, int(round(n * pcfg.test_fraction)))
+        n_fit = n - n_test
+        if n_fit < 2:
+            raise ConfigError(f"probe.train_split=test needs more test sequences (have {n})")
+        cut = {k: v for k, v in final.items() if k in ("R_p", "R_v", "mass_bin", "friction_bin", "material")}
+        fit = {k: v[:n_fit] for k, v in cut.items()}
+        score = {k: v[n_fit:] for k, v in cut.items()}
+        where = f"fit on {n_fit} test-split sequences, scored on the other {n_test}"
+    res = probe_fn(fit, score, C=pcfg.C, max_iter=pcfg.max_iter, per_step=pcfg.per_step,
+                   per_step_reps=pcfg.per_step_reps)
+    res["protocol"] = where
+    res["pool"] = pcfg.pool
+    res["feature_dim"] = int(fit["R_p"].shape[-1])
+    res["feature_kind"] = dict(final.get("feature_kind", {}))
+    return res
+
+
+def _log_final(logger, metrics: dict, figures: dict, ckpt_path: Path, step: int) -> None:
+    if not logger.enabled:
+        return
+    flow = metrics["val"]
+    if flow.get("epe") is not None:
+        summary = {"final/val_epe": flow["epe"], "final/zero_flow_epe": flow["zero_flow_epe"],
+                   "final/epe_ratio": flow["epe_ratio"]}
+    else:
+        summary = {"final/val_loss": flow["loss"]}
+    probe = metrics.get("probe")
+    if probe:
+        for rep, res in probe["last_step"].items():
+            for prop in ("friction", "mass"):
+                summary[f"probe/{rep}_{prop}_d_err"] = res[prop]["d_err"]
+        summary["probe/random"] = probe["random"]
+        summary["probe/middle"] = probe["middle"]
+        per = probe.get("per_step") or {}
+        reps = [r for r in ("R_p", "R_v") if r in per]
+        if reps:
+            rows = [[t, *(per[r][prop][t] for r in reps for prop in ("friction", "mass"))]
+                    for t in range(len(per[reps[0]]["friction"]))]
+            logger.log_table("probe/d_err_per_step",
+                             ["step", *(f"{r} {prop}" for r in reps for prop in ("friction", "mass"))],
+                             rows, step=step)
+    logger.log(summary, step=step)
+    logger.summary(summary)
+    images = {f"report/{name}": path for name, path in figures.items()}
+    if images:
+        logger.log_images(images, step=step)
+    logger.log_artifact(ckpt_path, name=f"checkpoint-{metrics['run_name']}", type="model",
+                        metadata={"epoch": metrics["epochs"], "global_step": metrics["global_step"]})
