@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from densephys.evaluate import ExperimentError, main, mean_std, run_experiment, split_overrides
@@ -60,10 +61,16 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
     assert (out / "decoding_d_err_per_step.png").stat().st_size > 1000
     saved = json.loads((out / "decoding.json").read_text())
     rows = {r["name"]: r for r in saved["tables"]["rows"]}
-    for name in ("densephysnet", "R_v", "forward", "inverse", "pushnet"):
+    # each row is the mean of its runs' own metrics.json values, recomputed here from the run folders
+    run_root = smoke_dirs["base"] / "runs" / "slide_collide-smoke"
+    for name, model, rep in (("densephysnet", "densephysnet", "R_p"), ("R_v", "densephysnet", "R_v"),
+                             ("forward", "forward", "R_p"), ("inverse", "inverse", "R_p"), ("pushnet", "pushnet", "R_p")):
+        metrics = [json.loads(f.read_text()) for f in sorted(run_root.glob(f"{model}-e*-s*/metrics.json"))]
+        assert len(metrics) == 2, (model, list(run_root.iterdir()))
         for prop in ("friction", "mass"):
+            values = [m["probe"]["last_step"][rep][prop]["d_err"] for m in metrics]
             ms = rows[name][prop]
-            assert ms["n"] == 2 and 0 <= ms["mean"] <= 29, (name, prop, ms)
+            assert ms["n"] == 2 and ms["mean"] == pytest.approx(np.mean(values)), (name, prop, ms, values)
     assert rows["random"]["friction"]["mean"] == pytest.approx(9.989, abs=1e-3)
     assert rows["middle"]["mass"]["mean"] == pytest.approx(7.5)
     assert 0 <= rows["oracle"]["friction"]["mean"] <= 29 and "exact-motion oracle" in md

@@ -289,3 +289,24 @@ def test_decode_properties_end_to_end():
         decode_properties(feats(mtr, ftr), mtr, ftr, feats(mte, fte), mte, fte + 30)
     with pytest.raises(ValueError, match="train_feats and train_mass_bins must have the same length"):
         decode_properties(feats(mtr, ftr), mtr[:-1], ftr, feats(mte, fte), mte, fte)
+
+
+def test_probe_driver_reads_an_exact_representation_and_not_noise():
+    """The main job's probe (densephys.evaluate_utils.probe_properties) on a synthetic R_p whose
+    last step encodes both labels one-hot and whose earlier steps are noise: D_err ~0 at the last
+    step and ~chance (9.99) before it; R_v, noise throughout, stays at chance."""
+    from densephys.evaluate_utils import probe_properties
+
+    rng = np.random.default_rng(0)
+
+    def reps(n):
+        mass, fric = rng.integers(0, 30, n), rng.integers(0, 30, n)
+        rp = rng.normal(size=(n, 3, 60)).astype(np.float32)
+        rp[:, -1] = np.concatenate([np.eye(30)[mass], np.eye(30)[fric]], 1) + 0.05 * rp[:, -1]
+        return {"R_p": rp, "R_v": rng.normal(size=(n, 3, 60)).astype(np.float32), "mass_bin": mass, "friction_bin": fric}
+
+    res = probe_properties(reps(1500), reps(300), C=10.0, per_step=True, per_step_reps=("R_p",))
+    for prop in ("friction", "mass"):
+        assert res["last_step"]["R_p"][prop]["d_err"] < 0.3, res["last_step"]
+        assert abs(res["last_step"]["R_v"][prop]["d_err"] - 9.99) < 1.0, res["last_step"]
+        assert abs(res["per_step"]["R_p"][prop][0] - 9.99) < 1.0, res["per_step"]

@@ -98,3 +98,20 @@ def test_pushnet_state_resets_and_fits():
     assert not torch.allclose(a[:, 1], b[:, 1])
     first, last = _fits(m.train(), td)
     assert last < 0.7 * first
+
+
+def test_action_targets_invert_encode_action_exactly():
+    """Every (type, direction, speed, side): the fields that apply come back; the others are 0."""
+    import itertools
+
+    combos = list(itertools.product(range(A.NUM_TYPES), range(A.NUM_DIRECTIONS), range(A.NUM_SPEEDS), range(A.NUM_SIDES)))
+    t, d, s, side = (torch.tensor(c) for c in zip(*combos))
+    act = TensorDict({"type": t, "object": torch.zeros_like(t), "direction": d, "speed": s, "side": side},
+                     batch_size=[len(combos)])
+    seg = torch.zeros(len(combos), 8, 8, dtype=torch.uint8)
+    out = action_targets(A.encode_action(act, seg, 1))
+    pushes = (t == A.SLIDE) | (t == A.SLOW_PUSH)
+    torch.testing.assert_close(out["type"], t)
+    torch.testing.assert_close(out["direction"], torch.where(pushes, d, 0))
+    torch.testing.assert_close(out["speed"], torch.where(t == A.SLIDE, s, 0))
+    torch.testing.assert_close(out["side"], torch.where(t == A.COLLIDE, side, 0))

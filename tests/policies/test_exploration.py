@@ -77,3 +77,32 @@ def test_only_offered_interactions_are_chosen():
     pol = BalancedRandomPolicy(cfg, seed=4)
     types = {int(pol(_obs([(0.0, 0.0)]))[keys.ACTION_TYPE]) for _ in range(20)}
     assert types == {A.SLOW_PUSH}
+
+
+def test_workspace_guard_holds_in_the_simulator(env):
+    """The policy's guard against the physics, not against its own formula: objects of the lowest
+    friction and mass of the range, near every border and corner, are acted on as the policy says
+    and must end inside the workspace."""
+    import numpy as np
+
+    task = env.task
+    policy = BalancedRandomPolicy(env.config, seed=3)
+    half = env.config.workspace_half
+    edge = half - 0.03
+    starts = [(x, y) for x in (-edge, 0.0, edge) for y in (-edge, 0.0, edge) if (x, y) != (0.0, 0.0)]
+    tried = 0
+    for i, (x, y) in enumerate(starts):
+        for rep in range(4):
+            env.set_seed(100 + 10 * i + rep)
+            td = env.reset()
+            task.set_object_pose(0, (x, y), 0.3 * rep)
+            task.set_properties(0, mass=0.11, friction=0.4)
+            td.set(keys.OBJECT_POSE, torch.as_tensor(task.object_poses()))
+            td.set(keys.IS_INIT, torch.tensor([rep == 0]))
+            policy(td)
+            a = {k: int(td.get((keys.ACTION, k))) for k in A.FIELD_NAMES}
+            task.run_interaction(task.parse_action(a))
+            p = np.asarray(task.object_poses()[0, :2])
+            assert not task.out_of_workspace(), (x, y, a, p)
+            tried += 1
+    assert tried == 32
