@@ -24,6 +24,8 @@ run_name: ${env.name}-${scale.name}/${model.name}-e${train.epochs}-s${train.seed
 seed: 0
 # env processes for collection
 workers: 2
+# python -m densephys.collect verify=true: check the datasets' sizes and checksums, collect nothing
+verify: false
 
 # training (densephys.train.TrainConfig; the scale files set the sizes)
 train:

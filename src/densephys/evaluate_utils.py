@@ -113,17 +113,19 @@ class Sequences:
         return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self))
 
 
-def load_sequences(path: str | Path, max_sequences: int | None = None, start: int = 0) -> Sequences:
+def load_sequences(path: str | Path, max_sequences: int | None = None, start: int = 0,
+                   verify: bool = True) -> Sequences:
     """Load sequences ``start .. start + max_sequences`` of a dataset into RAM (float32).
 
     Args:
         path: dataset folder (see :mod:`densephys.data.collect`).
         max_sequences: how many (default: all from ``start``).
         start: first sequence.
+        verify: refuse a dataset whose checksums do not match (:func:`densephys.data.verify_dataset`).
     """
     from densephys.data import load_dataset
 
-    td = load_dataset(path)
+    td = load_dataset(path, verify=verify)
     n = td.shape[0]
     stop = n if max_sequences is None else min(n, start + int(max_sequences))
     if not 0 <= start < stop:

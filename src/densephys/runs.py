@@ -42,7 +42,7 @@ class RunInUseError(RuntimeError):
 # Keys of a run's resolved config that do not change what it computes: where it runs and how
 # it reports (threads, device, bars, logging, folder names). Every other key is compared when a
 # run is resumed (:func:`densephys.training.run`) or reused (:mod:`densephys.evaluate`).
-NON_SEMANTIC_KEYS = ("run_name", "run_dir", "data_dir", "workers", "logger", "train.num_threads",
+NON_SEMANTIC_KEYS = ("run_name", "run_dir", "data_dir", "workers", "verify", "logger", "train.num_threads",
                      "train.device", "train.progress", "train.eval_batch_size", "train.log_every",
                      "train.flow_examples", "train.debug_nan_at_step", "hydra")
 

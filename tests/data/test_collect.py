@@ -161,3 +161,72 @@ def test_sequences_marked_by_another_process_meanwhile_do_not_hang_the_parent(re
     assert not t.is_alive(), "collection hung waiting for sequences that were already marked"
     assert out["path"] == path
     _assert_same(load_dataset(reference), load_dataset(path))
+
+
+def _copy(reference, tmp_path):
+    import shutil
+
+    dst = tmp_path / "copy"
+    shutil.copytree(reference, dst)
+    return dst
+
+
+def test_a_whole_dataset_verifies(reference):
+    from densephys.data import dataset_meta, verify_dataset
+
+    assert verify_dataset(reference, dataset_meta(reference)) == []
+    assert len(list((reference / "checksums").glob("*.json"))) == 3  # chunks of 2: 0-1, 2-3, 4
+    load_dataset(reference, verify=True)
+
+
+def test_a_truncated_file_is_refused_and_not_grown(reference, tmp_path):
+    from densephys.data import DatasetDamagedError
+    from densephys.evaluate_utils import load_sequences
+
+    ds = _copy(reference, tmp_path)
+    depth = next(ds.rglob("depth.memmap"))
+    depth.write_bytes(depth.read_bytes()[:1000])
+    with pytest.raises(DatasetDamagedError, match=r"depth\.memmap: 1000 bytes, expected"):
+        load_dataset(ds)
+    with pytest.raises(DatasetDamagedError, match="depth.memmap"):
+        load_sequences(ds)
+    assert depth.stat().st_size == 1000  # loading never writes
+
+
+def test_a_flipped_byte_is_found_and_named(reference, tmp_path):
+    from densephys.data import DatasetDamagedError, dataset_meta, verify_dataset
+
+    ds = _copy(reference, tmp_path)
+    flow = next(f for f in ds.rglob("flow.memmap") if "next" in str(f))
+    data = bytearray(flow.read_bytes())
+    row = len(data) // N
+    data[3 * row + 17] ^= 0xFF  # sequence 3, in the chunk of sequences 2-3
+    flow.write_bytes(bytes(data))
+    problems = verify_dataset(ds, dataset_meta(ds))
+    assert len(problems) == 1 and "flow.memmap: sequences 2-3 differ" in problems[0], problems
+    with pytest.raises(DatasetDamagedError, match="sequences 2-3"):
+        load_dataset(ds, verify=True)
+    load_dataset(ds)  # the sizes are right: without verify it loads
+
+
+def test_collect_verify_command_names_the_damage(reference, tmp_path, capsys):
+    import shutil
+
+    from hydra import compose, initialize_config_module
+
+    from densephys.collect import verify_splits
+
+    with initialize_config_module("densephys.conf", version_base="1.3"):
+        cfg = compose("config", overrides=["scale=smoke", f"data_dir={tmp_path}", "verify=true"])
+    root = tmp_path / f"{cfg.env.name}-{cfg.scale.name}"
+    for split in ("train", "test"):
+        shutil.copytree(reference, root / split)
+    assert verify_splits(cfg) == 0
+    assert capsys.readouterr().out.count(": whole") == 2
+    seg = next((root / "test").rglob("segmentation.memmap"))
+    data = bytearray(seg.read_bytes())
+    data[-1] ^= 0x01  # the last sequence (4), its own chunk
+    seg.write_bytes(bytes(data))
+    assert verify_splits(cfg) == 1
+    out = capsys.readouterr().out
+    assert "train: " in out and "whole" in out and "segmentation.memmap: sequences 4-4 differ" in out, out

@@ -1,5 +1,7 @@
-"""densephys.data: rollout datasets (collection, loading)."""
+"""densephys.data: rollout datasets (collection, integrity, loading)."""
 
 from densephys.data.collect import DatasetMismatchError, collect, dataset_meta, finished, load_dataset, sequence_seed
+from densephys.data.integrity import DatasetDamagedError, verify_dataset
 
-__all__ = ["DatasetMismatchError", "collect", "dataset_meta", "finished", "load_dataset", "sequence_seed"]
+__all__ = ["DatasetMismatchError", "DatasetDamagedError", "collect", "dataset_meta", "finished", "load_dataset",
+           "sequence_seed", "verify_dataset"]

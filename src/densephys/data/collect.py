@@ -38,6 +38,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from densephys import keys
+from densephys.data.integrity import check_sizes, file_sizes, verify_dataset, write_chunk_checksums
 
 META_FILE = "densephys_dataset.json"
 DONE_DIR = "done"
@@ -173,6 +174,7 @@ def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_d
                     storage[i].update_(_to_storage(td))
                     marker.touch()
                     on_done(i, steps)
+            write_chunk_checksums(path, storage.shape[0], list(chunk))
             if on_chunk is not None:
                 on_chunk(chunk)
     finally:
@@ -274,7 +276,7 @@ def _collect(path, task_config, steps, num_sequences, seed, workers, progress, m
         camera = _allocate(tmp, keeper(), steps, num_sequences)
         (tmp / DONE_DIR).mkdir()
         meta = dict(ident, float16_keys=list(FLOAT16_KEYS), camera=camera, versions=_versions(),
-                    created=time.strftime("%Y-%m-%d %H:%M:%S"))
+                    created=time.strftime("%Y-%m-%d %H:%M:%S"), files=file_sizes(tmp))
         _write_json_atomic(tmp / META_FILE, meta)
         if path.exists():
             path.rmdir()  # empty, checked above
@@ -346,17 +348,31 @@ def _collect(path, task_config, steps, num_sequences, seed, workers, progress, m
     return path
 
 
-def load_dataset(path: str | Path, complete: bool = True) -> TensorDict:
-    """Load a dataset as a ``[num_sequences, steps]`` TensorDict (memory-mapped; float16 kept).
+def load_dataset(path: str | Path, complete: bool = True, verify: bool = False) -> TensorDict:
+    """Load a dataset as a ``[num_sequences, steps]`` TensorDict (memory-mapped read-only,
+    copy-on-write; float16 kept).
+
+    The memmap files must have the sizes the collector recorded (else
+    :class:`~densephys.data.integrity.DatasetDamagedError`, naming them, before anything is
+    mapped); ``verify`` also recomputes every chunk's checksum.
 
     Args:
         path: dataset folder.
         complete: raise if some sequences are not finished (else return only finished ones).
+        verify: check the checksums too (reads every byte once: ~1 s per GB).
     """
     path = Path(path)
     if not (path / META_FILE).exists():
         raise FileNotFoundError(f"no densephys dataset at {path} (missing {META_FILE})")
-    td = TensorDict.load_memmap(path)
+    meta = dataset_meta(path)
+    check_sizes(path, meta)
+    if verify:
+        problems = [p for p in verify_dataset(path, meta) if "have no checksum" not in p]
+        if problems:
+            from densephys.data.integrity import DatasetDamagedError
+
+            raise DatasetDamagedError(f"dataset {path} is damaged: {'; '.join(problems)}; collect it again")
+    td = TensorDict.load_memmap(path, mode="r")
     idx = finished(path)
     if len(idx) < td.shape[0]:
         if complete:
