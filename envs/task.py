@@ -233,10 +233,19 @@ class DensePhysTask(BaseEnv):
         self.physx_seconds = 0.0
         self.last_release: dict | None = None  # see _push: the object's launch in the last slide
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
-        m = self.cfg.max_objects
-        self.single_action_space = gym.spaces.MultiDiscrete([A.NUM_TYPES, m, A.NUM_DIRECTIONS, A.NUM_SPEEDS, A.NUM_SIDES])
+        self.single_action_space = self._make_action_space()
         self.action_space = self.single_action_space
         self._warm_up()
+
+    def _make_action_space(self) -> gym.spaces.MultiDiscrete:
+        """``[type, object, direction, speed, side]`` whose every sample is valid: the object ranges
+        over the present objects and the type over the offered interactions (``start`` = the lowest
+        offered type index). Interaction sets with a gap in their type indices (slide + slow push)
+        still raise for the type in the gap."""
+        types = sorted(A.INTERACTIONS.index(n) for n in self.cfg.interactions)
+        lo, hi = types[0], types[-1]
+        return gym.spaces.MultiDiscrete([hi - lo + 1, self.cfg.num_objects, A.NUM_DIRECTIONS, A.NUM_SPEEDS, A.NUM_SIDES],
+                                        start=[lo, 0, 0, 0, 0])
 
     def _warm_up(self) -> None:
         """Run one episode of every interaction type once.

@@ -47,6 +47,8 @@ class DensePhysEnv(EnvBase):
     Args:
         config: the task's :class:`TaskConfig` (or a dict of its fields).
         seed: episode seed of the first reset (see module docs); ``None`` keeps 0.
+        max_steps: interactions per sequence: the step that reaches it sets ``truncated`` (and
+            ``done``), so rollouts and collectors see where sequences end; ``None``: never.
 
     Observations (see :mod:`densephys.keys`): ``depth``, ``segmentation``, ``flow`` (zero at
     reset; at ``("next", "flow")`` the flow of the step), ``object_pose``, ``physics``,
@@ -64,13 +66,19 @@ class DensePhysEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, config: TaskConfig | dict | None = None, seed: int | None = None):
+    def __init__(self, config: TaskConfig | dict | None = None, seed: int | None = None,
+                 max_steps: int | None = None):
         super().__init__(device="cpu", batch_size=torch.Size([]))
         if config is None:
             config = TaskConfig()
         elif isinstance(config, dict):
             config = TaskConfig.from_dict(config)
         self.config = config
+        if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1):
+            raise ValueError(f"max_steps must be a positive integer or None, got {max_steps!r}")
+        self.max_steps = None if max_steps is None else int(max_steps)
+        self._step_count = 0
+        self._counts = torch.zeros(A.NUM_TYPES, config.max_objects, dtype=torch.int64)
         self.task = DensePhysTask(task_config=config, obs_mode="none")
         params = self.task.camera.get_params()
         self.intrinsic = params["intrinsic_cv"][0].numpy().astype(np.float64)
@@ -107,6 +115,7 @@ class DensePhysEnv(EnvBase):
                 keys.OBJECT_POSE: Unbounded(shape=(k, 7), dtype=torch.float32),
                 keys.IS_INIT: Categorical(2, shape=(1,), dtype=torch.bool),
                 OUT_OF_WORKSPACE: Categorical(2, shape=(1,), dtype=torch.bool),
+                keys.INTERACTION_COUNTS: Bounded(low=0, high=2**31, shape=(A.NUM_TYPES, k), dtype=torch.int64),
                 keys.PHYSICS: Composite(
                     {
                         keys.MASS: Unbounded(shape=(k,), dtype=torch.float32),
@@ -136,6 +145,8 @@ class DensePhysEnv(EnvBase):
         self._next_seed += 1
         self.episode_seed = seed
         self.task.reset(seed=seed)
+        self._step_count = 0
+        self._counts = torch.zeros_like(self._counts)
         obs = self._observe(flow=None)
         obs[keys.IS_INIT] = torch.ones(1, dtype=torch.bool)
         return obs
@@ -144,15 +155,19 @@ class DensePhysEnv(EnvBase):
         t0 = time.perf_counter()
         act = self.parse_action(tensordict.get(keys.ACTION))
         self.task.run_interaction(act)
+        self._step_count += 1
+        self._counts = self._counts.clone()
+        self._counts[act["type"], act["object"]] += 1
         self.timings["sim_steps"] += self.task.last_interaction_steps
         t1 = time.perf_counter()
         self.timings["physics"] += t1 - t0
         obs = self._observe(flow=True)
         obs[keys.IS_INIT] = torch.zeros(1, dtype=torch.bool)
         obs[keys.REWARD] = torch.zeros(1)
-        obs[keys.DONE] = torch.zeros(1, dtype=torch.bool)
+        truncated = self.max_steps is not None and self._step_count >= self.max_steps
+        obs[keys.DONE] = torch.tensor([truncated])
         obs[keys.TERMINATED] = torch.zeros(1, dtype=torch.bool)
-        obs[keys.TRUNCATED] = torch.zeros(1, dtype=torch.bool)
+        obs[keys.TRUNCATED] = torch.tensor([truncated])
         self.timings["total"] += time.perf_counter() - t0
         self.timings["steps"] += 1
         return obs
@@ -185,6 +200,7 @@ class DensePhysEnv(EnvBase):
                 keys.FLOW: torch.from_numpy(f),
                 keys.OBJECT_POSE: torch.from_numpy(poses),
                 OUT_OF_WORKSPACE: torch.tensor([self.task.out_of_workspace()]),
+                keys.INTERACTION_COUNTS: self._counts,
                 keys.PHYSICS: {
                     keys.MASS: torch.from_numpy(phys["mass"]),
                     keys.FRICTION: torch.from_numpy(phys["friction"]),
@@ -231,21 +247,31 @@ def available_envs() -> list[str]:
     return sorted(p.stem for p in env_config_dir().glob("*.yaml"))
 
 
-def load_env_config(name: str, **overrides) -> TaskConfig:
-    """The :class:`TaskConfig` of env config ``name`` with ``overrides`` (task field names)."""
+def _env_yaml(name: str) -> dict:
     from omegaconf import OmegaConf
 
     path = env_config_dir() / f"{name}.yaml"
     if not path.exists():
         raise ValueError(f"unknown env {name!r}; expected one of {available_envs()}")
-    task = OmegaConf.to_container(OmegaConf.load(path)).get("task", {})
+    return OmegaConf.to_container(OmegaConf.load(path))
+
+
+def load_env_config(name: str, **overrides) -> TaskConfig:
+    """The :class:`TaskConfig` of env config ``name`` with ``overrides`` (task field names)."""
+    task = _env_yaml(name).get("task", {})
     task.update(overrides)
     return TaskConfig.from_dict(task)
 
 
-def make_env(name: str = "slide_collide", seed: int | None = None, **overrides) -> DensePhysEnv:
+def make_env(name: str = "slide_collide", seed: int | None = None, max_steps: int | None | str = "config",
+             **overrides) -> DensePhysEnv:
     """Build the torchrl env of config ``conf/env/<name>.yaml`` (``overrides``: task fields).
+
+    ``max_steps``: interactions per sequence before ``truncated``; by default the config's
+    ``steps_per_sequence``, ``None`` for never.
 
     Example: ``make_env("slide_collide", num_objects=1, resolution=64, seed=0)``.
     """
-    return DensePhysEnv(load_env_config(name, **overrides), seed=seed)
+    if max_steps == "config":
+        max_steps = _env_yaml(name).get("steps_per_sequence")
+    return DensePhysEnv(load_env_config(name, **overrides), seed=seed, max_steps=max_steps)

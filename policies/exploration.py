@@ -2,7 +2,9 @@
 
 At each step it picks (interaction i, object j) with probability
 ``(1/2)^{a_ij} / sum_{n,m} (1/2)^{a_nm}``, where ``a_ij`` counts how often interaction i was
-applied to object j so far in this sequence (counts restart where ``is_init`` is True), then
+applied to object j so far in this sequence (the env's ``keys.INTERACTION_COUNTS`` observation,
+so the policy holds no state of its own and copies of it in a ``ParallelEnv`` or a collector
+agree), then
 draws the interaction's parameters uniformly among those that keep the object inside the
 workspace:
 
@@ -50,14 +52,13 @@ class BalancedRandomPolicy(TensorDictModuleBase):
     def __init__(self, config: TaskConfig, seed: int = 0, margin: float = 0.01, collide_reach: float = 0.12):
         super().__init__()
         self.config = config
-        self.in_keys = [keys.SEGMENTATION, keys.OBJECT_POSE, keys.IS_INIT]
+        self.in_keys = [keys.SEGMENTATION, keys.OBJECT_POSE, keys.INTERACTION_COUNTS]
         self.out_keys = [keys.ACTION_TYPE, keys.ACTION_OBJECT, keys.ACTION_DIRECTION, keys.ACTION_SPEED,
                          keys.ACTION_SIDE, keys.ACTION_VECTOR]
         self.types = [A.INTERACTIONS.index(n) for n in config.interactions]
         self.margin = margin
         self.collide_reach = collide_reach
         self.generator = torch.Generator().manual_seed(seed)
-        self.counts: torch.Tensor | None = None  # [*B, num_types, num_objects]
 
     def set_seed(self, seed: int) -> None:
         """Reseed the generator (the collector does this per sequence)."""
@@ -78,18 +79,17 @@ class BalancedRandomPolicy(TensorDictModuleBase):
         flat = tensordict.reshape(-1)
         n = flat.shape[0]
         nt, no = len(self.types), self.config.num_objects
-        is_init = flat.get(keys.IS_INIT).reshape(n)
-        if self.counts is None or self.counts.shape[0] != n:
-            self.counts = torch.zeros(n, nt, no)
-        self.counts[is_init] = 0
+        if keys.INTERACTION_COUNTS not in flat.keys():
+            raise KeyError(f"BalancedRandomPolicy reads {keys.INTERACTION_COUNTS!r} (the env's interaction counts "
+                           "observation, see densephys.envs.DensePhysEnv); the tensordict has none")
+        counts = flat.get(keys.INTERACTION_COUNTS)[:, self.types, :no].to(torch.float64)  # [n, nt, no]
         poses = flat.get(keys.OBJECT_POSE)[:, :no, :2].double()
         out = {k: torch.zeros(n, dtype=torch.int64) for k in A.FIELD_NAMES}
         for b in range(n):
-            w = (0.5 ** self.counts[b]).flatten()
+            w = (0.5 ** counts[b]).flatten().float()
             pick = int(torch.multinomial(w, 1, generator=self.generator))
             ti, obj = divmod(pick, no)
             t = self.types[ti]
-            self.counts[b, ti, obj] += 1
             out["type"][b], out["object"][b] = t, obj
             d, s, side = self._draw_parameters(t, poses[b, obj])
             out["direction"][b], out["speed"][b], out["side"][b] = d, s, side

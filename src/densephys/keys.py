@@ -17,6 +17,9 @@ Observations (written by :class:`densephys.envs.DensePhysEnv` at reset and in ``
                      ``MATERIAL`` / ``MASS_BIN`` / ``FRICTION_BIN`` / ``SHAPE_ID``
                      ``[max_objects]`` int64 (-1 where absent or not defined), ``PRESENT`` bool.
 - ``IS_INIT``        ``[1]`` bool, True on the first observation of a sequence.
+- ``INTERACTION_COUNTS`` ``[NUM_TYPES, max_objects]`` int64: how often each interaction was applied
+                     to each object so far in this sequence (the balanced-random policy reads it);
+                     not stored in datasets (the actions give it).
 - ``OUT_OF_WORKSPACE`` ``[1]`` bool: an object's centroid left the workspace during this step.
 - ``REDRAWS``        int64 scalar, in collected datasets only: how often the collector re-drew
                      this sequence because an object left the workspace (same in every step).
@@ -50,6 +53,7 @@ SHAPE_ID = "shape_id"
 PRESENT = "present"
 REDRAWS = "redraws"
 OUT_OF_WORKSPACE = "out_of_workspace"
+INTERACTION_COUNTS = "interaction_counts"
 
 # torchrl standard keys
 NEXT = "next"

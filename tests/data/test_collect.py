@@ -121,7 +121,6 @@ def test_incomplete_dataset_is_reported(reference, tmp_path):
     assert load_dataset(path, complete=False).shape == (4, T)
 
 
-@pytest.mark.slow
 def test_two_workers_equal_one(reference, tmp_path):
     """Chunks land on either worker in any order: the dataset must not depend on it."""
     path = tmp_path / "two"

@@ -216,6 +216,34 @@ def test_gymnasium_make(env):
         obs, _ = g.reset(seed=0)
         assert obs["sensor_data"]["cam"]["depth"].shape[-3:-1] == (32, 32)
         obs, *_ = g.step(np.array([0, 0, 3, 1, 0]))
-        assert g.action_space.nvec.tolist() == [3, 4, 16, 4, 2]
+        # the default task offers slide (0) and collide (1) on one object
+        assert g.action_space.nvec.tolist() == [2, 1, 16, 4, 2] and g.action_space.start.tolist() == [0] * 5
     finally:
         g.close()
+
+
+@pytest.mark.parametrize("interactions, start", [(("slide", "collide"), 0), (("collide",), 1), (("slow_push", "collide"), 1)])
+def test_every_sampled_gym_action_is_valid(env, interactions, start):
+    g = gym.make(ENV_ID, task_config=dict(SMALL, interactions=interactions, num_objects=2), obs_mode="none")
+    try:
+        g.reset(seed=0)
+        g.action_space.seed(0)
+        assert g.action_space.start[0] == start and g.action_space.nvec[1] == 2
+        for _ in range(12):
+            g.step(g.action_space.sample())  # raises on an invalid action
+    finally:
+        g.close()
+
+
+def test_sequences_end_with_truncated(env):
+    e = make_env("slide_collide", seed=0, max_steps=3, **SMALL)
+    try:
+        td = e.rollout(10, BalancedRandomPolicy(e.config), break_when_any_done=True)
+        assert td.shape == (3,)
+        assert td["next", keys.TRUNCATED].squeeze(-1).tolist() == [False, False, True]
+        assert td["next", keys.DONE].squeeze(-1).tolist() == [False, False, True]
+        counts = td["next", keys.INTERACTION_COUNTS][-1]
+        assert counts.sum() == 3 and counts[td[keys.ACTION, "type"][0], 0] >= 1
+    finally:
+        e.close()
+    assert make_env("slide", **SMALL).max_steps == 9  # the config's steps_per_sequence by default

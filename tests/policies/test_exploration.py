@@ -9,15 +9,17 @@ from densephys.envs import actions as A
 from densephys.policies import BalancedRandomPolicy
 
 
-def _obs(positions, res=16, is_init=False):
+def _obs(positions, res=16, is_init=False, counts=None):
     k = 4
+    counts = torch.zeros(A.NUM_TYPES, k, dtype=torch.int64) if counts is None else counts
     pose = torch.zeros(k, 7)
     pose[: len(positions), :2] = torch.tensor(positions, dtype=torch.float32)
     pose[:, 3] = 1
     seg = torch.zeros(res, res, dtype=torch.uint8)
     for j in range(len(positions)):
         seg[j, j] = j + 1
-    return TensorDict({keys.OBJECT_POSE: pose, keys.SEGMENTATION: seg, keys.IS_INIT: torch.tensor([is_init])}, [])
+    return TensorDict({keys.OBJECT_POSE: pose, keys.SEGMENTATION: seg, keys.IS_INIT: torch.tensor([is_init]),
+                       keys.INTERACTION_COUNTS: counts}, [])
 
 
 def test_pick_probabilities_follow_one_half_to_the_count():
@@ -25,9 +27,12 @@ def test_pick_probabilities_follow_one_half_to_the_count():
     pol = BalancedRandomPolicy(cfg, seed=0)
     n = 6000
     hits = torch.zeros(2, 2)
+    counts = torch.zeros(A.NUM_TYPES, 4, dtype=torch.int64)
+    counts[A.SLIDE, :2] = torch.tensor([3, 0])
+    counts[A.COLLIDE, :2] = torch.tensor([1, 0])
+    counts[A.SLOW_PUSH] = 7  # not offered: ignored
     for _ in range(n):
-        pol.counts = torch.tensor([[[3.0, 0.0], [1.0, 0.0]]])  # [batch, type, object]
-        td = pol(_obs([(0.0, 0.0), (0.05, 0.05)]))
+        td = pol(_obs([(0.0, 0.0), (0.05, 0.05)], counts=counts))
         ti = cfg.interactions.index(A.INTERACTIONS[int(td[keys.ACTION_TYPE])])
         hits[ti, int(td[keys.ACTION_OBJECT])] += 1
     w = 0.5 ** torch.tensor([[3.0, 0.0], [1.0, 0.0]])
@@ -35,16 +40,56 @@ def test_pick_probabilities_follow_one_half_to_the_count():
     assert (hits / n - expected).abs().max() < 0.02, (hits / n, expected)
 
 
-def test_counts_restart_at_is_init_and_stay_balanced():
-    cfg = TaskConfig(num_objects=2)
-    pol = BalancedRandomPolicy(cfg, seed=1)
-    pol(_obs([(0.0, 0.0), (0.05, 0.0)], is_init=True))
-    for _ in range(39):
-        pol(_obs([(0.0, 0.0), (0.05, 0.0)]))
-    c = pol.counts[0]
-    assert c.sum() == 40 and c.max() - c.min() <= 3  # (1/2)^a keeps all pairs close; uniform would not
-    pol(_obs([(0.0, 0.0), (0.05, 0.0)], is_init=True))
-    assert pol.counts[0].sum() == 1
+def test_counts_come_from_the_env_restart_at_reset_and_stay_balanced(env):
+    from densephys.envs import make_env
+
+    from ..conftest import SMALL
+
+    e = make_env("slide_collide", seed=0, max_steps=None, num_objects=2, **SMALL)
+    try:
+        td = e.rollout(40, BalancedRandomPolicy(e.config, seed=1))
+        t, o = td[keys.ACTION_TYPE], td[keys.ACTION_OBJECT]
+        mine = torch.zeros(A.NUM_TYPES, 4, dtype=torch.int64)
+        for ti, oi in zip(t.tolist(), o.tolist()):
+            mine[ti, oi] += 1
+        torch.testing.assert_close(td["next", keys.INTERACTION_COUNTS][-1], mine)
+        used = mine[[A.SLIDE, A.COLLIDE], :2]
+        assert used.sum() == 40 and used.max() - used.min() <= 3  # (1/2)^a keeps all pairs close
+        assert e.reset()[keys.INTERACTION_COUNTS].sum() == 0
+    finally:
+        e.close()
+
+
+def test_same_actions_in_a_two_worker_parallel_env(env):
+    """Two ParallelEnv workers with the same seed and policy seed act as one env does: the policy
+    keeps no counts of its own, so nothing can diverge between copies."""
+    from torchrl.envs import ParallelEnv
+
+    from densephys.envs import DensePhysEnv, load_env_config
+
+    from ..conftest import SMALL
+
+    cfg = load_env_config("slide_collide", num_objects=2, **SMALL)
+    single = DensePhysEnv(cfg, seed=5, max_steps=6)
+    ref = single.rollout(6, BalancedRandomPolicy(cfg, seed=2))
+    single.close()
+    import functools
+
+    par = ParallelEnv(2, functools.partial(DensePhysEnv, cfg, seed=5, max_steps=6), mp_start_method="spawn")
+    try:
+        pol = BalancedRandomPolicy(cfg, seed=2)
+        out = par.rollout(6, pol)
+        # the policy draws for both workers from one generator: worker 0 of step 0 sees the same
+        # observation as the single env, and both workers' counts follow their own actions
+        for w in range(2):
+            mine = torch.zeros(A.NUM_TYPES, 4, dtype=torch.int64)
+            for ti, oi in zip(out[keys.ACTION_TYPE][w].tolist(), out[keys.ACTION_OBJECT][w].tolist()):
+                mine[ti, oi] += 1
+            torch.testing.assert_close(out["next", keys.INTERACTION_COUNTS][w, -1], mine)
+        torch.testing.assert_close(out[keys.DEPTH][:, 0], ref[keys.DEPTH][0].expand(2, *ref[keys.DEPTH].shape[1:]))
+        assert out["next", keys.TRUNCATED][:, -1].all()
+    finally:
+        par.close()
 
 
 def test_parameters_keep_the_object_inside_the_workspace():

@@ -61,7 +61,10 @@ def rollout_sequence(env, policy, steps: int, seed: int, index: int) -> TensorDi
         s = sequence_seed(seed, index, attempt)
         env.set_seed(s)
         policy.set_seed(s)
-        td = env.rollout(steps, policy, auto_reset=True, break_when_any_done=False)
+        td = env.rollout(steps, policy, auto_reset=True, break_when_any_done=True)
+        if td.shape[0] != steps:
+            raise RuntimeError(f"sequence {index}: the env ended after {td.shape[0]} of {steps} steps; it must be "
+                               f"built with max_steps={steps}")
         if not bool(td.get((keys.NEXT, keys.OUT_OF_WORKSPACE)).any()):
             return _with_redraws(td, attempt)
     raise RuntimeError(f"sequence {index}: an object left the workspace in {MAX_ATTEMPTS} attempts; check the env config")
@@ -74,7 +77,7 @@ def _with_redraws(td: TensorDict, attempt: int) -> TensorDict:
 
 
 def _to_storage(td: TensorDict) -> TensorDict:
-    td = td.clone(False)
+    td = td.exclude(keys.INTERACTION_COUNTS, (keys.NEXT, keys.INTERACTION_COUNTS)).clone(False)
     for key in td.keys(True, True):
         k = key[-1] if isinstance(key, tuple) else key
         if k in FLOAT16_KEYS:
@@ -162,7 +165,7 @@ def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_d
         for chunk in chunks:
             if should_stop is not None and should_stop():
                 return
-            new = DensePhysEnv(task_config)  # built before the old one closes: no shader recompilation
+            new = DensePhysEnv(task_config, max_steps=steps)  # built before the old one closes: no shader recompilation
             if env is not None:
                 env.close()
             env = new
