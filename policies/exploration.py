@@ -78,7 +78,7 @@ class BalancedRandomPolicy(TensorDictModuleBase):
         batch = tensordict.batch_size
         flat = tensordict.reshape(-1)
         n = flat.shape[0]
-        nt, no = len(self.types), self.config.num_objects
+        no = self.config.num_objects
         if keys.INTERACTION_COUNTS not in flat.keys():
             raise KeyError(f"BalancedRandomPolicy reads {keys.INTERACTION_COUNTS!r} (the env's interaction counts "
                            "observation, see densephys.envs.DensePhysEnv); the tensordict has none")

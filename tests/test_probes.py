@@ -292,10 +292,10 @@ def test_decode_properties_end_to_end():
 
 
 def test_probe_driver_reads_an_exact_representation_and_not_noise():
-    """The main job's probe (densephys.evaluate_utils.probe_properties) on a synthetic R_p whose
+    """The main job's probe (densephys.probes.probe_properties) on a synthetic R_p whose
     last step encodes both labels one-hot and whose earlier steps are noise: D_err ~0 at the last
     step and ~chance (9.99) before it; R_v, noise throughout, stays at chance."""
-    from densephys.evaluate_utils import probe_properties
+    from densephys.probes import probe_properties
 
     rng = np.random.default_rng(0)
 

@@ -167,7 +167,7 @@ def test_typo_override_fails_naming_the_key(smoke_run, tmp_path):
 def test_overfits_a_batch_of_real_sequences(smoke_run):
     from densephys import keys
     from densephys.data.splits import dataset_path
-    from densephys.evaluate_utils import load_sequences
+    from densephys.data.sequences import load_sequences
     from densephys.models import DensePhysNet
     from densephys.training import model_config_from
 
@@ -191,7 +191,8 @@ def test_overfits_a_batch_of_real_sequences(smoke_run):
 
 def test_extract_representations_shapes(smoke_run):
     from densephys.data.splits import dataset_path
-    from densephys.evaluate_utils import extract_representations, load_sequences
+    from densephys.data.sequences import load_sequences
+    from densephys.inference import extract_representations
     from densephys.models import DensePhysNet
     from densephys.training import model_config_from
 

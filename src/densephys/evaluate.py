@@ -437,7 +437,7 @@ def _d_err_table(t: dict, first_col: str, seeds: int) -> list[str]:
 @torch.no_grad()
 def last_step_maps(model, data, batch_size: int = 25) -> dict[str, torch.Tensor]:
     """R_p and R_v ``[N, C, h, w]`` at the last step of each sequence (eval mode, no flow given)."""
-    from densephys.evaluate_utils import iterate_batches
+    from densephys.data.sequences import iterate_batches
 
     out: dict[str, list] = {keys.R_P: [], keys.R_V: []}
     device = next(model.parameters()).device
@@ -460,7 +460,7 @@ def depth_silhouettes(depth: torch.Tensor) -> torch.Tensor:
 def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) -> dict:
     """SVM accuracies (and t-SNE inputs) of one trained materials run."""
     from densephys.data.splits import dataset_path
-    from densephys.evaluate_utils import load_sequences
+    from densephys.data.sequences import load_sequences
     from densephys.probes import MaterialClassifier, _mask_to_rep_resolution, pixel_features
 
     model = load_trained_model(res.folder)
@@ -753,7 +753,7 @@ def _json_default(o: Any) -> Any:
 
 
 def _log_wandb(logger_cfg, run_dir: Path, exp, scale: str, result: dict, lines: list[str], figures: dict) -> None:
-    from densephys.logging import make_logger, new_run_id
+    from densephys.runlog import make_logger, new_run_id
 
     folder = run_dir / "experiments" / f"{exp.name}-{scale}"
     logger = make_logger(logger_cfg, folder, new_run_id(), {"experiment": OmegaConf.to_container(exp, resolve=True),

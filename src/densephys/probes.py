@@ -51,6 +51,8 @@ __all__ = [
     "PropertyDecoder",
     "MaterialClassifier",
     "decode_properties",
+    "REP_NAMES",
+    "probe_properties",
 ]
 
 _ROW_SUM_ATOL = 1e-4
@@ -552,4 +554,74 @@ def decode_properties(
         out[prop] = res
     out["random"] = d_err_random(k)
     out["middle"] = d_err_middle(None, k)
+    return out
+
+
+# ----------------------------------------------------------------------------- the main job's probe
+
+REP_NAMES = ("R_p", "R_v")
+"""The representations a probe decodes, by their names in the probe results."""
+
+
+def probe_properties(
+    train_reps: dict[str, Any],
+    test_reps: dict[str, Any],
+    num_bins: int = 30,
+    C: float = 1.0,
+    max_iter: int = 2000,
+    per_step: bool = True,
+    per_step_reps: tuple[str, ...] = ("R_p", "R_v"),
+) -> dict[str, Any]:
+    """30-way linear decoders of the friction and mass bins on representation features.
+
+    Every representation present in both ``train_reps`` and ``test_reps`` is decoded: ``R_p``
+    is required, ``R_v`` optional (a model without it, e.g. Push-Net, has none).
+
+    Args:
+        train_reps / test_reps: outputs of :func:`densephys.inference.extract_representations` (the decoders are fit
+            on ``train_reps`` and scored on ``test_reps``).
+        num_bins, C, max_iter: see :func:`densephys.probes.decode_properties`.
+        per_step: also decode at every step ``0..T-1`` (one decoder per step).
+        per_step_reps: which representations to decode per step (those not present are skipped).
+
+    Returns:
+        ``{"last_step": {"R_p": {"friction": {"d_err", "accuracy", "middle"}, "mass": {...}},
+        "R_v": {...} (if present)}, "per_step": {"R_p": {"friction": [T], "mass": [T]}, ...},
+        "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}``.
+    """
+    for name, reps in (("train_reps", train_reps), ("test_reps", test_reps)):
+        if "R_p" not in reps:
+            raise ValueError(f"{name} has no 'R_p' features (the model must write keys.R_P; "
+                             "extract with features=True)")
+    present = [r for r in REP_NAMES if r in train_reps and r in test_reps]
+    for r in REP_NAMES:
+        if (r in train_reps) != (r in test_reps):
+            raise ValueError(f"{r!r} features are in only one of train_reps and test_reps")
+    steps = train_reps["R_p"].shape[1]
+
+    def decode(rep: str, t: int) -> dict[str, Any]:
+        return decode_properties(
+            train_reps[rep][:, t], train_reps["mass_bin"], train_reps["friction_bin"],
+            test_reps[rep][:, t], test_reps["mass_bin"], test_reps["friction_bin"],
+            num_bins=num_bins, C=C, max_iter=max_iter,
+        )
+
+    out: dict[str, Any] = {"last_step": {}, "per_step": {}}
+    base = None
+    for rep in present:
+        res = decode(rep, steps - 1)
+        base = base or res
+        out["last_step"][rep] = {"friction": res["friction"], "mass": res["mass"]}
+    out["random"] = base["random"]
+    out["middle"] = base["middle"]
+    if per_step:
+        for rep in (r for r in per_step_reps if r in present):
+            curves: dict[str, list[float]] = {"friction": [], "mass": []}
+            for t in range(steps):
+                res = out["last_step"][rep] if t == steps - 1 else decode(rep, t)
+                for prop in curves:
+                    curves[prop].append(float(res[prop]["d_err"]))
+            out["per_step"][rep] = curves
+    out["num_train"] = int(train_reps["R_p"].shape[0])
+    out["num_test"] = int(test_reps["R_p"].shape[0])
     return out

@@ -71,7 +71,7 @@ def _plot_flow(folder: Path, examples: list[dict]) -> Path | None:
     """One block of three rows (depth, ground truth, prediction) per sequence, steps as columns."""
     if not examples:
         return None
-    from densephys.logging import flow_to_rgb
+    from densephys.runlog import flow_to_rgb
 
     plt = _plt()
     seqs: dict[int, list[dict]] = {}

@@ -10,9 +10,9 @@ Stages, each timed (``metrics.json["timings_s"]``):
 
 1. **collect**: the train and test datasets of the config, if missing
    (:func:`densephys.data.splits.collect_splits`; resumable).
-2. **load**: both splits into RAM as float32 tensors (:func:`densephys.evaluate_utils.load_sequences`).
+2. **load**: both splits into RAM as float32 tensors (:func:`densephys.data.sequences.load_sequences`).
 3. **train**: the model on batches of whole train-split sequences
-   (:meth:`~densephys.evaluate_utils.Sequences.training_input`), loss ``model.training_loss``
+   (:meth:`~densephys.data.sequences.Sequences.training_input`), loss ``model.training_loss``
    (DensePhysNet: sequence mode, every step of a sequence, the memory reset where ``is_init``,
    MSE on the flow of each step), Adam (``train.betas``), lr ``train.lr`` x ``train.lr_decay``
    per epoch; after each epoch a validation on the test split (novel shapes) and a checkpoint.
@@ -24,7 +24,7 @@ Stages, each timed (``metrics.json["timings_s"]``):
    supervision; 30-way linear decoders of friction and mass on features of R_p and, where the
    model has one, R_v (bounding-box features of slot 0, segmentation of that step, for feature
    maps; vector representations such as Push-Net's as they are) give D_err at the last step
-   and per step (:func:`densephys.evaluate_utils.probe_properties`). Where the decoders are trained is
+   and per step (:func:`densephys.probes.probe_properties`). Where the decoders are trained is
    ``probe.train_split``: ``train`` (default, as the paper): on the first
    ``probe.train_sequences`` train-split sequences (seen by the model in training, their
    labels never), scored on the test split (novel shapes); ``test``: on a
@@ -49,7 +49,7 @@ Extending a finished run to more epochs: the default run name holds the epoch co
 the old folder, ``run_name=slide_collide-cpu/densephysnet-e7-s0 train.epochs=10`` (a plain
 ``train.epochs=10`` starts a new run ``...-e10-s0``). Offline wandb cannot append to an earlier
 offline run, so a resumed job starts a new offline run under the *same* run id (kept in the
-checkpoint) and logs from the step where the last one stopped (see :mod:`densephys.logging`).
+checkpoint) and logs from the step where the last one stopped (see :mod:`densephys.runlog`).
 
 A non-finite loss stops the run (exit status 1) with a message naming the step, before any
 optimizer step or checkpoint write, so the last good checkpoint stays as it was.
@@ -363,9 +363,10 @@ def run(cfg: DictConfig) -> dict:
 def _run(cfg: DictConfig) -> dict:
     from densephys import report as report_mod
     from densephys.data.splits import collect_splits
-    from densephys.evaluate_utils import evaluate_loss, extract_representations, iterate_batches, \
-        load_sequences, probe_properties
-    from densephys.logging import flow_strip, make_logger, new_run_id
+    from densephys.data.sequences import iterate_batches, load_sequences
+    from densephys.inference import evaluate_loss, extract_representations
+    from densephys.probes import probe_properties
+    from densephys.runlog import flow_strip, make_logger, new_run_id
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -559,8 +560,7 @@ def _run(cfg: DictConfig) -> dict:
         probe = None
         if pcfg.enabled:
             t0 = time.perf_counter()
-            probe = _run_probe(model, pcfg, tcfg, paths, train_data, final, extract_representations,
-                               load_sequences, probe_properties)
+            probe = _run_probe(model, pcfg, tcfg, train_data, final, extract_representations, probe_properties)
             timings["probe"] = time.perf_counter() - t0
             ls = probe["last_step"]
             _log("probe D_err (last step): "
@@ -604,7 +604,7 @@ def _ckpt_step(path: Path) -> int | str:
         return "?"
 
 
-def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, paths, train_data, final, extract, load, probe_fn):
+def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, train_data, final, extract, probe_fn):
     if pcfg.test_sequences is not None:
         final = {k: (v[: pcfg.test_sequences] if isinstance(v, (np.ndarray, torch.Tensor)) else v)
                  for k, v in final.items()}

@@ -180,7 +180,7 @@ def test_a_whole_dataset_verifies(reference):
 
 def test_a_truncated_file_is_refused_and_not_grown(reference, tmp_path):
     from densephys.data import DatasetDamagedError
-    from densephys.evaluate_utils import load_sequences
+    from densephys.data.sequences import load_sequences
 
     ds = _copy(reference, tmp_path)
     depth = next(ds.rglob("depth.memmap"))

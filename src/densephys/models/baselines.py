@@ -47,11 +47,6 @@ class ForwardModel(DensePhysNet):
     # training_loss: DensePhysNet's (flow MSE of every step); predicts_flow: True
 
 
-def flow_mse(model, td: TensorDictBase):
-    """MSE of the predicted flow of every step (the DensePhysNet objective)."""
-    return DensePhysNet.training_loss(model, td)
-
-
 @dataclass(frozen=True)
 class BaselineConfig:
     """Sizes of the inverse and Push-Net baselines.
@@ -96,19 +91,13 @@ def action_targets(action: torch.Tensor) -> dict[str, torch.Tensor]:
 
 
 class _SequenceModule(TensorDictModuleBase):
-    """Shared plumbing: a recurrent-mode switch with DensePhysNet's signature."""
-
-    def __init__(self):
-        super().__init__()
-        self._recurrent = False
+    """Shared plumbing: DensePhysNet's ``set_recurrent_mode`` signature. These baselines always
+    read whole ``[B, T]`` sequences, so the switch changes nothing; it exists so that callers
+    can treat every registered model alike."""
 
     @contextlib.contextmanager
     def set_recurrent_mode(self, mode: bool = True) -> Iterator[_SequenceModule]:
-        prev, self._recurrent = self._recurrent, bool(mode)
-        try:
-            yield self
-        finally:
-            self._recurrent = prev
+        yield self
 
 
 class InverseModel(_SequenceModule):

@@ -7,7 +7,7 @@ The contract a registered class follows (checked by :func:`register_model`):
 
 - ``model_cls(config)`` builds it from an instance of its config dataclass;
 - it is a tensordict module reading the ``[B, T]`` tensordict of
-  :meth:`densephys.evaluate_utils.Sequences.training_input` (depth, action vector, ``is_init``,
+  :meth:`densephys.data.sequences.Sequences.training_input` (depth, action vector, ``is_init``,
   segmentation, ``("next", depth)``, ``("next", segmentation)``; ``("next", flow)`` only in
   the loss) and writing ``keys.R_P`` (and optionally ``keys.R_V``, ``keys.PRED_FLOW``);
 - ``training_loss(td) -> (loss, stats: dict)``: the scalar loss of a batch of whole sequences;

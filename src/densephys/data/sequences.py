@@ -1,0 +1,135 @@
+"""Collected sequences in RAM, the way models and probes read them.
+
+- :func:`load_sequences`: a collected dataset (:func:`densephys.data.load_dataset`, checked whole)
+  as float32 tensors in RAM (:class:`Sequences`), the fields a model and the probes need.
+- :func:`iterate_batches`: batches of sequence indices, shuffled by a generator or in order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from densephys import keys
+
+__all__ = ["Sequences", "load_sequences", "iterate_batches"]
+
+
+@dataclasses.dataclass
+class Sequences:
+    """``N`` whole sequences of ``T`` steps in RAM (float32 where the model reads floats).
+
+    Attributes:
+        depth: ``[N, T, 1, H, W]`` float32, metres.
+        action: ``[N, T, A]`` float32 action vectors.
+        is_init: ``[N, T, 1]`` bool.
+        flow: ``[N, T, 2, H, W]`` float32 ground-truth flow of each step (``("next", "flow")``).
+        segmentation: ``[N, T, H, W]`` uint8 at t (0 background, k for slot k-1).
+        next_depth: ``[N, T, 1, H, W]`` float32, the depth after each step (``("next", "depth")``).
+        next_segmentation: ``[N, T, H, W]`` uint8 after each step (``("next", "segmentation")``).
+        mass_bin, friction_bin: ``[N, S]`` int64 labels per object slot (-1 where absent).
+        material: ``[N, S]`` int64 material index per object slot (``physics.material`` at
+            step 0; -1 where absent or not defined).
+        index: ``[N]`` int64 sequence indices in the source dataset.
+    """
+
+    depth: torch.Tensor
+    action: torch.Tensor
+    is_init: torch.Tensor
+    flow: torch.Tensor
+    segmentation: torch.Tensor
+    next_depth: torch.Tensor
+    next_segmentation: torch.Tensor
+    mass_bin: torch.Tensor
+    friction_bin: torch.Tensor
+    material: torch.Tensor
+    index: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.depth.shape[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.depth.shape[1])
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        return int(self.depth.shape[-2]), int(self.depth.shape[-1])
+
+    def select(self, idx: torch.Tensor | slice) -> "Sequences":
+        return Sequences(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
+
+    def model_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
+        """The ``[B, T]`` tensordict any model reads for sequences ``idx``, never the flow.
+
+        Keys: ``keys.DEPTH``, ``keys.ACTION_VECTOR``, ``keys.IS_INIT``, ``keys.SEGMENTATION``,
+        ``("next", keys.DEPTH)`` and ``("next", keys.SEGMENTATION)``.
+        """
+        d = self.depth[idx]
+        return TensorDict(
+            {
+                keys.DEPTH: d,
+                keys.ACTION_VECTOR: self.action[idx],
+                keys.IS_INIT: self.is_init[idx],
+                keys.SEGMENTATION: self.segmentation[idx],
+                keys.NEXT: {keys.DEPTH: self.next_depth[idx], keys.SEGMENTATION: self.next_segmentation[idx]},
+            },
+            batch_size=d.shape[:2],
+        ).to(device)
+
+    def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
+        """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``)."""
+        td = self.model_input(idx, device)
+        td.set(keys.NEXT_FLOW, self.flow[idx].to(td.device))
+        return td
+
+    def nbytes(self) -> int:
+        return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self))
+
+
+def load_sequences(path: str | Path, max_sequences: int | None = None, start: int = 0,
+                   verify: bool = True) -> Sequences:
+    """Load sequences ``start .. start + max_sequences`` of a dataset into RAM (float32).
+
+    Args:
+        path: dataset folder (see :mod:`densephys.data.collect`).
+        max_sequences: how many (default: all from ``start``).
+        start: first sequence.
+        verify: refuse a dataset whose checksums do not match (:func:`densephys.data.verify_dataset`).
+    """
+    from densephys.data import load_dataset
+
+    td = load_dataset(path, verify=verify)
+    n = td.shape[0]
+    stop = n if max_sequences is None else min(n, start + int(max_sequences))
+    if not 0 <= start < stop:
+        raise ValueError(f"no sequences to load from {path}: start={start}, stop={stop}, dataset has {n}")
+    td = td[start:stop]
+    phys = td.get(keys.PHYSICS)
+    return Sequences(
+        depth=td.get(keys.DEPTH).to(torch.float32).contiguous(),
+        action=td.get(keys.ACTION_VECTOR).to(torch.float32).contiguous(),
+        is_init=td.get(keys.IS_INIT).to(torch.bool).contiguous(),
+        flow=td.get(keys.NEXT_FLOW).to(torch.float32).contiguous(),
+        segmentation=td.get(keys.SEGMENTATION).to(torch.uint8).contiguous(),
+        next_depth=td.get(keys.NEXT_DEPTH).to(torch.float32).contiguous(),
+        next_segmentation=td.get(keys.NEXT_SEGMENTATION).to(torch.uint8).contiguous(),
+        # properties are constant within a sequence: read them at step 0
+        mass_bin=phys.get(keys.MASS_BIN)[:, 0].to(torch.int64).clone(),
+        friction_bin=phys.get(keys.FRICTION_BIN)[:, 0].to(torch.int64).clone(),
+        material=phys.get(keys.MATERIAL)[:, 0].to(torch.int64).clone(),
+        index=torch.arange(start, stop, dtype=torch.int64),
+    )
+
+
+def iterate_batches(n: int, batch_size: int, generator: torch.Generator | None = None,
+                    shuffle: bool = True, drop_last: bool = False) -> Iterator[torch.Tensor]:
+    """Index batches over ``range(n)`` (shuffled with ``generator`` when ``shuffle``)."""
+    order = torch.randperm(n, generator=generator) if shuffle else torch.arange(n)
+    stop = n - n % batch_size if (drop_last and n >= batch_size) else n
+    for i in range(0, stop, batch_size):
+        yield order[i : i + batch_size]
