@@ -3,9 +3,12 @@ import os
 import numpy as np
 import pytest
 import torch
+from threadpoolctl import threadpool_limits
 
-# Tests use tiny tensors: extra threads only add overhead (and thrash when the two cores are busy).
+# Tests use tiny tensors: extra threads only add overhead (and thrash when the two cores are busy),
+# for torch and for the BLAS / OpenMP pools of numpy and scikit-learn alike.
 torch.set_num_threads(1)
+_THREADS = threadpool_limits(limits=1)
 
 os.environ.setdefault("WANDB_MODE", "disabled")
 os.environ.setdefault("WANDB_SILENT", "true")

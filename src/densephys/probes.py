@@ -291,7 +291,7 @@ def bbox_features(
     return torch.cat(out, 0).cpu().numpy().astype(np.float32)
 
 
-def _mask_to_rep_resolution(masks: torch.Tensor, h: int, w: int) -> torch.Tensor:
+def mask_to_rep_resolution(masks: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """Nearest (cell-centre) resampling of ``[N, H_s, W_s]`` bool masks to ``[N, h, w]``."""
     hs, ws = masks.shape[1], masks.shape[2]
     if (hs, ws) == (h, w):
@@ -346,7 +346,7 @@ def pixel_features(
             raise ValueError(f"{name} must be a positive int, got {val!r}")
     gen = _as_generator(rng)
 
-    small = _mask_to_rep_resolution(m.detach().cpu(), h, w).reshape(n, h * w).numpy()
+    small = mask_to_rep_resolution(m.detach().cpu(), h, w).reshape(n, h * w).numpy()
     flat_rep = rep.detach().float().cpu().reshape(n, c, h * w)
 
     if num_pixels_per_sample is not None:

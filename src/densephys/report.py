@@ -24,7 +24,7 @@ import numpy as np
 __all__ = ["write_report"]
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -39,7 +39,7 @@ def _plot_loss(folder: Path, history: dict, flow: bool = True) -> Path | None:
     val = history.get("val") or []
     if not train and not val:
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     if train:
         axes[0].plot([h["step"] for h in train], [h["loss"] for h in train], lw=1)
@@ -73,7 +73,7 @@ def _plot_flow(folder: Path, examples: list[dict]) -> Path | None:
         return None
     from densephys.runlog import flow_to_rgb
 
-    plt = _plt()
+    plt = pyplot()
     seqs: dict[int, list[dict]] = {}
     for ex in examples:
         seqs.setdefault(ex["sequence"], []).append(ex)
@@ -110,7 +110,7 @@ def _plot_flow(folder: Path, examples: list[dict]) -> Path | None:
 
 
 def _plot_d_err(folder: Path, probe: dict) -> Path:
-    plt = _plt()
+    plt = pyplot()
     ls = probe["last_step"]
     fig, ax = plt.subplots(figsize=(6, 3.6))
     props = ("friction", "mass")
@@ -138,7 +138,7 @@ def _plot_d_err_steps(folder: Path, probe: dict) -> Path | None:
     per = probe.get("per_step") or {}
     if not per:
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.6))
     for rep, style in (("R_p", "-"), ("R_v", ":")):
         for prop, marker in (("friction", "o"), ("mass", "s")):

@@ -67,6 +67,7 @@ model's config dataclass (:func:`densephys.models.build_config`; e.g.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -232,7 +233,40 @@ def _container(node: Any) -> dict:
     return dict(node)
 
 
+_TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+def _type_error(hint: Any, value: Any) -> str | None:
+    """Why ``value`` does not fit the annotation ``hint`` (None if it fits or cannot be checked)."""
+    import types
+    import typing
+
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        errors = [_type_error(a, value) for a in args if a is not type(None)]
+        if any(e is None for e in errors):
+            return None
+        names = [_TYPE_NAMES.get(a, getattr(a, "__name__", str(a))) for a in args if a is not type(None)]
+        return " or ".join(names) + (" or null" if type(None) in args else "")
+    if origin in (tuple, list):
+        return None if isinstance(value, (list, tuple)) else "a list"
+    if hint is bool:
+        return None if isinstance(value, bool) else _TYPE_NAMES[bool]
+    if hint is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else _TYPE_NAMES[int]
+    if hint is float:
+        return None if isinstance(value, (int, float)) and not isinstance(value, bool) else _TYPE_NAMES[float]
+    if hint is str:
+        return None if isinstance(value, str) else _TYPE_NAMES[str]
+    return None
+
+
 def _from_node(cls, node: Any, prefix: str, ignore: tuple[str, ...] = ()) -> Any:
+    import typing
+
     d = {k: v for k, v in _container(node).items() if k not in ignore}
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - names)
@@ -241,6 +275,11 @@ def _from_node(cls, node: Any, prefix: str, ignore: tuple[str, ...] = ()) -> Any
             f"unknown config key(s) {[f'{prefix}.{k}' for k in unknown]}; "
             f"{prefix} accepts {sorted(names | set(ignore))}"
         )
+    hints = typing.get_type_hints(cls)
+    for name, value in d.items():
+        expected = _type_error(hints.get(name), value)
+        if expected is not None:
+            raise ConfigError(f"{prefix}.{name} must be {expected}, got {value!r} ({type(value).__name__})")
     try:
         return cls(**d)
     except ConfigError:
@@ -355,63 +394,136 @@ def run(cfg: DictConfig) -> dict:
         lock.write(str(os.getpid()))
         lock.flush()
         try:
-            return _run(cfg)
+            with thread_limits(train_config_from(cfg.train).num_threads):
+                return _run(cfg)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+@dataclasses.dataclass
+class Job:
+    """What the stages of one invocation of the main job share (:func:`_run` reads top-down)."""
+
+    cfg: DictConfig
+    model_name: str
+    model_config: Any
+    train: TrainConfig
+    probe: ProbeConfig
+    folder: Path
+    device: torch.device
+    resolved: dict
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+    paths: dict[str, Path] | None = None
+    train_data: Any = None
+    test_data: Any = None
+    val_data: Any = None
+    model: Any = None
+    optimizer: Any = None
+    scheduler: Any = None
+    epoch: int = 0
+    global_step: int = 0
+    train_seconds: float = 0.0
+    frames: int = 0
+    history: dict[str, list] = dataclasses.field(default_factory=lambda: {"train": [], "val": []})
+    run_id: str = ""
+    invocations: int = 0
+    logger: Any = None
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.folder / CHECKPOINT
+
+
 def _run(cfg: DictConfig) -> dict:
-    from densephys import report as report_mod
-    from densephys.data.splits import collect_splits
-    from densephys.data.sequences import iterate_batches, load_sequences
-    from densephys.inference import evaluate_loss, extract_representations
-    from densephys.probes import probe_properties
-    from densephys.runlog import flow_strip, make_logger, new_run_id
+    from densephys.runlog import make_logger
 
     t_start = time.perf_counter()
-    timings: dict[str, float] = {}
-    mname = model_name_from(cfg.model)
-    mcfg = model_config_from(cfg.model)
+    job = setup_job(cfg)
+    stage_datasets(job)
+    stage_model(job)
+    stage_resume(job)
+    job.logger = make_logger(cfg.logger, job.folder, job.run_id, job.resolved, name=str(cfg.run_name))
+    exit_code = 1
+    try:
+        stage_fit(job)
+        final, flow, examples = stage_validate(job)
+        probe = stage_probe(job, final)
+        job.timings["total_this_invocation"] = time.perf_counter() - t_start
+        metrics = stage_report(job, flow, probe, examples)
+        exit_code = 0
+        return metrics
+    finally:
+        job.logger.finish(exit_code=exit_code)
+
+
+@contextlib.contextmanager
+def thread_limits(n: int | None):
+    """``n`` threads for torch and for the BLAS / OpenMP pools of numpy and scikit-learn (the probe)
+    while the block runs (None: leave them). A pool wider than the cores that other processes leave
+    free spin-waits: measured here, the oracle's boosted trees ran ~10x slower with 2 OpenMP threads
+    beside a training process than with 1. Torch keeps ``n`` afterwards, as ``torch.set_num_threads``
+    does; the BLAS / OpenMP limits are restored."""
+    if n is None:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(n)
+    with threadpool_limits(limits=n):
+        yield
+
+
+def setup_job(cfg: DictConfig) -> Job:
+    """Validate the config nodes, make the run folder, set threads and device."""
     tcfg = train_config_from(cfg.train)
-    pcfg = probe_config_from(cfg.probe)
     folder = run_folder(cfg)
     folder.mkdir(parents=True, exist_ok=True)
-    ckpt_path = folder / CHECKPOINT
-    if tcfg.num_threads is not None:
-        torch.set_num_threads(tcfg.num_threads)
-    device = resolve_device(tcfg.device)
-    resolved = OmegaConf.to_container(cfg, resolve=True)
+    return Job(cfg=cfg, model_name=model_name_from(cfg.model), model_config=model_config_from(cfg.model), train=tcfg,
+               probe=probe_config_from(cfg.probe), folder=folder, device=resolve_device(tcfg.device),
+               resolved=OmegaConf.to_container(cfg, resolve=True))
 
-    # ---- 1. collect -------------------------------------------------------------------------
+
+def stage_datasets(job: Job) -> None:
+    """1-2. Collect the train and test splits if missing, then load them into RAM (checked whole)."""
+    from densephys.data.sequences import load_sequences
+    from densephys.data.splits import collect_splits
+
+    tcfg, timings = job.train, job.timings
     t0 = time.perf_counter()
-    paths = collect_splits(cfg, progress=tcfg.progress)
+    job.paths = collect_splits(job.cfg, progress=tcfg.progress)
     timings["collect"] = time.perf_counter() - t0
-    _log(f"datasets: train {paths['train']}, test {paths['test']} ({timings['collect']:.1f} s)")
-
-    # ---- 2. load ----------------------------------------------------------------------------
+    _log(f"datasets: train {job.paths['train']}, test {job.paths['test']} ({timings['collect']:.1f} s)")
     t0 = time.perf_counter()
-    train_data = load_sequences(paths["train"], tcfg.max_train_sequences)
-    test_data = load_sequences(paths["test"])
-    res = train_data.resolution
-    if hasattr(mcfg, "image_size") and tuple(mcfg.image_size) != res:
-        mcfg = dataclasses.replace(mcfg, image_size=res)
+    job.train_data = load_sequences(job.paths["train"], tcfg.max_train_sequences)
+    job.test_data = load_sequences(job.paths["test"])
+    res = job.train_data.resolution
+    if hasattr(job.model_config, "image_size") and tuple(job.model_config.image_size) != res:
+        job.model_config = dataclasses.replace(job.model_config, image_size=res)
     timings["load"] = time.perf_counter() - t0
-    _log(f"loaded {len(train_data)} train / {len(test_data)} test sequences of {train_data.steps} steps "
-         f"at {res[0]}x{res[1]} ({(train_data.nbytes() + test_data.nbytes()) / 2**20:.0f} MiB, "
+    _log(f"loaded {len(job.train_data)} train / {len(job.test_data)} test sequences of {job.train_data.steps} steps "
+         f"at {res[0]}x{res[1]} ({(job.train_data.nbytes() + job.test_data.nbytes()) / 2**20:.0f} MiB, "
          f"{timings['load']:.1f} s)")
-    val_data = test_data if tcfg.val_sequences is None else test_data.select(slice(0, tcfg.val_sequences))
+    job.val_data = (job.test_data if tcfg.val_sequences is None
+                    else job.test_data.select(slice(0, tcfg.val_sequences)))
 
-    # ---- model, optimizer, resume ------------------------------------------------------------
+
+def stage_model(job: Job) -> None:
+    """The model (seeded by ``train.seed``), Adam and the per-epoch lr decay."""
+    from densephys.runlog import new_run_id
+
+    tcfg = job.train
     torch.manual_seed(tcfg.seed)
-    model, mcfg = build_model(mname, mcfg)
-    model = model.to(device)
-    predicts_flow = bool(model.predicts_flow)
-    optimizer = torch.optim.Adam(model.parameters(), lr=tcfg.lr, betas=tcfg.betas,
-                                 weight_decay=tcfg.weight_decay)
-    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg.lr_decay)
-    epoch, global_step, train_seconds = 0, 0, 0.0
-    history: dict[str, list] = {"train": [], "val": []}
-    run_id, invocations = new_run_id(), 0
+    model, job.model_config = build_model(job.model_name, job.model_config)
+    job.model = model.to(job.device)
+    job.optimizer = torch.optim.Adam(job.model.parameters(), lr=tcfg.lr, betas=tcfg.betas,
+                                     weight_decay=tcfg.weight_decay)
+    job.scheduler = torch.optim.lr_scheduler.ExponentialLR(job.optimizer, gamma=tcfg.lr_decay)
+    job.run_id = new_run_id()
+
+
+def stage_resume(job: Job) -> None:
+    """Continue from the run folder's checkpoint, refusing one of another model or config."""
+    mname, mcfg, ckpt_path = job.model_name, job.model_config, job.checkpoint
     if ckpt_path.exists():
         ckpt = load_checkpoint(ckpt_path)
         if ckpt.get("model_name", "densephysnet") != mname:
@@ -423,178 +535,216 @@ def _run(cfg: DictConfig) -> dict:
                 f"{ckpt_path} holds a checkpoint of another {mname} config ({ckpt['model_config']}) than "
                 f"this run's ({dataclasses.asdict(mcfg)}); use another run_name or delete the run folder")
         if "config" in ckpt:  # checkpoints of every version since the config was stored
-            diffs = config_differences(ckpt["config"], resolved, ignore=("train.epochs", "probe"))
+            diffs = config_differences(ckpt["config"], job.resolved, ignore=("train.epochs", "probe"))
             if diffs:
                 raise ConfigError(
                     f"{ckpt_path} was trained with another config than this run's: {format_differences(diffs)}; "
                     "resuming would mix the two. Use another run_name or delete the run folder "
                     "(only train.epochs and probe.* may change when a run is resumed)")
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        scheduler.load_state_dict(ckpt["scheduler"])
-        epoch, global_step = int(ckpt["epoch"]), int(ckpt["global_step"])
-        train_seconds = float(ckpt.get("train_seconds", 0.0))
-        history = ckpt["history"]
-        run_id = ckpt["wandb_run_id"]
-        invocations = int(ckpt.get("invocations", 0))
+        job.model.load_state_dict(ckpt["model"])
+        job.optimizer.load_state_dict(ckpt["optimizer"])
+        job.scheduler.load_state_dict(ckpt["scheduler"])
+        job.epoch, job.global_step = int(ckpt["epoch"]), int(ckpt["global_step"])
+        job.train_seconds = float(ckpt.get("train_seconds", 0.0))
+        job.history = ckpt["history"]
+        job.run_id = ckpt["wandb_run_id"]
+        job.invocations = int(ckpt.get("invocations", 0))
         _set_rng_state(ckpt["rng"])
-        _log(f"resumed from {ckpt_path}: epoch {epoch}, global step {global_step}, run id {run_id}")
-    invocations += 1
-    num_params = sum(p.numel() for p in model.parameters())
-    macs = flops_per_frame(mcfg, *res) if isinstance(mcfg, DensePhysNetConfig) else None
+        _log(f"resumed from {ckpt_path}: epoch {job.epoch}, global step {job.global_step}, run id {job.run_id}")
+    job.invocations += 1
+    num_params = sum(p.numel() for p in job.model.parameters())
+    macs = _macs(job)
     sizes = f", {macs / 1e6:.1f} MMAC/frame, memory={mcfg.memory}" if macs is not None else ""
-    _log(f"model {mname} ({type(model).__name__}): {num_params / 1e3:.0f}k parameters{sizes}, "
-         f"device {device}, {torch.get_num_threads()} threads")
+    _log(f"model {mname} ({type(job.model).__name__}): {num_params / 1e3:.0f}k parameters{sizes}, "
+         f"device {job.device}, {torch.get_num_threads()} threads")
 
-    logger = make_logger(cfg.logger, folder, run_id, resolved, name=str(cfg.run_name))
-    exit_code = 1
-    try:
-        # ---- 3. train -------------------------------------------------------------------------
-        t0 = time.perf_counter()
-        steps_per_epoch = math.ceil(len(train_data) / tcfg.batch_size)
-        frames = 0
-        while epoch < tcfg.epochs:
-            model.train()
-            gen = torch.Generator().manual_seed(tcfg.seed * 100003 + epoch)
-            from tqdm.auto import tqdm
 
-            bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{tcfg.epochs}", unit="batch",
-                       disable=not tcfg.progress, dynamic_ncols=True)
-            lr = optimizer.param_groups[0]["lr"]
-            run_loss, run_n, run_frames = 0.0, 0, 0
-            t_epoch = t_log = time.perf_counter()
-            for idx in iterate_batches(len(train_data), tcfg.batch_size, generator=gen):
-                loss, _ = model.training_loss(train_data.training_input(idx, device))
-                if tcfg.debug_nan_at_step is not None and global_step + 1 == tcfg.debug_nan_at_step:
-                    loss = loss * float("nan")  # test hook (see TrainConfig)
-                value = float(loss.detach())
-                if not math.isfinite(value):
-                    raise NonFiniteLossError(
-                        f"non-finite training loss ({value}) at global step {global_step + 1} "
-                        f"(epoch {epoch + 1}); stopping. The last good checkpoint "
-                        + (f"({ckpt_path}, epoch {epoch}, step {_ckpt_step(ckpt_path)}) is left untouched."
-                           if ckpt_path.exists() else "does not exist (no epoch finished)."))
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if tcfg.grad_clip is not None:
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-                optimizer.step()
-                global_step += 1
-                frames += idx.numel() * train_data.steps
-                run_loss += value
-                run_n += 1
-                run_frames += idx.numel() * train_data.steps
-                if global_step % tcfg.log_every == 0:
-                    mean = run_loss / run_n
-                    now = time.perf_counter()
-                    fps = run_frames / max(now - t_log, 1e-9)
-                    history["train"].append({"step": global_step, "epoch": epoch + 1, "loss": mean, "lr": lr,
-                                             "frames_per_s": fps})
-                    logger.log({"train/loss": mean, "train/lr": lr, "train/epoch": epoch + 1,
-                                "train/frames_per_s": fps}, step=global_step)
-                    if not tcfg.progress:
-                        _log(f"step {global_step}: loss {mean:.4f}, {fps:.0f} frames/s")
-                    run_loss, run_n, run_frames, t_log = 0.0, 0, 0, now
-                bar.update(1)
-                bar.set_postfix(loss=f"{value:.4f}")
-            bar.close()
-            epoch_s = time.perf_counter() - t_epoch
-            scheduler.step()
-            epoch += 1
-            if predicts_flow:
-                val_out = extract_representations(model, val_data, batch_size=tcfg.eval_batch_size, features=False,
-                                                  progress=tcfg.progress, desc="validate",
-                                                  keep_predictions=1 if logger.enabled else 0)
-                val = val_out["flow"]
-                if logger.enabled:
-                    strip = flow_strip(val_data.flow[0].numpy(), val_out["pred_flow"][0].numpy())
-                    logger.log_images({"val/flow": strip}, step=global_step,
-                                      captions={"val/flow": f"test sequence {int(val_data.index[0])}: ground truth "
-                                                "(top) vs predicted (bottom) flow per step; hue = direction"})
-                entry = {"epoch": epoch, "step": global_step, "epe": val["epe"],
-                         "zero_flow_epe": val["zero_flow_epe"], "epe_ratio": val["epe_ratio"], "mse": val["mse"],
-                         "epoch_seconds": epoch_s}
-                logger.log({"val/epe": val["epe"], "val/zero_flow_epe": val["zero_flow_epe"],
-                            "val/epe_ratio": val["epe_ratio"], "val/mse": val["mse"],
-                            "train/epoch_seconds": epoch_s}, step=global_step)
-                _log(f"epoch {epoch}: step {global_step}, {epoch_s:.0f} s, val EPE {val['epe']:.3f} px "
-                     f"(zero flow {val['zero_flow_epe']:.3f}, ratio {val['epe_ratio']:.3f})")
-            else:  # no flow to score: the training loss on the validation sequences
-                val_loss = evaluate_loss(model, val_data, batch_size=tcfg.eval_batch_size, progress=tcfg.progress)
-                entry = {"epoch": epoch, "step": global_step, "loss": val_loss, "epe": None, "epoch_seconds": epoch_s}
-                logger.log({"val/loss": val_loss, "train/epoch_seconds": epoch_s}, step=global_step)
-                _log(f"epoch {epoch}: step {global_step}, {epoch_s:.0f} s, val loss {val_loss:.4f} "
-                     f"(training loss on {len(val_data)} test sequences, eval mode)")
-            history["val"].append(entry)
-            train_seconds += time.perf_counter() - t_epoch
-            save_checkpoint(ckpt_path, {
-                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(), "epoch": epoch, "global_step": global_step,
-                "rng": _rng_state(), "wandb_run_id": run_id, "invocations": invocations,
-                "model_name": mname, "model_config": dataclasses.asdict(mcfg), "train_seconds": train_seconds,
-                "history": history, "config": resolved,
-            })
-            write_json(folder / HISTORY, history)
-        timings["train"] = time.perf_counter() - t0
-        train_fps = frames / timings["train"] if frames else None
+def _macs(job: Job) -> int | None:
+    if not isinstance(job.model_config, DensePhysNetConfig):
+        return None
+    return flops_per_frame(job.model_config, *job.train_data.resolution)
 
-        # ---- final validation ------------------------------------------------------------------
-        t0 = time.perf_counter()
-        final = extract_representations(model, test_data, batch_size=tcfg.eval_batch_size, pool=pcfg.pool,
-                                        features=pcfg.enabled, progress=tcfg.progress, desc="test split",
-                                        keep_predictions=tcfg.flow_examples)
-        flow = final["flow"]
-        examples = []
-        if flow is not None:
-            _log(f"final val EPE {flow['epe']:.3f} px on object pixels vs zero flow {flow['zero_flow_epe']:.3f} "
-                 f"(ratio {flow['epe_ratio']:.3f})")
-            examples = _flow_images(test_data, final["pred_flow"], tcfg.flow_examples) if tcfg.flow_examples else []
-        else:
-            flow = {"epe": None, "loss": evaluate_loss(model, test_data, batch_size=tcfg.eval_batch_size,
-                                                       progress=tcfg.progress, desc="test split loss")}
-            _log(f"final val loss {flow['loss']:.4f} (training loss on {len(test_data)} test sequences, eval mode; "
-                 f"model {mname} predicts no flow)")
-        timings["validate"] = time.perf_counter() - t0
 
-        # ---- 4. probe -------------------------------------------------------------------------
-        probe = None
-        if pcfg.enabled:
-            t0 = time.perf_counter()
-            probe = _run_probe(model, pcfg, tcfg, train_data, final, extract_representations, probe_properties)
-            timings["probe"] = time.perf_counter() - t0
-            ls = probe["last_step"]
-            _log("probe D_err (last step): "
-                 + "; ".join(f"{rep} friction {v['friction']['d_err']:.2f} mass {v['mass']['d_err']:.2f}"
-                             for rep, v in ls.items())
-                 + f"; random {probe['random']:.2f}, middle {probe['middle']:.2f} ({timings['probe']:.0f} s)")
+def stage_fit(job: Job) -> None:
+    """3. Train epoch by epoch up to ``train.epochs``; validate and checkpoint after each."""
+    t0 = time.perf_counter()
+    while job.epoch < job.train.epochs:
+        t_epoch = time.perf_counter()
+        _train_epoch(job)
+        epoch_s = time.perf_counter() - t_epoch
+        job.scheduler.step()
+        job.epoch += 1
+        job.history["val"].append(_validate_epoch(job, epoch_s))
+        job.train_seconds += time.perf_counter() - t_epoch
+        _save_checkpoint(job)
+    job.timings["train"] = time.perf_counter() - t0
 
-        # ---- 5. report ------------------------------------------------------------------------
-        timings["total_this_invocation"] = time.perf_counter() - t_start
-        metrics = {
-            "env": str(cfg.env.name), "scale": str(cfg.scale.name), "run_name": str(cfg.run_name),
-            "run_id": run_id, "invocations": invocations,
-            "epochs": epoch, "global_step": global_step,
-            "train_sequences": len(train_data), "test_sequences": len(test_data),
-            "steps_per_sequence": train_data.steps, "resolution": list(res),
-            "model": {"name": mname, "class": type(model).__name__, "config": dataclasses.asdict(mcfg),
-                      "predicts_flow": predicts_flow, "parameters": num_params, "macs_per_frame": macs},
-            "device": str(device), "threads": torch.get_num_threads(),
-            "timings_s": timings, "train_seconds_all_invocations": train_seconds,
-            "train_frames_per_s": train_fps,
-            "val": flow, "val_history": history["val"], "probe": probe,
-            "config": resolved,
-        }
-        t0 = time.perf_counter()
-        write_json(folder / METRICS, metrics)
-        figures = report_mod.write_report(folder, metrics, history, examples)
-        metrics["timings_s"]["report"] = time.perf_counter() - t0
-        write_json(folder / METRICS, metrics)
-        _log_final(logger, metrics, figures, ckpt_path, global_step)
-        _log(f"done in {timings['total_this_invocation']:.0f} s: {folder / 'report.md'}")
-        exit_code = 0
-        return metrics
-    finally:
-        logger.finish(exit_code=exit_code)
+
+def _train_epoch(job: Job) -> None:
+    """One pass over the train split in the batch order of ``(train.seed, epoch)``."""
+    from tqdm.auto import tqdm
+
+    from densephys.data.sequences import iterate_batches
+
+    tcfg, model, data = job.train, job.model, job.train_data
+    model.train()
+    gen = torch.Generator().manual_seed(tcfg.seed * 100003 + job.epoch)
+    steps_per_epoch = math.ceil(len(data) / tcfg.batch_size)
+    bar = tqdm(total=steps_per_epoch, desc=f"epoch {job.epoch + 1}/{tcfg.epochs}", unit="batch",
+               disable=not tcfg.progress, dynamic_ncols=True)
+    lr = job.optimizer.param_groups[0]["lr"]
+    run_loss, run_n, run_frames = 0.0, 0, 0
+    t_log = time.perf_counter()
+    for idx in iterate_batches(len(data), tcfg.batch_size, generator=gen):
+        loss, _ = model.training_loss(data.training_input(idx, job.device))
+        if tcfg.debug_nan_at_step is not None and job.global_step + 1 == tcfg.debug_nan_at_step:
+            loss = loss * float("nan")  # test hook (see TrainConfig)
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            ckpt_path = job.checkpoint
+            raise NonFiniteLossError(
+                f"non-finite training loss ({value}) at global step {job.global_step + 1} "
+                f"(epoch {job.epoch + 1}); stopping. The last good checkpoint "
+                + (f"({ckpt_path}, epoch {job.epoch}, step {_ckpt_step(ckpt_path)}) is left untouched."
+                   if ckpt_path.exists() else "does not exist (no epoch finished)."))
+        job.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if tcfg.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+        job.optimizer.step()
+        job.global_step += 1
+        job.frames += idx.numel() * data.steps
+        run_loss += value
+        run_n += 1
+        run_frames += idx.numel() * data.steps
+        if job.global_step % tcfg.log_every == 0:
+            mean = run_loss / run_n
+            now = time.perf_counter()
+            fps = run_frames / max(now - t_log, 1e-9)
+            job.history["train"].append({"step": job.global_step, "epoch": job.epoch + 1, "loss": mean, "lr": lr,
+                                         "frames_per_s": fps})
+            job.logger.log({"train/loss": mean, "train/lr": lr, "train/epoch": job.epoch + 1,
+                            "train/frames_per_s": fps}, step=job.global_step)
+            if not tcfg.progress:
+                _log(f"step {job.global_step}: loss {mean:.4f}, {fps:.0f} frames/s")
+            run_loss, run_n, run_frames, t_log = 0.0, 0, 0, now
+        bar.update(1)
+        bar.set_postfix(loss=f"{value:.4f}")
+    bar.close()
+
+
+def _validate_epoch(job: Job, epoch_s: float) -> dict:
+    """The per-epoch validation entry of ``history.json`` (flow EPE, or the loss of a model without flow)."""
+    from densephys.inference import evaluate_loss, extract_representations
+    from densephys.runlog import flow_strip
+
+    tcfg, model, val_data, logger, step = job.train, job.model, job.val_data, job.logger, job.global_step
+    if model.predicts_flow:
+        val_out = extract_representations(model, val_data, batch_size=tcfg.eval_batch_size, features=False,
+                                          progress=tcfg.progress, desc="validate",
+                                          keep_predictions=1 if logger.enabled else 0)
+        val = val_out["flow"]
+        if logger.enabled:
+            strip = flow_strip(val_data.flow[0].numpy(), val_out["pred_flow"][0].numpy())
+            logger.log_images({"val/flow": strip}, step=step,
+                              captions={"val/flow": f"test sequence {int(val_data.index[0])}: ground truth "
+                                        "(top) vs predicted (bottom) flow per step; hue = direction"})
+        logger.log({"val/epe": val["epe"], "val/zero_flow_epe": val["zero_flow_epe"], "val/epe_ratio": val["epe_ratio"],
+                    "val/mse": val["mse"], "train/epoch_seconds": epoch_s}, step=step)
+        _log(f"epoch {job.epoch}: step {step}, {epoch_s:.0f} s, val EPE {val['epe']:.3f} px "
+             f"(zero flow {val['zero_flow_epe']:.3f}, ratio {val['epe_ratio']:.3f})")
+        return {"epoch": job.epoch, "step": step, "epe": val["epe"], "zero_flow_epe": val["zero_flow_epe"],
+                "epe_ratio": val["epe_ratio"], "mse": val["mse"], "epoch_seconds": epoch_s}
+    val_loss = evaluate_loss(model, val_data, batch_size=tcfg.eval_batch_size, progress=tcfg.progress)
+    logger.log({"val/loss": val_loss, "train/epoch_seconds": epoch_s}, step=step)
+    _log(f"epoch {job.epoch}: step {step}, {epoch_s:.0f} s, val loss {val_loss:.4f} "
+         f"(training loss on {len(val_data)} test sequences, eval mode)")
+    return {"epoch": job.epoch, "step": step, "loss": val_loss, "epe": None, "epoch_seconds": epoch_s}
+
+
+def _save_checkpoint(job: Job) -> None:
+    save_checkpoint(job.checkpoint, {
+        "model": job.model.state_dict(), "optimizer": job.optimizer.state_dict(),
+        "scheduler": job.scheduler.state_dict(), "epoch": job.epoch, "global_step": job.global_step,
+        "rng": _rng_state(), "wandb_run_id": job.run_id, "invocations": job.invocations,
+        "model_name": job.model_name, "model_config": dataclasses.asdict(job.model_config),
+        "train_seconds": job.train_seconds, "history": job.history, "config": job.resolved,
+    })
+    write_json(job.folder / HISTORY, job.history)
+
+
+def stage_validate(job: Job) -> tuple[dict, dict, list[dict]]:
+    """The final pass over the whole test split: flow metrics (or the loss), representations for
+    the probe, example flows for the report. Returns ``(representations, val metrics, examples)``."""
+    from densephys.inference import evaluate_loss, extract_representations
+
+    tcfg, pcfg, test_data = job.train, job.probe, job.test_data
+    t0 = time.perf_counter()
+    final = extract_representations(job.model, test_data, batch_size=tcfg.eval_batch_size, pool=pcfg.pool,
+                                    features=pcfg.enabled, progress=tcfg.progress, desc="test split",
+                                    keep_predictions=tcfg.flow_examples)
+    flow = final["flow"]
+    examples = []
+    if flow is not None:
+        _log(f"final val EPE {flow['epe']:.3f} px on object pixels vs zero flow {flow['zero_flow_epe']:.3f} "
+             f"(ratio {flow['epe_ratio']:.3f})")
+        examples = _flow_images(test_data, final["pred_flow"], tcfg.flow_examples) if tcfg.flow_examples else []
+    else:
+        flow = {"epe": None, "loss": evaluate_loss(job.model, test_data, batch_size=tcfg.eval_batch_size,
+                                                   progress=tcfg.progress, desc="test split loss")}
+        _log(f"final val loss {flow['loss']:.4f} (training loss on {len(test_data)} test sequences, eval mode; "
+             f"model {job.model_name} predicts no flow)")
+    job.timings["validate"] = time.perf_counter() - t0
+    return final, flow, examples
+
+
+def stage_probe(job: Job, final: dict) -> dict | None:
+    """4. The 30-way decoders of friction and mass on R_p (and R_v), last step and per step."""
+    from densephys.inference import extract_representations
+    from densephys.probes import probe_properties
+
+    if not job.probe.enabled:
+        return None
+    t0 = time.perf_counter()
+    probe = _run_probe(job.model, job.probe, job.train, job.train_data, final, extract_representations,
+                       probe_properties)
+    job.timings["probe"] = time.perf_counter() - t0
+    _log("probe D_err (last step): "
+         + "; ".join(f"{rep} friction {v['friction']['d_err']:.2f} mass {v['mass']['d_err']:.2f}"
+                     for rep, v in probe["last_step"].items())
+         + f"; random {probe['random']:.2f}, middle {probe['middle']:.2f} ({job.timings['probe']:.0f} s)")
+    return probe
+
+
+def stage_report(job: Job, flow: dict, probe: dict | None, examples: list[dict]) -> dict:
+    """5. ``metrics.json``, ``report.md`` with its plots, and the final wandb entries."""
+    from densephys import report as report_mod
+
+    cfg, timings, model = job.cfg, job.timings, job.model
+    train_fps = job.frames / timings["train"] if job.frames else None
+    metrics = {
+        "env": str(cfg.env.name), "scale": str(cfg.scale.name), "run_name": str(cfg.run_name),
+        "run_id": job.run_id, "invocations": job.invocations,
+        "epochs": job.epoch, "global_step": job.global_step,
+        "train_sequences": len(job.train_data), "test_sequences": len(job.test_data),
+        "steps_per_sequence": job.train_data.steps, "resolution": list(job.train_data.resolution),
+        "model": {"name": job.model_name, "class": type(model).__name__,
+                  "config": dataclasses.asdict(job.model_config), "predicts_flow": bool(model.predicts_flow),
+                  "parameters": sum(p.numel() for p in model.parameters()), "macs_per_frame": _macs(job)},
+        "device": str(job.device), "threads": torch.get_num_threads(),
+        "timings_s": timings, "train_seconds_all_invocations": job.train_seconds,
+        "train_frames_per_s": train_fps,
+        "val": flow, "val_history": job.history["val"], "probe": probe,
+        "config": job.resolved,
+    }
+    t0 = time.perf_counter()
+    write_json(job.folder / METRICS, metrics)
+    figures = report_mod.write_report(job.folder, metrics, job.history, examples)
+    metrics["timings_s"]["report"] = time.perf_counter() - t0
+    write_json(job.folder / METRICS, metrics)
+    _log_final(job.logger, metrics, figures, job.checkpoint, job.global_step)
+    _log(f"done in {timings['total_this_invocation']:.0f} s: {job.folder / 'report.md'}")
+    return metrics
 
 
 def _ckpt_step(path: Path) -> int | str:

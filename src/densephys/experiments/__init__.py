@@ -1,0 +1,73 @@
+"""The evaluation suite's experiments, by name (``python -m densephys.evaluate experiment=<name>``).
+
+An experiment is a config ``conf/experiment/<name>.yaml`` (its runs, seeds, the paper's numbers)
+plus one module here that registers an ``analyse`` function::
+
+    from densephys.experiments import Analysis, register_experiment
+
+    def analyse(exp, results, out_dir, seeds) -> Analysis:
+        ...  # tables from the finished runs (densephys.experiments.suite.RunResult)
+
+    register_experiment("mine", analyse)
+
+The runner (:func:`densephys.experiments.suite.run_experiment`) trains or reuses the runs and
+writes ``<experiment>.md`` / ``.json`` and the figures from the :class:`Analysis`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["Analysis", "register_experiment", "get_experiment", "available_experiments"]
+
+
+@dataclass
+class Analysis:
+    """What an experiment's module makes of its runs.
+
+    Attributes:
+        tables: the numbers (``tables.rows`` etc.), saved in ``<experiment>.json``.
+        targets: one line per target checked, for the markdown and the console.
+        lines: the markdown table(s).
+        notes: markdown paragraphs printed under the tables.
+        figures: name -> PNG path, shown in the markdown and logged to wandb.
+    """
+
+    tables: dict[str, Any]
+    targets: list[str]
+    lines: list[str]
+    notes: list[str] = field(default_factory=list)
+    figures: dict[str, Path] = field(default_factory=dict)
+
+
+_REGISTRY: dict[str, Callable[..., Analysis]] = {}
+_BUILTIN = ("decoding", "ablation", "materials")
+
+
+def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:
+    """Register ``analyse(exp, results, out_dir, seeds) -> Analysis`` under ``name``."""
+    if name in _REGISTRY and _REGISTRY[name] is not analyse:
+        raise ValueError(f"experiment {name!r} is already registered")
+    _REGISTRY[name] = analyse
+
+
+def _load_builtin() -> None:
+    for name in _BUILTIN:
+        importlib.import_module(f"densephys.experiments.{name}")
+
+
+def available_experiments() -> list[str]:
+    _load_builtin()
+    return sorted(_REGISTRY)
+
+
+def get_experiment(name: str) -> Callable[..., Analysis]:
+    _load_builtin()
+    if name not in _REGISTRY:
+        from densephys.experiments.suite import ExperimentError
+
+        raise ExperimentError(f"experiment.name {name!r}: expected one of {sorted(_REGISTRY)}")
+    return _REGISTRY[name]

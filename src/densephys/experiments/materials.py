@@ -1,0 +1,191 @@
+"""Material classification (paper 4.1, Fig. 4): a linear SVM on per-pixel features inside OpenCV
+silhouettes (background subtraction of the depth), plastic / wood / metal; t-SNE figures.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from densephys import keys
+from densephys.runs import load_trained_model
+from densephys.experiments import Analysis, register_experiment
+from densephys.experiments.suite import RunResult, mean_std, fmt, paper_value, last_step_maps, depth_silhouettes, log
+
+
+def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) -> dict:
+    """SVM accuracies (and t-SNE inputs) of one trained materials run."""
+    from densephys.data.splits import dataset_path
+    from densephys.data.sequences import load_sequences
+    from densephys.probes import MaterialClassifier, mask_to_rep_resolution, pixel_features
+
+    model = load_trained_model(res.folder)
+    sets = {}
+    for split, n in (("train", int(exp.train_sequences)), ("test", int(exp.test_sequences))):
+        data = load_sequences(dataset_path(res.cfg, split), n)
+        maps = last_step_maps(model, data)
+        masks = depth_silhouettes(data.depth[:, -1])
+        seg = data.segmentation[:, -1] > 0
+        inter = (masks & seg).sum().item()
+        union = (masks | seg).sum().item()
+        sets[split] = {"maps": maps, "masks": masks, "material": data.material[:, 0].numpy(),
+                       "iou": inter / max(union, 1), "sequences": len(data)}
+    rng = np.random.default_rng(seed)
+    out = {"silhouette_iou": {s: sets[s]["iou"] for s in sets},
+           "sequences": {s: sets[s]["sequences"] for s in sets}}
+    reps = [keys.R_P] + ([keys.R_V] if rv_too else [])
+    tsne = {}
+    for rep in reps:
+        tr, te = sets["train"], sets["test"]
+
+        def sample(s, total):
+            m = s["masks"]
+            avail = int(mask_to_rep_resolution(m, *s["maps"][rep].shape[-2:]).sum())
+            kw = {"total": min(total, avail)} if total is not None else {"num_pixels_per_sample": 10**9}
+            x, i = pixel_features(s["maps"][rep], m, rng=rng, **kw)
+            return x, s["material"][i]
+
+        xtr, ytr = sample(tr, int(exp.train_pixels))
+        clf = MaterialClassifier(C=float(exp.svm_C)).fit(xtr, ytr)
+        xte, yte = sample(te, int(exp.test_pixels))
+        xall, yall = sample(te, None)
+        out[rep] = {"accuracy": clf.accuracy(xte, yte), "accuracy_all_pixels": clf.accuracy(xall, yall),
+                    "train_pixels": int(len(ytr)), "test_pixels": int(len(yte)), "all_test_pixels": int(len(yall))}
+        xt, yt = sample(te, int(exp.tsne_pixels))
+        tsne[rep] = (xt, yt)
+    labels = sets["test"]["material"]
+    out["majority"] = float(np.bincount(labels[labels >= 0]).max() / max(int((labels >= 0).sum()), 1))
+    return {"numbers": out, "tsne": tsne}
+
+
+def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
+    rows_def = [("R_v", "materials", keys.R_V, "R_v (no interaction)"),
+                ("R_p_slide", "materials_slide", keys.R_P, "R_p, sliding only"),
+                ("R_p_slide_collide", "materials", keys.R_P, "R_p, sliding + collision")]
+    per_seed: dict[str, list[dict]] = {r[0]: [] for r in rows_def}
+    tsne_inputs = {}
+    iou, majority = [], []
+    first_seed = min(r.seed for r in results)
+    for r in results:
+        t0 = time.perf_counter()
+        probe = _material_probe(exp, r, rv_too=(r.env == "materials"), seed=r.seed)
+        log(f"material SVM {r.env} seed {r.seed}: " + ", ".join(
+            f"{k} {v['accuracy'] * 100:.1f}% ({v['accuracy_all_pixels'] * 100:.1f}% on {v['all_test_pixels']} px)"
+            for k, v in probe["numbers"].items() if isinstance(v, dict) and "accuracy" in v)
+             + f" ({time.perf_counter() - t0:.0f} s)")
+        iou.append(probe["numbers"]["silhouette_iou"]["test"])
+        majority.append(probe["numbers"]["majority"])
+        for name, env, rep, _ in rows_def:
+            if r.env == env and rep in probe["numbers"]:
+                per_seed[name].append({"seed": r.seed, **probe["numbers"][rep]})
+                if r.seed == first_seed:
+                    tsne_inputs[name] = probe["tsne"][rep]
+    paper = OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}
+    oracle = {env: _material_oracle(exp, next(r for r in results if r.env == env))
+              for env in sorted({r.env for r in results})}
+    rows = []
+    for name, env, rep, label in rows_def:
+        vals = per_seed[name]
+        rows.append({"name": name, "label": label,
+                     "accuracy": mean_std([v["accuracy"] for v in vals]),
+                     "accuracy_all_pixels": mean_std([v["accuracy_all_pixels"] for v in vals]),
+                     "all_test_pixels": int(np.mean([v["all_test_pixels"] for v in vals])) if vals else 0,
+                     "paper": paper.get(name), "per_seed": vals,
+                     "oracle": oracle.get(env) if rep == keys.R_P else None})
+    return {"rows": rows, "silhouette_iou": mean_std(iou), "majority": mean_std(majority), "tsne_inputs": tsne_inputs}
+
+
+def _material_oracle(exp: DictConfig, res: RunResult) -> dict | None:
+    """Per-sequence material accuracy of a linear SVM on the *exact* centroid motions of the
+    same train / test sequences (:mod:`densephys.oracle`): what the motions allow a linear read-out."""
+    from densephys.data import load_dataset
+    from densephys.data.splits import dataset_path
+    from densephys.motion import oracle_probe
+
+    t0 = time.perf_counter()
+    tr = load_dataset(dataset_path(res.cfg, "train"))[: int(exp.train_sequences)]
+    te = load_dataset(dataset_path(res.cfg, "test"))[: int(exp.test_sequences)]
+    out = oracle_probe(tr, te, num_train=None, C=float(exp.svm_C)).get("material")
+    if out:
+        log(f"material oracle {res.env}: linear SVM on exact motions {out['linear_svm_accuracy'] * 100:.1f}% "
+             f"({time.perf_counter() - t0:.0f} s)")
+    return out
+
+
+def _materials_targets(t: dict) -> list[str]:
+    rows = {r["name"]: r for r in t["rows"]}
+    out = []
+    sc = rows["R_p_slide_collide"]["accuracy"]["mean"]
+    rv = rows["R_v"]["accuracy"]["mean"]
+    if sc is not None:
+        out.append(f"- R_p (slide + collide) at least 85%: {sc * 100:.1f}%: " + ("**yes**" if sc >= 0.85 else "**no**"))
+    maj = (t.get("majority") or {}).get("mean")
+    if rv is not None and maj is not None:
+        out.append(f"- R_v within 10 points of the majority class ({maj * 100:.1f}% of the test sequences): "
+                   f"{rv * 100:.1f}%: " + ("**yes**" if abs(rv - maj) <= 0.10 else "**no**"))
+    return out
+
+
+def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
+    tables = _materials_tables(exp, results)
+    targets = _materials_targets(tables)
+    lines = [f"| representation | accuracy ({int(exp.test_pixels)} test pixels) | accuracy (all test pixels) | "
+             "exact-motion oracle | paper |", "|---|---|---|---|---|"]
+    for r in tables["rows"]:
+        acc, acc_all = (fmt(r[k], 1, 100, len(seeds), "%") for k in ("accuracy", "accuracy_all_pixels"))
+        orc = f"{r['oracle']['linear_svm_accuracy'] * 100:.1f}%" if r.get("oracle") else "–"
+        lines.append(f"| {r['label']} | {acc} | {acc_all} (~{r['all_test_pixels']} px) | {orc} | "
+                     f"{paper_value(r['paper'], 0)}% |")
+    lines.append(f"| majority class of the test sequences | {fmt(tables['majority'], 1, 100, len(seeds), '%')} | "
+                 "| – | 33.3% (chance) |")
+    figures = {}
+    p = _plot_tsne(out_dir, exp.name, tables, min(seeds))
+    if p:
+        figures["tsne"] = p
+    tables.pop("tsne_inputs")
+    notes = [f"Silhouettes by OpenCV background subtraction of the depth; IoU with the simulator's "
+             f"segmentation on the test frames used: {fmt(tables['silhouette_iou'], 3)}.", "",
+             "Exact-motion oracle: a linear SVM on the true centroid motions of each sequence "
+             f"(`densephys.oracle`; fit on the same {int(exp.train_sequences)} train sequences, scored on the same "
+             f"{int(exp.test_sequences)} test sequences, one sample per sequence): about the best a linear "
+             "read-out of the motions can do with this much data.", ""]
+    return Analysis(tables, targets, lines, notes, figures)
+
+
+register_experiment("materials", analyse)
+
+
+def _plot_tsne(folder: Path, name: str, t: dict, seed: int) -> Path | None:
+    from sklearn.manifold import TSNE
+
+    from densephys.envs.properties import MATERIAL_NAMES
+    from densephys.report import pyplot
+
+    inputs = t["tsne_inputs"]
+    if not inputs:
+        return None
+    plt = pyplot()
+    rows = {r["name"]: r for r in t["rows"]}
+    fig, axes = plt.subplots(1, len(inputs), figsize=(4.2 * len(inputs), 4.2), squeeze=False)
+    for ax, (rep, (x, y)) in zip(axes[0], inputs.items()):
+        if len(x) >= 5:
+            perp = float(min(30, max(2, (len(x) - 1) // 3)))
+            emb = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed).fit_transform(
+                (x - x.mean(0)) / (x.std(0) + 1e-6))
+            for k, mat in enumerate(MATERIAL_NAMES):
+                sel = y == k
+                ax.scatter(emb[sel, 0], emb[sel, 1], s=4, label=mat)
+        acc = rows[rep]["accuracy"]
+        ax.set_title(f"{rows[rep]['label']}\nSVM accuracy {fmt(acc, 1, 100, unit='%')}", fontsize=10)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    axes[0][0].legend(markerscale=3, fontsize=8)
+    fig.suptitle(f"t-SNE of {len(next(iter(inputs.values()))[0])} test pixels per representation (seed {seed})")
+    fig.tight_layout()
+    path = folder / f"{name}_tsne.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

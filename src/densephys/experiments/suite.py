@@ -1,0 +1,442 @@
+"""The experiment runner: plans the (run, seed) pairs of an experiment, trains or reuses them,
+hands them to the experiment's module for its tables, and writes the results.
+
+The paper's evaluation suite: ``python -m densephys.evaluate experiment=<name> [overrides]``.
+
+One command runs a whole experiment: every ``(run, seed)`` of the experiment is a run of the
+main job (``densephys.training.run``) in its own run folder (the default ``run_name``:
+``<env>-<scale>/<model>-e<epochs>-s<seed>``), so finished runs are reused (also those of the
+main job and of other experiments: the decoding and ablation experiments share their
+slide + collide DensePhysNet runs), interrupted ones resume from their checkpoints, and the
+datasets of an env are collected once. Rerunning a finished experiment only redoes the tables.
+
+Overrides: those whose key starts with ``experiment`` configure the experiment
+(``experiment.seeds=[0]``, ``experiment.results_dir=out``, ``experiment.train_missing=false``: tabulate
+the finished runs only, training nothing; ``experiment.jobs=2``: train the missing runs two at a
+time, each in its own process with half the cores, logging to ``<run folder>/train.log``); every other one (``scale=paper``,
+``train.epochs=5``, ``workers=1``, ``logger.mode=disabled``, ``data_dir=...``, ``run_dir=...``) is
+passed to every run, after the experiment's own ``run_overrides`` for that scale. ``env=``,
+``model=`` and ``train.seed=`` are set by the experiment.
+
+Outputs in ``<results_dir>/<scale>/``: ``<experiment>.md`` (tables in the paper's layout, our
+mean +- standard deviation over seeds beside the paper's numbers, and a check of the issue's
+targets), ``<experiment>.json`` (every per-seed number), PNG figures; the same tables and
+figures in an offline wandb run in ``<run_dir>/experiments/<experiment>-<scale>/``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from densephys import keys
+from densephys.experiments import get_experiment
+
+__all__ = ["ExperimentError", "RunResult", "split_overrides", "run_experiment", "mean_std", "fmt", "paper_value",
+           "d_err_of", "per_step_of", "motion_oracle", "separation", "d_err_table", "last_step_maps",
+           "depth_silhouettes", "PROPS", "log"]
+
+
+class ExperimentError(ValueError):
+    """A bad experiment config or command line (the message names the field and value)."""
+
+
+_RESERVED = ("env", "model", "train.seed", "run_name")
+
+
+PROPS = ("friction", "mass")
+
+
+def log(msg: str) -> None:
+    print(f"[densephys.evaluate] {msg}", flush=True)
+
+
+def _key_of(override: str) -> str:
+    return override.lstrip("+~").split("=", 1)[0].strip()
+
+
+def split_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
+    """``(experiment overrides, run overrides)``: keys starting with ``experiment`` go first."""
+    exp, runs = [], []
+    for o in overrides:
+        key = _key_of(o)
+        if key == "experiment" or key.startswith("experiment."):
+            exp.append(o)
+        else:
+            if key in _RESERVED:
+                raise ExperimentError(f"override {o!r}: {key} is set by the experiment for each of its runs; "
+                                 f"choose another experiment or edit conf/experiment/")
+            runs.append(o)
+    return exp, runs
+
+
+def _scale_of(run_overrides: list[str]) -> str:
+    """The name of the scale the runs use (``conf/config.yaml``'s default unless overridden)."""
+    from hydra import compose
+
+    return str(compose("config", overrides=list(run_overrides)).scale.name)
+
+
+def mean_std(values: list[float | None]) -> dict[str, Any]:
+    """Mean, sample standard deviation (ddof 1; 0 for one value) and count of the finite values."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
+    if v.size == 0:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0, "n": int(v.size)}
+
+
+def fmt(ms: dict | None, digits: int = 2, scale: float = 1.0, seeds: int | None = None, unit: str = "") -> str:
+    """``mean ± std``; ``(n=k)`` added when ``k`` differs from the number of seeds asked for."""
+    if not ms or ms.get("mean") is None:
+        return "-"
+    s = f"{ms['mean'] * scale:.{digits}f}{unit}"
+    if ms["n"] > 1:
+        s += f" ± {ms['std'] * scale:.{digits}f}{unit}"
+    if seeds is not None and ms["n"] != seeds:
+        s += f" (n={ms['n']})"
+    return s
+
+
+def paper_value(v: Any, digits: int = 2) -> str:
+    return "-" if v is None else f"{float(v):.{digits}f}"
+
+
+@dataclass
+class RunResult:
+    env: str
+    model: str
+    seed: int
+    folder: Path
+    metrics: dict
+    cfg: DictConfig
+    seconds: float
+    reused: bool
+
+
+def _compose_run(env: str, model: str, seed: int, overrides: list[str]) -> DictConfig:
+    from hydra import compose
+
+    return compose("config", overrides=[*overrides, f"env={env}", f"model={model}", f"train.seed={seed}"])
+
+
+def _finished(folder: Path, cfg: DictConfig) -> dict | None:
+    """The metrics of a finished run of exactly this config (up to non-semantic keys), else None.
+
+    A run is finished when its ``metrics.json`` and checkpoint exist, it has the requested
+    epochs and a probe, and its stored config (``metrics.json``'s, or the checkpoint's for
+    runs written before metrics kept it) agrees with ``cfg`` on every key that changes what it
+    computes (:func:`densephys.runs.config_differences`). A run that differs only in
+    ``probe.*`` is not finished: training it again re-runs the probe alone. One that differs in
+    anything else raises :class:`ExperimentError` naming the keys (train would refuse to resume it).
+    """
+    from densephys.runs import config_differences, format_differences, load_checkpoint
+
+    path = folder / "metrics.json"
+    if not path.exists() or not (folder / "checkpoint.pt").exists():
+        return None
+    m = json.loads(path.read_text())
+    requested = OmegaConf.to_container(cfg, resolve=True)
+    stored = m.get("config") or load_checkpoint(folder / "checkpoint.pt").get("config")
+    if stored is not None:
+        trained = config_differences(stored, requested, ignore=("train.epochs", "probe"))
+        if trained:
+            raise ExperimentError(
+                f"run folder {folder} holds a run of another config than this experiment asks: "
+                f"{format_differences(trained)}. Delete the folder to retrain it, or give the experiment "
+                "another run_dir=")
+        probe = [d for d in config_differences(stored, requested) if d[0].startswith("probe.")]
+        if probe:
+            log(f"{folder}: probe config changed ({format_differences(probe)}): the probe runs again")
+            return None
+    if int(m.get("epochs", -1)) != int(cfg.train.epochs) or not m.get("probe"):
+        return None
+    return m
+
+
+def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train: bool = True) -> RunResult | None:
+    """The run's results: reused if finished, else trained (or None when ``train`` is False)."""
+    from densephys.runs import run_folder
+    from densephys.training import run
+
+    cfg = _compose_run(env, model, seed, overrides)
+    folder = run_folder(cfg)
+    t0 = time.perf_counter()
+    metrics = _finished(folder, cfg)
+    reused = metrics is not None
+    if metrics is None:
+        if not train:
+            return None
+        metrics = run(cfg)
+    return RunResult(env, model, seed, folder, metrics, cfg, time.perf_counter() - t0, reused)
+
+
+def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], jobs: int) -> dict:
+    """Train the unfinished runs of ``plan`` in ``jobs`` processes at once (``experiment.jobs``).
+
+    The datasets are collected first, here, one env at a time (two processes must not collect
+    the same dataset); then each run is ``python -m densephys.train`` in a subprocess, with
+    ``train.num_threads`` = CPU cores // jobs unless the overrides set it, its output in
+    ``<run folder>/train.log``. Returns ``{(env, model, seed): log path}`` of the runs that failed
+    and the set of those trained.
+    """
+    import os
+    import subprocess
+    from concurrent.futures import ThreadPoolExecutor
+
+    from densephys.data.splits import collect_splits, dataset_path
+    from densephys.runs import run_folder
+
+    todo, collected = [], set()
+    for env, model, seed in plan:
+        cfg = _compose_run(env, model, seed, overrides)
+        if _finished(run_folder(cfg), cfg) is not None:
+            continue
+        key = str(dataset_path(cfg, "train"))
+        if key not in collected:
+            log(f"collecting the datasets of env {env} (if missing) before the parallel runs")
+            collect_splits(cfg, progress=bool(cfg.train.progress))
+            collected.add(key)
+        todo.append((env, model, seed, run_folder(cfg)))
+    if not todo:
+        return {}, set()
+    extra = [] if any(_key_of(o) == "train.num_threads" for o in overrides) else \
+        [f"train.num_threads={max(1, (os.cpu_count() or 1) // jobs)}"]
+    log(f"training {len(todo)} run(s), {jobs} at a time ({extra or 'threads as given'})")
+
+    def one(item):
+        env, model, seed, folder = item
+        folder.mkdir(parents=True, exist_ok=True)
+        log = folder / "train.log"
+        cmd = [sys.executable, "-m", "densephys.train", *overrides, *extra, f"env={env}", f"model={model}",
+               f"train.seed={seed}"]
+        t0 = time.perf_counter()
+        log(f"start {env}/{model}/seed {seed}: {log}")
+        with open(log, "a") as f:
+            rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, HYDRA_FULL_ERROR="1")).returncode
+        log(f"end {env}/{model}/seed {seed}: exit {rc} ({time.perf_counter() - t0:.0f} s)")
+        return (env, model, seed), rc, log
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        done = list(pool.map(one, todo))
+    return {k: log for k, rc, log in done if rc != 0}, {k for k, rc, _ in done if rc == 0}
+
+
+def d_err_of(metrics: dict, rep: str, prop: str) -> float | None:
+    ls = (metrics.get("probe") or {}).get("last_step", {})
+    return ls.get(rep, {}).get(prop, {}).get("d_err")
+
+
+def per_step_of(metrics: dict, rep: str, prop: str) -> list[float] | None:
+    return ((metrics.get("probe") or {}).get("per_step", {}).get(rep) or {}).get(prop)
+
+
+def motion_oracle(res: RunResult) -> dict[str, float]:
+    """D_err of the run's own probe (30-way linear, same train sequences, same C) on the *exact*
+    centroid motions of its datasets (:mod:`densephys.oracle`): what a linear read-out of the
+    motions gets from this data, a reference for the learned representations."""
+    from densephys.data import load_dataset
+    from densephys.data.splits import dataset_path
+    from densephys.motion import oracle_probe
+
+    t0 = time.perf_counter()
+    n = res.cfg.probe.train_sequences
+    out = oracle_probe(load_dataset(dataset_path(res.cfg, "train")), load_dataset(dataset_path(res.cfg, "test")),
+                       num_train=None if n is None else int(n), C=float(res.cfg.probe.C))
+    d = {p: out[p]["linear_d_err"] for p in PROPS}
+    log(f"exact-motion oracle {res.env}: friction {d['friction']:.2f}, mass {d['mass']:.2f} "
+         f"({time.perf_counter() - t0:.0f} s)")
+    return d
+
+
+def separation(a: dict, b: dict) -> str:
+    """Whether mean ``a`` is below (or above) mean ``b`` by more than twice the standard error of
+    the difference ``b - a`` (the gap; positive when ``a`` is lower)."""
+    if a["n"] < 2 or b["n"] < 2:
+        return "spread unknown (fewer than 2 seeds)"
+    se = math.sqrt(a["std"] ** 2 / a["n"] + b["std"] ** 2 / b["n"])
+    gap = b["mean"] - a["mean"]
+    if gap > 2 * se:
+        verdict = "below by more than 2 standard errors"
+    elif gap < -2 * se:
+        verdict = "above by more than 2 standard errors"
+    else:
+        verdict = "within 2 standard errors"
+    return f"gap {gap:.2f}, {verdict} ({2 * se:.2f})"
+
+
+def d_err_table(t: dict, first_col: str, seeds: int) -> list[str]:
+    """The D_err table; an ``oracle`` column where the rows carry one (the ablation's, per env)."""
+    col = any(r.get("oracle") for r in t["rows"])
+    lines = [f"| {first_col} | friction D_err | mass D_err | paper friction | paper mass |"
+             + (" exact-motion oracle (friction / mass) |" if col else ""),
+             "|---|---|---|---|---|" + ("---|" if col else "")]
+    for r in t["rows"]:
+        n = None if r["name"] in ("random", "middle", "oracle") else seeds
+        line = (f"| {r['label']} | {fmt(r['friction'], seeds=n)} | {fmt(r['mass'], seeds=n)} | "
+                f"{paper_value(r['paper']['friction'])} | {paper_value(r['paper']['mass'])} |")
+        if col:
+            o = r.get("oracle")
+            line += f" {o['friction']:.2f} / {o['mass']:.2f} |" if o else " – |"
+        lines.append(line)
+    return lines
+
+
+@torch.no_grad()
+def last_step_maps(model, data, batch_size: int = 25) -> dict[str, torch.Tensor]:
+    """R_p and R_v ``[N, C, h, w]`` at the last step of each sequence (eval mode, no flow given)."""
+    from densephys.data.sequences import iterate_batches
+
+    out: dict[str, list] = {keys.R_P: [], keys.R_V: []}
+    device = next(model.parameters()).device
+    model.eval()
+    for idx in iterate_batches(len(data), batch_size, shuffle=False):
+        with model.set_recurrent_mode(True):
+            td = model(data.model_input(idx, device))
+        for k in out:
+            out[k].append(td.get(k)[:, -1].float().cpu())
+    return {k: torch.cat(v, 0) for k, v in out.items()}
+
+
+def depth_silhouettes(depth: torch.Tensor) -> torch.Tensor:
+    """``[N, H, W]`` bool object masks of ``[N, 1, H, W]`` depth images (OpenCV, :mod:`densephys.silhouettes`)."""
+    from densephys.silhouettes import silhouette_mask
+
+    return torch.from_numpy(np.stack([silhouette_mask(d) for d in depth.numpy()]))
+
+
+def run_experiment(overrides: list[str]) -> dict:
+    """Run the experiment the overrides name (see the module docs); returns its results."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    exp_over, run_over = split_overrides(list(overrides))
+    GlobalHydra.instance().clear()
+    with initialize_config_module("densephys.conf", version_base="1.3"):
+        exp = compose("evaluate", overrides=exp_over).experiment
+        analyse = get_experiment(str(exp.name))
+        scale = _scale_of(run_over)
+        by_scale = exp.get("run_overrides") or {}
+        extra = list(by_scale.get(scale) or [])
+        if by_scale and scale not in by_scale:
+            log(f"experiment.run_overrides has no entry for scale {scale!r} (only {sorted(by_scale)}): its runs "
+                 f"use the scale's own sizes; add experiment.run_overrides.{scale}=[...] to change them")
+        per_run = [*extra, *run_over]
+        seeds = [int(s) for s in exp.seeds]
+        if not seeds:
+            raise ExperimentError("experiment.seeds is empty; give at least one seed, e.g. experiment.seeds=[0]")
+        plan = [(r.env, r.model, s) for s in seeds for r in exp.runs]
+        log(f"experiment {exp.name} at scale {scale}: {len(exp.runs)} runs x {len(seeds)} seeds; "
+             f"run overrides {per_run}")
+        t_start = time.perf_counter()
+        results = []
+        missing = []
+        train_missing = bool(exp.get("train_missing", True))
+        jobs = exp.get("jobs", 1)
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+            raise ExperimentError(f"experiment.jobs={jobs!r}: expected a positive integer (training processes at once)")
+        failed, trained = _train_in_parallel(plan, per_run, jobs) if (train_missing and jobs > 1) else ({}, set())
+        for i, (env, model, seed) in enumerate(plan):
+            log(f"run {i + 1}/{len(plan)}: env={env} model={model} seed={seed}")
+            if (env, model, seed) in failed:
+                log(f"run {i + 1}/{len(plan)} failed in its own process (log: {failed[env, model, seed]}): left out")
+                missing.append({"env": env, "model": model, "seed": seed, "failed": str(failed[env, model, seed])})
+                continue
+            r = _train_or_reuse(env, model, seed, per_run, train=train_missing)
+            if r is None:
+                log(f"run {i + 1}/{len(plan)} not finished and experiment.train_missing=false: left out")
+                missing.append({"env": env, "model": model, "seed": seed})
+                continue
+            if (env, model, seed) in trained:
+                r.reused = False
+            log(f"run {i + 1}/{len(plan)} {'reused' if r.reused else 'trained'}: {r.folder} ({r.seconds:.0f} s)")
+            results.append(r)
+        if not results:
+            raise ExperimentError(f"no finished runs for experiment {exp.name} at scale {scale} "
+                                  "(experiment.train_missing=false trains none)")
+        cfg0 = results[0].cfg
+        logger_cfg = cfg0.logger
+        run_dir = Path(cfg0.run_dir)
+    out_dir = Path(exp.results_dir) / scale
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    analysis = analyse(exp, results, out_dir, seeds)
+    tables, targets, lines, figures = analysis.tables, analysis.targets, analysis.lines, analysis.figures
+    analysis_s = time.perf_counter() - t0
+    wall = time.perf_counter() - t_start
+    train_s = sum(float(r.metrics.get("train_seconds_all_invocations") or 0) for r in results)
+    runs_info = [{"env": r.env, "model": r.model, "seed": r.seed, "folder": str(r.folder), "reused": r.reused,
+                  "epochs": r.metrics.get("epochs"), "train_sequences": r.metrics.get("train_sequences"),
+                  "test_sequences": r.metrics.get("test_sequences"),
+                  "train_seconds": r.metrics.get("train_seconds_all_invocations"),
+                  "total_seconds_last_invocation": (r.metrics.get("timings_s") or {}).get("total_this_invocation"),
+                  "val": r.metrics.get("val")} for r in results]
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    command = "python -m densephys.evaluate " + " ".join(overrides)
+    md = [f"# {exp.title}", "",
+          f"`{command.strip()}` — {when}; scale `{scale}`, seeds {seeds}, run overrides `{per_run}`.",
+          f"Mean ± standard deviation over {len(seeds)} training seed(s) (datasets shared); paper: simulation numbers.",
+          "", *lines, ""]
+    md += analysis.notes
+    if figures:
+        md += [f"![{k}]({v.name})" for k, v in figures.items()] + [""]
+    if missing:
+        md += ["Runs not finished yet, left out of the tables (`experiment.train_missing=false`, or failed): "
+               + ", ".join(f"{m['env']}/{m['model']}/seed {m['seed']}"
+                           + (f" (failed, log `{m['failed']}`)" if m.get("failed") else "") for m in missing) + ".", ""]
+    md += ["## Targets (issue 4)", "", *targets, "",
+           "## Runs", "",
+           "| env | model | seed | epochs | train seq. | train s | reused | run folder |", "|---|---|---|---|---|---|---|---|"]
+    for ri in runs_info:
+        md.append(f"| {ri['env']} | {ri['model']} | {ri['seed']} | {ri['epochs']} | {ri['train_sequences']} | "
+                  f"{(ri['train_seconds'] or 0):.0f} | {ri['reused']} | `{ri['folder']}` |")
+    md += ["", f"Wall time of this command: {wall:.0f} s (analysis {analysis_s:.0f} s); training time of the runs "
+           f"(all their invocations): {train_s:.0f} s."]
+    (out_dir / f"{exp.name}.md").write_text("\n".join(md) + "\n")
+    result = {"experiment": exp.name, "scale": scale, "seeds": seeds, "run_overrides": per_run, "date": when,
+              "command": command.strip(), "missing": missing, "tables": tables, "targets": targets, "runs": runs_info,
+              "wall_seconds": wall, "figures": {k: str(v) for k, v in figures.items()}}
+    (out_dir / f"{exp.name}.json").write_text(json.dumps(result, indent=2, default=json_default))
+    _log_wandb(logger_cfg, run_dir, exp, scale, result, lines, figures)
+    log(f"wrote {out_dir / (exp.name + '.md')} ({wall:.0f} s)")
+    print("\n".join(lines), flush=True)
+    for t in targets:
+        print(t, flush=True)
+    return result
+
+
+def json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, (np.ndarray, torch.Tensor)):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _log_wandb(logger_cfg, run_dir: Path, exp, scale: str, result: dict, lines: list[str], figures: dict) -> None:
+    from densephys.runlog import make_logger, new_run_id
+
+    folder = run_dir / "experiments" / f"{exp.name}-{scale}"
+    logger = make_logger(logger_cfg, folder, new_run_id(), {"experiment": OmegaConf.to_container(exp, resolve=True),
+                                                             "scale": scale, "runs": result["runs"]},
+                         name=f"{exp.name}-{scale}")
+    try:
+        header = [c.strip() for c in lines[0].strip("|").split("|")]
+        rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[2:]]
+        logger.log_table(f"{exp.name}/table", header, rows, step=0)
+        if figures:
+            logger.log_images({f"{exp.name}/{k}": v for k, v in figures.items()}, step=0)
+        logger.summary({"targets": "\n".join(result["targets"])})
+    finally:
+        logger.finish()

@@ -1,0 +1,32 @@
+"""The experiment registry: one module per experiment, found by name."""
+
+import pytest
+
+from densephys.experiments import Analysis, available_experiments, get_experiment, register_experiment
+from densephys.experiments.suite import ExperimentError
+
+
+def test_builtin_experiments_are_registered():
+    assert available_experiments() == ["ablation", "decoding", "materials"]
+    assert callable(get_experiment("decoding"))
+
+
+def test_unknown_experiment_names_the_choices():
+    with pytest.raises(ExperimentError, match=r"experiment.name 'planing'.*\['ablation', 'decoding', 'materials'"):
+        get_experiment("planing")
+
+
+def test_a_new_experiment_is_one_function():
+    def analyse(exp, results, out_dir, seeds):
+        return Analysis(tables={"rows": []}, targets=[], lines=["| x |"])
+
+    register_experiment("test_only_dummy", analyse)
+    try:
+        assert get_experiment("test_only_dummy") is analyse
+        register_experiment("test_only_dummy", analyse)  # the same function again: fine
+        with pytest.raises(ValueError, match="already registered"):
+            register_experiment("test_only_dummy", lambda *a: None)
+    finally:
+        from densephys import experiments
+
+        experiments._REGISTRY.pop("test_only_dummy")
