@@ -216,15 +216,15 @@ def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], j
     def one(item):
         env, model, seed, folder = item
         folder.mkdir(parents=True, exist_ok=True)
-        log = folder / "train.log"
+        log_path = folder / "train.log"
         cmd = [sys.executable, "-m", "densephys.train", *overrides, *extra, f"env={env}", f"model={model}",
                f"train.seed={seed}"]
         t0 = time.perf_counter()
-        log(f"start {env}/{model}/seed {seed}: {log}")
-        with open(log, "a") as f:
+        log(f"start {env}/{model}/seed {seed}: {log_path}")
+        with open(log_path, "a") as f:
             rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, HYDRA_FULL_ERROR="1")).returncode
         log(f"end {env}/{model}/seed {seed}: exit {rc} ({time.perf_counter() - t0:.0f} s)")
-        return (env, model, seed), rc, log
+        return (env, model, seed), rc, log_path
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         done = list(pool.map(one, todo))
