@@ -169,7 +169,7 @@ def test_overfits_a_batch_of_real_sequences(smoke_run):
     from densephys.data.splits import dataset_path
     from densephys.data.sequences import load_sequences
     from densephys.models import DensePhysNet
-    from densephys.training import model_config_from
+    from densephys.config import model_config_from
 
     cfg = _compose(_overrides(smoke_run, "overfit"))
     data = load_sequences(dataset_path(cfg, "train"))
@@ -194,7 +194,7 @@ def test_extract_representations_shapes(smoke_run):
     from densephys.data.sequences import load_sequences
     from densephys.inference import extract_representations
     from densephys.models import DensePhysNet
-    from densephys.training import model_config_from
+    from densephys.config import model_config_from
 
     cfg = _compose(_overrides(smoke_run, "extract"))
     data = load_sequences(dataset_path(cfg, "test"))
@@ -217,7 +217,7 @@ def test_extract_representations_shapes(smoke_run):
 @pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
 def test_scales_compose_to_valid_configs(scale):
     from densephys.models import DensePhysNetConfig
-    from densephys.training import model_config_from, probe_config_from, train_config_from
+    from densephys.config import model_config_from, probe_config_from, train_config_from
 
     cfg = _compose([f"scale={scale}"])
     mcfg = model_config_from(cfg.model)
@@ -263,7 +263,7 @@ def test_group_norm_model_is_the_same_in_train_and_eval_mode():
 @pytest.mark.parametrize("model", ["forward", "inverse", "pushnet"])
 def test_every_model_composes_at_every_scale(model, scale):
     from densephys.models import MODELS
-    from densephys.training import model_config_from, model_name_from
+    from densephys.config import model_config_from, model_name_from
 
     cfg = _compose([f"model={model}", f"scale={scale}"])
     assert model_name_from(cfg.model) == model
@@ -272,7 +272,7 @@ def test_every_model_composes_at_every_scale(model, scale):
 
 
 def test_cli_model_override_wins_over_the_scale_file():
-    from densephys.training import model_config_from
+    from densephys.config import model_config_from
 
     assert model_config_from(_compose(["scale=smoke"]).model).channels == 8  # model_scale/densephysnet_smoke
     for model in ("densephysnet", "inverse"):

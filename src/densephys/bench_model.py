@@ -42,14 +42,10 @@ __all__ = ["main", "time_train_step", "conv_gflops", "compose_scale"]
 
 
 def compose_scale(scale: str, overrides: list[str] | None = None):
-    """The composed main-job config of ``scale`` (hydra compose API)."""
-    from hydra import compose, initialize_config_module
-    from hydra.core.global_hydra import GlobalHydra
+    """The composed main-job config of ``scale``."""
+    from densephys.cli import compose
 
-    if GlobalHydra.instance().is_initialized():
-        GlobalHydra.instance().clear()
-    with initialize_config_module(config_module="densephys.conf", version_base="1.3"):
-        return compose(config_name="config", overrides=[f"scale={scale}", *(overrides or [])])
+    return compose("config", [f"scale={scale}", *(overrides or [])])
 
 
 def _sync(device: torch.device) -> None:
@@ -118,7 +114,7 @@ def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.dev
 def bench_scale(scale: str, device: torch.device, iters: int, max_batch_cpu: int,
                 batch_override: int | None, conv_ref: dict[bool, float]) -> list[dict[str, Any]]:
     from densephys.models import flops_per_frame
-    from densephys.training import model_config_from, train_config_from
+    from densephys.config import model_config_from, train_config_from
 
     cfg = compose_scale(scale)
     mcfg = model_config_from(cfg.model)

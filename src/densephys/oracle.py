@@ -36,21 +36,18 @@ __all__ = ["main"]
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hydra import compose, initialize_config_module
-
     from densephys.data import load_dataset
     from densephys.data.splits import dataset_path
 
     args = list(sys.argv[1:] if argv is None else argv)
-    from densephys.cli import check_overrides
+    from densephys.cli import check_overrides, compose
 
     if (code := check_overrides(args, __doc__)) is not None:
         return code
     from hydra.errors import HydraException
 
     try:
-        with initialize_config_module("densephys.conf", version_base="1.3"):
-            cfg = compose("config", overrides=args)
+        cfg = compose("config", args)
     except HydraException as e:  # a typo in an override: one line naming it, no traceback
         print(f"error: {e}", file=sys.stderr)
         return 2

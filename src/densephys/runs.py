@@ -18,6 +18,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
+from densephys.config import ConfigError, TrainConfig, non_semantic_fields
+
 __all__ = [
     "CHECKPOINT", "METRICS", "HISTORY", "LOCK", "ConfigError", "RunInUseError", "NON_SEMANTIC_KEYS",
     "config_differences", "format_differences", "run_folder", "save_checkpoint", "load_checkpoint",
@@ -27,10 +29,6 @@ __all__ = [
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.json"
 HISTORY = "history.json"
-
-class ConfigError(ValueError):
-    """A config node holds an unknown key or a bad value (the message names it)."""
-
 
 LOCK = ".run.lock"
 
@@ -42,9 +40,8 @@ class RunInUseError(RuntimeError):
 # Keys of a run's resolved config that do not change what it computes: where it runs and how
 # it reports (threads, device, bars, logging, folder names). Every other key is compared when a
 # run is resumed (:func:`densephys.training.run`) or reused (:mod:`densephys.evaluate`).
-NON_SEMANTIC_KEYS = ("run_name", "run_dir", "data_dir", "workers", "verify", "logger", "train.num_threads",
-                     "train.device", "train.progress", "train.eval_batch_size", "train.log_every",
-                     "train.flow_examples", "train.debug_nan_at_step", "hydra")
+NON_SEMANTIC_KEYS = ("run_name", "run_dir", "data_dir", "workers", "verify", "logger", "hydra",
+                     *(f"train.{name}" for name in non_semantic_fields(TrainConfig)))
 
 
 def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:

@@ -6,7 +6,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import pytest
 import torch
@@ -211,12 +210,10 @@ def test_a_flipped_byte_is_found_and_named(reference, tmp_path):
 def test_collect_verify_command_names_the_damage(reference, tmp_path, capsys):
     import shutil
 
-    from hydra import compose, initialize_config_module
-
+    from densephys.cli import compose
     from densephys.collect import verify_splits
 
-    with initialize_config_module("densephys.conf", version_base="1.3"):
-        cfg = compose("config", overrides=["scale=smoke", f"data_dir={tmp_path}", "verify=true"])
+    cfg = compose("config", ["scale=smoke", f"data_dir={tmp_path}", "verify=true"])
     root = tmp_path / f"{cfg.env.name}-{cfg.scale.name}"
     for split in ("train", "test"):
         shutil.copytree(reference, root / split)

@@ -82,9 +82,9 @@ def split_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
 
 def _scale_of(run_overrides: list[str]) -> str:
     """The name of the scale the runs use (``conf/config.yaml``'s default unless overridden)."""
-    from hydra import compose
+    from densephys.cli import compose
 
-    return str(compose("config", overrides=list(run_overrides)).scale.name)
+    return str(compose("config", run_overrides).scale.name)
 
 
 def mean_std(values: list[float | None]) -> dict[str, Any]:
@@ -124,9 +124,9 @@ class RunResult:
 
 
 def _compose_run(env: str, model: str, seed: int, overrides: list[str]) -> DictConfig:
-    from hydra import compose
+    from densephys.cli import compose
 
-    return compose("config", overrides=[*overrides, f"env={env}", f"model={model}", f"train.seed={seed}"])
+    return compose("config", [*overrides, f"env={env}", f"model={model}", f"train.seed={seed}"])
 
 
 def _finished(folder: Path, cfg: DictConfig) -> dict | None:
@@ -316,56 +316,53 @@ def depth_silhouettes(depth: torch.Tensor) -> torch.Tensor:
 
 def run_experiment(overrides: list[str]) -> dict:
     """Run the experiment the overrides name (see the module docs); returns its results."""
-    from hydra import compose, initialize_config_module
-    from hydra.core.global_hydra import GlobalHydra
+    from densephys.cli import compose
 
     exp_over, run_over = split_overrides(list(overrides))
-    GlobalHydra.instance().clear()
-    with initialize_config_module("densephys.conf", version_base="1.3"):
-        exp = compose("evaluate", overrides=exp_over).experiment
-        analyse = get_experiment(str(exp.name))
-        scale = _scale_of(run_over)
-        by_scale = exp.get("run_overrides") or {}
-        extra = list(by_scale.get(scale) or [])
-        if by_scale and scale not in by_scale:
-            log(f"experiment.run_overrides has no entry for scale {scale!r} (only {sorted(by_scale)}): its runs "
-                 f"use the scale's own sizes; add experiment.run_overrides.{scale}=[...] to change them")
-        per_run = [*extra, *run_over]
-        seeds = [int(s) for s in exp.seeds]
-        if not seeds:
-            raise ExperimentError("experiment.seeds is empty; give at least one seed, e.g. experiment.seeds=[0]")
-        plan = [(r.env, r.model, s) for s in seeds for r in exp.runs]
-        log(f"experiment {exp.name} at scale {scale}: {len(exp.runs)} runs x {len(seeds)} seeds; "
-             f"run overrides {per_run}")
-        t_start = time.perf_counter()
-        results = []
-        missing = []
-        train_missing = bool(exp.get("train_missing", True))
-        jobs = exp.get("jobs", 1)
-        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-            raise ExperimentError(f"experiment.jobs={jobs!r}: expected a positive integer (training processes at once)")
-        failed, trained = _train_in_parallel(plan, per_run, jobs) if (train_missing and jobs > 1) else ({}, set())
-        for i, (env, model, seed) in enumerate(plan):
-            log(f"run {i + 1}/{len(plan)}: env={env} model={model} seed={seed}")
-            if (env, model, seed) in failed:
-                log(f"run {i + 1}/{len(plan)} failed in its own process (log: {failed[env, model, seed]}): left out")
-                missing.append({"env": env, "model": model, "seed": seed, "failed": str(failed[env, model, seed])})
-                continue
-            r = _train_or_reuse(env, model, seed, per_run, train=train_missing)
-            if r is None:
-                log(f"run {i + 1}/{len(plan)} not finished and experiment.train_missing=false: left out")
-                missing.append({"env": env, "model": model, "seed": seed})
-                continue
-            if (env, model, seed) in trained:
-                r.reused = False
-            log(f"run {i + 1}/{len(plan)} {'reused' if r.reused else 'trained'}: {r.folder} ({r.seconds:.0f} s)")
-            results.append(r)
-        if not results:
-            raise ExperimentError(f"no finished runs for experiment {exp.name} at scale {scale} "
-                                  "(experiment.train_missing=false trains none)")
-        cfg0 = results[0].cfg
-        logger_cfg = cfg0.logger
-        run_dir = Path(cfg0.run_dir)
+    exp = compose("evaluate", exp_over).experiment
+    analyse = get_experiment(str(exp.name))
+    scale = _scale_of(run_over)
+    by_scale = exp.get("run_overrides") or {}
+    extra = list(by_scale.get(scale) or [])
+    if by_scale and scale not in by_scale:
+        log(f"experiment.run_overrides has no entry for scale {scale!r} (only {sorted(by_scale)}): its runs "
+             f"use the scale's own sizes; add experiment.run_overrides.{scale}=[...] to change them")
+    per_run = [*extra, *run_over]
+    seeds = [int(s) for s in exp.seeds]
+    if not seeds:
+        raise ExperimentError("experiment.seeds is empty; give at least one seed, e.g. experiment.seeds=[0]")
+    plan = [(r.env, r.model, s) for s in seeds for r in exp.runs]
+    log(f"experiment {exp.name} at scale {scale}: {len(exp.runs)} runs x {len(seeds)} seeds; "
+         f"run overrides {per_run}")
+    t_start = time.perf_counter()
+    results = []
+    missing = []
+    train_missing = bool(exp.get("train_missing", True))
+    jobs = exp.get("jobs", 1)
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ExperimentError(f"experiment.jobs={jobs!r}: expected a positive integer (training processes at once)")
+    failed, trained = _train_in_parallel(plan, per_run, jobs) if (train_missing and jobs > 1) else ({}, set())
+    for i, (env, model, seed) in enumerate(plan):
+        log(f"run {i + 1}/{len(plan)}: env={env} model={model} seed={seed}")
+        if (env, model, seed) in failed:
+            log(f"run {i + 1}/{len(plan)} failed in its own process (log: {failed[env, model, seed]}): left out")
+            missing.append({"env": env, "model": model, "seed": seed, "failed": str(failed[env, model, seed])})
+            continue
+        r = _train_or_reuse(env, model, seed, per_run, train=train_missing)
+        if r is None:
+            log(f"run {i + 1}/{len(plan)} not finished and experiment.train_missing=false: left out")
+            missing.append({"env": env, "model": model, "seed": seed})
+            continue
+        if (env, model, seed) in trained:
+            r.reused = False
+        log(f"run {i + 1}/{len(plan)} {'reused' if r.reused else 'trained'}: {r.folder} ({r.seconds:.0f} s)")
+        results.append(r)
+    if not results:
+        raise ExperimentError(f"no finished runs for experiment {exp.name} at scale {scale} "
+                              "(experiment.train_missing=false trains none)")
+    cfg0 = results[0].cfg
+    logger_cfg = cfg0.logger
+    run_dir = Path(cfg0.run_dir)
     out_dir = Path(exp.results_dir) / scale
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -1,0 +1,261 @@
+"""The config nodes of a run, validated: ``train`` (:class:`TrainConfig`), ``probe``
+(:class:`ProbeConfig`) and ``model`` (the registered model's config dataclass).
+
+Each field's default is written once, here (and ``conf/config.yaml`` sets the values of a run).
+A field whose value does not change what a run computes (threads, device, progress bars, logging)
+carries ``metadata={"semantic": False}``; :data:`densephys.runs.NON_SEMANTIC_KEYS` is derived
+from that, so a resumed or reused run may change exactly those.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from densephys.models import available_models, build_config
+__all__ = ["ConfigError", "DEVICES", "TrainConfig", "ProbeConfig", "model_name_from", "model_config_from", "train_config_from",
+           "probe_config_from", "resolve_device", "non_semantic_fields"]
+
+class ConfigError(ValueError):
+    """A config node holds an unknown key or a bad value (the message names it)."""
+
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The ``train`` config node (defaults in ``conf/config.yaml``, sizes in ``conf/scale/``).
+
+    Attributes:
+        epochs: passes over the train split.
+        batch_size: whole sequences per batch (paper: 32).
+        lr: Adam learning rate (paper: 1e-3).
+        lr_decay: multiplicative lr decay per epoch (paper: 0.9).
+        betas: Adam betas (paper: 0.9, 0.95).
+        weight_decay: Adam weight decay.
+        grad_clip: max global gradient norm (null: no clipping).
+        num_threads: torch CPU threads (null: torch's default).
+        device: ``auto`` (cuda if available), ``cpu`` or ``cuda``.
+        seed: seed of the model init and the batch order.
+        max_train_sequences: use only the first this many train sequences (null: all).
+        val_sequences: test-split sequences validated after each epoch (null: all); the final
+            validation always uses all.
+        eval_batch_size: sequences per forward pass in validation and the probe.
+        log_every: log the training loss every this many steps.
+        flow_examples: sequences shown in the flow images.
+        progress: tqdm progress bars.
+        debug_nan_at_step: TEST HOOK: make the loss of this global step NaN (null: off). Steps
+            count optimizer steps from 1, as logged (``history.json``, wandb's step axis).
+    """
+
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 1e-3
+    lr_decay: float = 0.9
+    betas: tuple[float, float] = (0.9, 0.95)
+    weight_decay: float = 0.0
+    grad_clip: float | None = None
+    num_threads: int | None = dataclasses.field(default=None, metadata={"semantic": False})
+    device: str = dataclasses.field(default="auto", metadata={"semantic": False})
+    seed: int = 0
+    max_train_sequences: int | None = None
+    val_sequences: int | None = None
+    eval_batch_size: int = dataclasses.field(default=32, metadata={"semantic": False})
+    log_every: int = dataclasses.field(default=10, metadata={"semantic": False})
+    flow_examples: int = dataclasses.field(default=3, metadata={"semantic": False})
+    progress: bool = dataclasses.field(default=True, metadata={"semantic": False})
+    debug_nan_at_step: int | None = dataclasses.field(default=None, metadata={"semantic": False})
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        for name in ("epochs", "batch_size", "eval_batch_size", "log_every"):
+            _positive_int("train", name, getattr(self, name), minimum=1 if name != "epochs" else 0)
+        _positive_int("train", "flow_examples", self.flow_examples, minimum=0)
+        for name in ("num_threads", "max_train_sequences", "val_sequences"):
+            if getattr(self, name) is not None:
+                _positive_int("train", name, getattr(self, name), minimum=1)
+        if self.debug_nan_at_step is not None:
+            _positive_int("train", "debug_nan_at_step", self.debug_nan_at_step, minimum=0)
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ConfigError(f"train.lr must be a positive number, got {self.lr!r}")
+        if not 0 < self.lr_decay <= 1:
+            raise ConfigError(f"train.lr_decay must be in (0, 1], got {self.lr_decay!r}")
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise ConfigError(f"train.betas must be two numbers in [0, 1), got {list(self.betas)!r}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ConfigError(f"train.grad_clip must be > 0 or null, got {self.grad_clip!r}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"train.device must be one of {DEVICES}, got {self.device!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeConfig:
+    """The ``probe`` config node: the property-decoding probe at the end of every run.
+
+    Attributes:
+        enabled: run the probe.
+        train_split: ``train`` (decoders fit on train-split sequences, scored on the test
+            split) or ``test`` (fit and scored on disjoint parts of the test split).
+        train_sequences: sequences the decoders are fit on (``train_split=train``: the first
+            this many of the train split; null: all).
+        test_sequences: test-split sequences used (null: all).
+        test_fraction: with ``train_split=test``, the fraction of the test split scored (the
+            rest is fit).
+        pool: bounding-box features are ``channels x pool x pool``.
+        C: inverse L2 strength of the logistic regressions.
+        max_iter: lbfgs iterations.
+        per_step: also decode at every step 0..T-1 (one decoder per step).
+        per_step_reps: the representations decoded per step (``R_p``, ``R_v``).
+    """
+
+    enabled: bool = True
+    train_split: str = "train"
+    train_sequences: int | None = 1000
+    test_sequences: int | None = None
+    test_fraction: float = 0.5
+    pool: int = 4
+    C: float = 1.0
+    max_iter: int = 2000
+    per_step: bool = True
+    per_step_reps: tuple[str, ...] = ("R_p", "R_v")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "per_step_reps", tuple(self.per_step_reps))
+        bad = [r for r in self.per_step_reps if r not in ("R_p", "R_v")]
+        if bad:
+            raise ConfigError(f"probe.per_step_reps must name R_p and/or R_v, got {list(self.per_step_reps)!r}")
+        if self.train_split not in ("train", "test"):
+            raise ConfigError(f"probe.train_split must be 'train' or 'test', got {self.train_split!r}")
+        for name in ("train_sequences", "test_sequences"):
+            if getattr(self, name) is not None:
+                _positive_int("probe", name, getattr(self, name), minimum=2)
+        _positive_int("probe", "pool", self.pool, minimum=1)
+        _positive_int("probe", "max_iter", self.max_iter, minimum=1)
+        if not 0 < self.test_fraction < 1:
+            raise ConfigError(f"probe.test_fraction must be in (0, 1), got {self.test_fraction!r}")
+        if not self.C > 0:
+            raise ConfigError(f"probe.C must be > 0, got {self.C!r}")
+
+
+def _positive_int(node: str, name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"{node}.{name} must be an int >= {minimum}, got {value!r}")
+
+
+def _container(node: Any) -> dict:
+    if node is None:
+        return {}
+    if isinstance(node, DictConfig):
+        return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
+    return dict(node)
+
+
+_TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+def _type_error(hint: Any, value: Any) -> str | None:
+    """Why ``value`` does not fit the annotation ``hint`` (None if it fits or cannot be checked)."""
+    import types
+    import typing
+
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        errors = [_type_error(a, value) for a in args if a is not type(None)]
+        if any(e is None for e in errors):
+            return None
+        names = [_TYPE_NAMES.get(a, getattr(a, "__name__", str(a))) for a in args if a is not type(None)]
+        return " or ".join(names) + (" or null" if type(None) in args else "")
+    if origin in (tuple, list):
+        return None if isinstance(value, (list, tuple)) else "a list"
+    if hint is bool:
+        return None if isinstance(value, bool) else _TYPE_NAMES[bool]
+    if hint is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else _TYPE_NAMES[int]
+    if hint is float:
+        return None if isinstance(value, (int, float)) and not isinstance(value, bool) else _TYPE_NAMES[float]
+    if hint is str:
+        return None if isinstance(value, str) else _TYPE_NAMES[str]
+    return None
+
+
+def _from_node(cls, node: Any, prefix: str, ignore: tuple[str, ...] = ()) -> Any:
+    import typing
+
+    d = {k: v for k, v in _container(node).items() if k not in ignore}
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(
+            f"unknown config key(s) {[f'{prefix}.{k}' for k in unknown]}; "
+            f"{prefix} accepts {sorted(names | set(ignore))}"
+        )
+    hints = typing.get_type_hints(cls)
+    for name, value in d.items():
+        expected = _type_error(hints.get(name), value)
+        if expected is not None:
+            raise ConfigError(f"{prefix}.{name} must be {expected}, got {value!r} ({type(value).__name__})")
+    try:
+        return cls(**d)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"bad {prefix} config: {e}") from e
+
+
+def model_name_from(node: Any) -> str:
+    """The registered model the ``model`` node names (its ``name`` key; default ``densephysnet``)."""
+    name = _container(node).get("name", "densephysnet")
+    if name not in available_models():
+        raise ConfigError(f"model.name {name!r} is not a registered model; available: {available_models()} "
+                          "(see densephys.models.register_model)")
+    return name
+
+
+def model_config_from(node: Any) -> Any:
+    """The config dataclass of the model the ``model`` node names (:func:`model_name_from`).
+
+    E.g. a :class:`~densephys.models.DensePhysNetConfig` for ``densephysnet`` and ``forward``, a
+    :class:`~densephys.models.BaselineConfig` for ``inverse`` and ``pushnet``. Unknown keys and
+    bad values raise :class:`ConfigError`, naming them (``model.<key>``).
+    """
+    name = model_name_from(node)
+    try:
+        return build_config(name, _container(node))
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
+
+
+def train_config_from(node: Any) -> TrainConfig:
+    return _from_node(TrainConfig, node, "train")
+
+
+def probe_config_from(node: Any) -> ProbeConfig:
+    return _from_node(ProbeConfig, node, "probe")
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("train.device=cuda but no CUDA device is available")
+    return torch.device(name)
+
+
+# --------------------------------------------------------------------------------------------
+# checkpoints
+# --------------------------------------------------------------------------------------------
+
+
+
+
+def non_semantic_fields(cls) -> tuple[str, ...]:
+    """The fields of a config dataclass marked ``metadata={"semantic": False}``."""
+    return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get("semantic", True) is False)
