@@ -1,0 +1,37 @@
+"""densephys.config: the train / probe nodes, typed; the keys a resumed run may change."""
+
+import pytest
+
+from densephys.config import ConfigError, TrainConfig, non_semantic_fields, probe_config_from, train_config_from
+from densephys.runs import NON_SEMANTIC_KEYS, config_differences
+
+
+@pytest.mark.parametrize("node, message", [
+    ({"lr": "abc"}, r"train\.lr must be a number, got 'abc' \(str\)"),
+    ({"epochs": 2.5}, r"train\.epochs must be an integer, got 2\.5 \(float\)"),
+    ({"progress": "yes"}, r"train\.progress must be true or false, got 'yes'"),
+    ({"grad_clip": "x"}, r"train\.grad_clip must be a number or null"),
+    ({"betas": 0.9}, r"train\.betas must be a list"),
+    ({"epoch": 3}, r"unknown config key\(s\) \['train\.epoch'\]"),
+])
+def test_bad_train_values_name_the_field_and_the_type(node, message):
+    with pytest.raises(ConfigError, match=message):
+        train_config_from(node)
+
+
+def test_good_values_pass_and_ints_count_as_numbers():
+    cfg = train_config_from({"lr": 1, "grad_clip": None, "num_threads": 2, "betas": [0.9, 0.99]})
+    assert cfg.lr == 1 and cfg.betas == (0.9, 0.99)
+    with pytest.raises(ConfigError, match=r"probe\.pool must be an integer"):
+        probe_config_from({"pool": "4"})
+
+
+def test_non_semantic_keys_follow_the_field_metadata():
+    fields = non_semantic_fields(TrainConfig)
+    assert set(fields) == {"num_threads", "device", "eval_batch_size", "log_every", "flow_examples", "progress",
+                           "debug_nan_at_step"}
+    assert {f"train.{f}" for f in fields} <= set(NON_SEMANTIC_KEYS)
+    assert "train.lr" not in NON_SEMANTIC_KEYS
+    stored = {"train": {"lr": 1e-3, "num_threads": 1}, "workers": 1}
+    asked = {"train": {"lr": 2e-3, "num_threads": 2}, "workers": 2}
+    assert config_differences(stored, asked) == [("train.lr", 1e-3, 2e-3)]
