@@ -74,8 +74,8 @@ def _decoding_targets(t: dict) -> list[str]:
     if c:
         for p in PROPS:
             first, last = c[p][0]["mean"], c[p][-1]["mean"]
-            out.append(f"- DensePhysNet {p} D_err falls with the interactions (step 0 -> last): "
-                       f"{first:.2f} -> {last:.2f}: " + ("**yes**" if last < first else "**no**"))
+            out.append(f"- DensePhysNet {p} D_err falls with the interactions by more than 1 bin (step 0 -> last): "
+                       f"{first:.2f} -> {last:.2f}: " + ("**yes**" if last < first - 1.0 else "**no**"))
     return out
 
 

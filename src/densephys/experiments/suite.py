@@ -390,7 +390,7 @@ def run_experiment(overrides: list[str]) -> dict:
         md += ["Runs not finished yet, left out of the tables (`experiment.train_missing=false`, or failed): "
                + ", ".join(f"{m['env']}/{m['model']}/seed {m['seed']}"
                            + (f" (failed, log `{m['failed']}`)" if m.get("failed") else "") for m in missing) + ".", ""]
-    md += ["## Targets (issue 4)", "", *targets, "",
+    md += ["## Targets", "", *targets, "",
            "## Runs", "",
            "| env | model | seed | epochs | train seq. | train s | reused | run folder |", "|---|---|---|---|---|---|---|---|"]
     for ri in runs_info:
