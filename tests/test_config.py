@@ -35,3 +35,17 @@ def test_non_semantic_keys_follow_the_field_metadata():
     stored = {"train": {"lr": 1e-3, "num_threads": 1}, "workers": 1}
     asked = {"train": {"lr": 2e-3, "num_threads": 2}, "workers": 2}
     assert config_differences(stored, asked) == [("train.lr", 1e-3, 2e-3)]
+
+
+def test_every_task_field_can_be_overridden_and_is_typed():
+    """TaskConfig is the structured config of every env's task node (conf/__init__.py)."""
+    from densephys.cli import compose
+    from densephys.envs import TaskConfig, available_envs
+
+    cfg = compose("config", ["env.task.striker_mass=0.1", "env.task.slide_speeds=[0.3,0.5,0.7,0.9]"])
+    assert cfg.env.task.striker_mass == 0.1 and list(cfg.env.task.slide_speeds) == [0.3, 0.5, 0.7, 0.9]
+    assert cfg.env.task.ramp_height == TaskConfig().ramp_height  # the default, written once, in the dataclass
+    for env in available_envs():
+        assert set(compose("config", [f"env={env}"]).env.task) == {f for f in TaskConfig.__dataclass_fields__}, env
+    with pytest.raises(Exception, match="env.task.ramp_height"):
+        compose("config", ["env.task.ramp_height=abc"])

@@ -1,4 +1,7 @@
 # Interactions: [slow_push, collide]. Fields under task: are densephys.envs.task.TaskConfig fields (defaults there).
+defaults:
+  - /densephys_schema/task@task   # TaskConfig: every field, its default, its type
+  - _self_
 name: slow_push_collide
 steps_per_sequence: 9
 task:
