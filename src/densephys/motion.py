@@ -109,6 +109,18 @@ def _expand(f: np.ndarray, fill: np.ndarray) -> np.ndarray:
 
 def oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0,
                  features: str = "centroid") -> dict[str, Any]:
+    """See :func:`_oracle_probe`; runs with one BLAS / OpenMP thread. These fits are small, and a
+    wider pool spin-waits when another process holds a core: measured on 2 cores beside a
+    training run, the decoding experiment's oracle took 205 s with the default pool and 4 s with one
+    thread."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _oracle_probe(train_td, test_td, num_train=num_train, C=C, features=features)
+
+
+def _oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0,
+                  features: str = "centroid") -> dict[str, Any]:
     """D_err (linear 30-way) and mean absolute bin error (boosted trees) from exact motions.
 
     ``features``: ``centroid`` (:func:`motion_features`) or ``rich`` (those and
