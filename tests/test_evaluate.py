@@ -143,7 +143,7 @@ def test_materials_end_to_end(smoke_dirs):
 
 
 def test_separation_of_means():
-    from densephys.evaluate import _separation
+    from densephys.experiments.suite import separation as _separation
 
     a = {"mean": 5.0, "std": 0.1, "n": 3}
     assert "below by more than 2 standard errors" in _separation(a, {"mean": 6.0, "std": 0.1, "n": 3})
