@@ -7,6 +7,8 @@ from threadpoolctl import threadpool_limits
 
 # Tests use tiny tensors: extra threads only add overhead (and thrash when the two cores are busy),
 # for torch and for the BLAS / OpenMP pools of numpy and scikit-learn alike.
+import sklearn.ensemble  # noqa: E402,F401  (load scikit-learn's OpenMP runtime before limiting it)
+
 torch.set_num_threads(1)
 _THREADS = threadpool_limits(limits=1)
 

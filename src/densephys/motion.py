@@ -113,6 +113,8 @@ def oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.0
     wider pool spin-waits when another process holds a core: measured on 2 cores beside a
     training run, the decoding experiment's oracle took 205 s with the default pool and 4 s with one
     thread."""
+    import sklearn.ensemble  # noqa: F401  (load its OpenMP runtime first: threadpoolctl limits loaded libraries)
+    import sklearn.linear_model  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):

@@ -231,18 +231,23 @@ def _run(cfg: DictConfig) -> dict:
 @contextlib.contextmanager
 def thread_limits(n: int | None):
     """``n`` threads for torch and for the BLAS / OpenMP pools of numpy and scikit-learn (the probe)
-    while the block runs (None: leave them). A pool wider than the cores that other processes leave
-    free spin-waits: measured here, the oracle's boosted trees ran ~10x slower with 2 OpenMP threads
-    beside a training process than with 1. Torch keeps ``n`` afterwards, as ``torch.set_num_threads``
-    does; the BLAS / OpenMP limits are restored."""
+    while the block runs (None: leave them); the previous settings come back afterwards. A pool
+    wider than the cores that other processes leave free spin-waits: measured here, the oracle's
+    boosted trees ran 50x slower with 2 OpenMP threads beside a training process than with 1."""
     if n is None:
         yield
         return
+    import sklearn.ensemble  # noqa: F401  (threadpoolctl limits only the libraries already loaded)
+    import sklearn.linear_model  # noqa: F401
     from threadpoolctl import threadpool_limits
 
+    before = torch.get_num_threads()
     torch.set_num_threads(n)
-    with threadpool_limits(limits=n):
-        yield
+    try:
+        with threadpool_limits(limits=n):
+            yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def setup_job(cfg: DictConfig) -> Job:
