@@ -1,5 +1,8 @@
 # @package _global_
-# Laptop default (2 CPU cores): the whole main job in <= 30 minutes, collection included.
+# Laptop default (2 CPU cores). Aimed at the whole main job in <= 30 minutes, collection included;
+# NOT met today: on the physics of 2026-12-16 a run took 2384 s (collection 125 s, 7 epochs 1744 s at
+# 72 frames/s on one thread, probe 616 s) with another job beside it (README; the speed issue owns it).
+# The figures below are of an earlier configuration:
 # Chosen by measurement on a 2-core Xeon (see src/densephys/train.py and the run's report.md):
 # collection ~100 interactions/s with 2 workers (2000 + 400 sequences of 9: ~4 min); training
 # ~125 frames/s for this model (157 MMAC/frame, 64x64 input, 32x32 features), so one epoch of
