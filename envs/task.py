@@ -403,6 +403,56 @@ class DensePhysTask(BaseEnv):
             raise ValueError(f"slot must be in 0..{len(self._active) - 1}, got {slot}")
         self._set_body(self.objects[self._active[slot]], [float(xy[0]), float(xy[1]), 0.0], _quat_z(float(yaw)))
 
+    # ------------------------------------------------------------------ what-if (planners, references)
+    def object_snapshot(self) -> list[tuple[np.ndarray, ...]]:
+        """Pose and velocities of every present object: ``[(p, q, v, w)]`` per slot."""
+        out = []
+        for slot in range(len(self._active)):
+            b = self._obj_body(slot)
+            pose = b.entity_pose
+            out.append((np.array(pose.p), np.array(pose.q), np.array(b.linear_velocity), np.array(b.angular_velocity)))
+        return out
+
+    def restore_objects(self, snapshot: list[tuple[np.ndarray, ...]]) -> None:
+        """Put every object back as :meth:`object_snapshot` recorded it."""
+        if len(snapshot) != len(self._active):
+            raise ValueError(f"snapshot holds {len(snapshot)} object(s), the scene {len(self._active)}")
+        for slot, (p, q, v, w) in enumerate(snapshot):
+            actor = self.objects[self._active[slot]]
+            self._set_body(actor, p, q)
+            actor._bodies[0].set_linear_velocity(v)
+            actor._bodies[0].set_angular_velocity(w)
+
+    def what_if(self, action: dict[str, int], mass: float | None = None, friction: float | None = None) -> np.ndarray:
+        """The object poses ``[max_objects, 7]`` after ``action``, simulated from the current state
+        with the acted-on object's mass (kg) and / or nominal friction replaced; the scene (poses,
+        velocities, properties) is restored afterwards. No rendering."""
+        a = self.parse_action(action)
+        slot = a["object"]
+        snap = self.object_snapshot()
+        old_m, old_f = float(self._props.mass[slot]), float(self._props.friction[slot])
+        try:
+            if mass is not None or friction is not None:
+                self.set_properties(slot, mass=mass, friction=friction)
+            self.run_interaction(a)
+            return self.object_poses()
+        finally:
+            self.set_properties(slot, mass=old_m, friction=old_f)
+            self.restore_objects(snap)
+
+    def render_object_at(self, slot: int, xy) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`render_camera` with the object of ``slot`` moved to table position ``xy`` (m),
+        keeping its height and orientation (a goal image); the scene is restored afterwards."""
+        if not 0 <= slot < len(self._active):
+            raise ValueError(f"slot must be in 0..{len(self._active) - 1}, got {slot}")
+        snap = self.object_snapshot()
+        p, q = snap[slot][0], snap[slot][1]
+        self._set_body(self.objects[self._active[slot]], [float(xy[0]), float(xy[1]), float(p[2])], q)
+        try:
+            return self.render_camera()
+        finally:
+            self.restore_objects(snap)
+
     def _set_body(self, actor, p, q):
         ent = actor._objs[0]
         ent.set_pose(sapien.Pose(np.asarray(p, dtype=np.float32), np.asarray(q, dtype=np.float32)))

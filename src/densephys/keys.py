@@ -24,6 +24,13 @@ Observations (written by :class:`densephys.envs.DensePhysEnv` at reset and in ``
 - ``REDRAWS``        int64 scalar, in collected datasets only: how often the collector re-drew
                      this sequence because an object left the workspace (same in every step).
 
+Slide-to-target (written by :class:`densephys.envs.SlideTarget`, a transform of the env):
+
+- ``TARGET``         ``[2]`` float32, world xy (m) the object should slide to; NaN while none is set.
+- ``GOAL_DEPTH``     ``[1, H, W]`` float32, the depth image with the object moved to the target
+                     (the inverse and Push-Net-style planners read it; zeros while none is set).
+- ``GOAL_SEGMENTATION`` ``[H, W]`` uint8, the segmentation of that image.
+
 Action (the env's action spec is the composite ``ACTION``; see :mod:`densephys.envs.actions`):
 
 - ``ACTION_TYPE``, ``ACTION_OBJECT``, ``ACTION_DIRECTION``, ``ACTION_SPEED``, ``ACTION_SIDE``:
@@ -35,6 +42,10 @@ Model outputs (:mod:`densephys.models`): ``PRED_FLOW`` ``[2, H, W]``, ``ACTION_L
 model), ``R_V`` / ``R_P`` / ``R_A``
 ``[C, H', W']`` and the recurrent state ``MODEL_STATE`` (R_a of the previous step), which is read
 at the root and written to ``("next", MODEL_STATE)``.
+
+Planners (:mod:`densephys.policies.planners`): ``PLANNED_POSITION`` ``[2]`` float32, the world xy
+(m) where the planner expects the object to end; ``PUSHNET_STATE`` the nested recurrent state of
+the Push-Net-style planner (read at the root, written to ``("next", PUSHNET_STATE)``).
 """
 
 # observations
@@ -54,6 +65,11 @@ PRESENT = "present"
 REDRAWS = "redraws"
 OUT_OF_WORKSPACE = "out_of_workspace"
 INTERACTION_COUNTS = "interaction_counts"
+
+# slide-to-target
+TARGET = "target"
+GOAL_DEPTH = "goal_depth"
+GOAL_SEGMENTATION = "goal_segmentation"
 
 # torchrl standard keys
 NEXT = "next"
@@ -82,3 +98,7 @@ R_A = "R_a"
 MODEL_STATE = "densephys_state"
 ACTION_LOGITS = "action_logits"
 """Inverse model: nested ``(ACTION_LOGITS, field)`` logits of each action field."""
+
+# planners
+PLANNED_POSITION = "planned_position"
+PUSHNET_STATE = "pushnet_state"

@@ -44,6 +44,10 @@ class ForwardModel(DensePhysNet):
         """One step from a zero memory, whatever ``state`` and ``is_init`` say."""
         return super().step(depth, action_vector, None, None)
 
+    def step_candidates(self, depth, action_vectors, state=None, is_init=None):
+        """Candidate flows from a zero memory, whatever ``state`` and ``is_init`` say."""
+        return super().step_candidates(depth, action_vectors, None, None)
+
     # training_loss: DensePhysNet's (flow MSE of every step); predicts_flow: True
 
 
@@ -119,14 +123,21 @@ class InverseModel(_SequenceModule):
         batch = td.batch_size
         d0 = td.get(keys.DEPTH).reshape(-1, *td.get(keys.DEPTH).shape[len(batch):])
         d1 = td.get(keys.NEXT_DEPTH).reshape(d0.shape)
+        feat, logits = self.features_and_logits(d0, d1)
+        td.set(keys.R_P, feat.reshape(*batch, *feat.shape[1:]))
+        for name, value in logits.items():
+            td.set((keys.ACTION_LOGITS, name), value.reshape(*batch, -1))
+        return td
+
+    def features_and_logits(self, depth: torch.Tensor, next_depth: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """The feature map ``[N, C, h, w]`` of a ``[N, 1, H, W]`` frame pair and the logits of each
+        action field (``{"type", "direction", "speed", "side"}`` -> ``[N, size]``). A planner
+        gives the goal image as ``next_depth``."""
         s = self.config.depth_scale
-        x = torch.cat([normalize_depth(d0, s), normalize_depth(d1, s)], 1)
+        x = torch.cat([normalize_depth(depth, s), normalize_depth(next_depth, s)], 1)
         feat = self.encoder(x)  # [N, C, h, w]
         pooled = F.relu(feat).amax((-1, -2))
-        td.set(keys.R_P, feat.reshape(*batch, *feat.shape[1:]))
-        for name, head in self.heads.items():
-            td.set((keys.ACTION_LOGITS, name.removesuffix("_head")), head(pooled).reshape(*batch, -1))
-        return td
+        return feat, {name.removesuffix("_head"): head(pooled) for name, head in self.heads.items()}
 
     def training_loss(self, td: TensorDictBase):
         out = self(td)
@@ -168,11 +179,32 @@ class PushNetModel(_SequenceModule):
         if td.batch_dims != 2:
             raise ValueError(f"PushNetModel runs on [B, T] sequences, got batch size {tuple(td.batch_size)}")
         b, t = td.batch_size
-        m0 = (td.get(keys.SEGMENTATION) > 0).float().reshape(b * t, 1, *td.get(keys.SEGMENTATION).shape[-2:])
-        m1 = (td.get(keys.NEXT_SEGMENTATION) > 0).float().reshape(m0.shape)
-        e = self.encoder(torch.cat([m0, m1], 1)).reshape(b, t, -1)
-        a = self.action_mlp(td.get(keys.ACTION_VECTOR).float())
-        return e, a
+        seg = td.get(keys.SEGMENTATION)
+        e = self.embed_masks((seg > 0).reshape(b * t, *seg.shape[-2:]),
+                             (td.get(keys.NEXT_SEGMENTATION) > 0).reshape(b * t, *seg.shape[-2:])).reshape(b, t, -1)
+        return e, self.action_mlp(td.get(keys.ACTION_VECTOR).float())
+
+    # ---- step mode (planners): the same computations one step at a time -------------------
+    def embed_masks(self, mask: torch.Tensor, next_mask: torch.Tensor) -> torch.Tensor:
+        """``[N, hidden]`` embedding of ``[N, H, W]`` masks before and after (or the goal mask)."""
+        return self.encoder(torch.stack([mask.float(), next_mask.float()], 1))
+
+    def advance(self, embedding: torch.Tensor, action_vector: torch.Tensor,
+                state: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The LSTM state ``(h, c)`` after one observed step (``None``: the zero state)."""
+        if state is None:
+            z = embedding.new_zeros(embedding.shape[0], self.config.hidden)
+            state = (z, z)
+        return self.lstm(torch.cat([embedding, self.action_mlp(action_vector.float())], -1), state)
+
+    def score_actions(self, h: torch.Tensor, embedding: torch.Tensor, action_vectors: torch.Tensor) -> torch.Tensor:
+        """``[N, K]`` scores of ``K`` candidate actions ``[N, K, action_dim]`` for the outcome
+        ``embedding`` ``[N, hidden]`` given the history ``h`` ``[N, hidden]`` (higher: the action
+        explains the outcome better)."""
+        n, k = action_vectors.shape[:2]
+        a = self.action_mlp(action_vectors.float())
+        ctx = torch.cat([h, embedding], -1).unsqueeze(1).expand(n, k, -1)
+        return self.score(torch.cat([ctx, a], -1)).squeeze(-1)
 
     def _roll(self, td: TensorDictBase):
         """LSTM over time; returns the states before (``h_prev``) and after (``h``) each step."""

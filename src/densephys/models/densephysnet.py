@@ -674,11 +674,49 @@ class DensePhysNet(TensorDictModuleBase):
         Returns:
             :class:`DensePhysNetOutput`.
         """
+        r_v, r_p = self._physical(depth, state, is_init)
+        r_a, flow_feat, flow = self._motion(r_p, action_vector, depth.shape[-2:])
+        if self.config.memory == "warp":
+            next_state = forward_splat(r_a, flow_feat)  # flow detached inside
+        else:
+            next_state = r_a
+        return DensePhysNetOutput(flow, r_v, r_p, r_a, next_state)
+
+    @torch.no_grad()
+    def step_candidates(
+        self,
+        depth: torch.Tensor,
+        action_vectors: torch.Tensor,
+        state: torch.Tensor | None = None,
+        is_init: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Predicted flow of ``K`` candidate actions per frame, in one batched step.
+
+        The visual and physical representations do not depend on the action, so they are
+        computed once per frame; only the action encoder, the cross-convolution and the motion
+        predictor run ``N x K`` times. The memory is not advanced (call :meth:`step` with the
+        action taken for that).
+
+        Args:
+            depth: ``[N, 1, H, W]`` metres.
+            action_vectors: ``[N, K, action_dim]``.
+            state, is_init: as in :meth:`step`.
+
+        Returns:
+            ``[N, K, 2, H, W]`` flow in input pixels.
+        """
+        n, k = action_vectors.shape[:2]
+        _, r_p = self._physical(depth, state, is_init)
+        r_p = r_p.unsqueeze(1).expand(n, k, *r_p.shape[1:]).reshape(n * k, *r_p.shape[1:])
+        _, _, flow = self._motion(r_p, action_vectors.reshape(n * k, -1), depth.shape[-2:])
+        return flow.reshape(n, k, *flow.shape[1:])
+
+    def _physical(self, depth, state, is_init) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(R_v, R_p)`` of a frame and the memory (the action-independent half of a step)."""
         cfg = self.config
         p = self._param()
         depth = self._prepare_image(depth)
         n, _, h, w = depth.shape
-        action_vector = action_vector.to(device=p.device, dtype=p.dtype)
         if state is None:
             state = depth.new_zeros(n, *self.state_shape(h, w))
         else:
@@ -686,7 +724,6 @@ class DensePhysNet(TensorDictModuleBase):
         if is_init is not None:
             reset = is_init.to(device=p.device, dtype=torch.bool).reshape(n, 1, 1, 1)
             state = torch.where(reset, torch.zeros_like(state), state)
-
         x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
         r_v = self.image_encoder(x)  # [N, C, H', W']
         if r_v.shape[1:] != state.shape[1:]:
@@ -694,24 +731,25 @@ class DensePhysNet(TensorDictModuleBase):
                 f"state has shape {tuple(state.shape[1:])} per sample, expected "
                 f"{tuple(r_v.shape[1:])} for {h}x{w} images"
             )
-        r_p = self.aggregator(r_v, state)  # [N, C, H', W']
+        return r_v, self.aggregator(r_v, state)
+
+    def _motion(self, r_p, action_vector, size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(R_a, flow in feature pixels, flow in input pixels)`` of ``R_p`` under an action."""
+        p = self._param()
+        h, w = size
+        action_vector = action_vector.to(device=p.device, dtype=p.dtype)
         kernels = self.action_encoder(action_vector)  # [N, C, k, k]
         r_a = cross_convolution(r_p, kernels)  # [N, C, H', W']
-        if cfg.channels_last:
+        if self.config.channels_last:
             r_a = r_a.contiguous(memory_format=torch.channels_last)
         flow_feat = self.motion_predictor(r_a)  # [N, 2, H', W'] feature pixels
         hf, wf = flow_feat.shape[-2:]
         if (hf, wf) != (h, w):
             flow = F.interpolate(flow_feat, size=(h, w), mode="bilinear", align_corners=False)
-            scale = flow.new_tensor([w / wf, h / hf]).view(1, 2, 1, 1)
-            flow = flow * scale  # [N, 2, H, W] input pixels
+            flow = flow * flow.new_tensor([w / wf, h / hf]).view(1, 2, 1, 1)  # [N, 2, H, W] input pixels
         else:
             flow = flow_feat
-        if cfg.memory == "warp":
-            next_state = forward_splat(r_a, flow_feat)  # flow detached inside
-        else:
-            next_state = r_a
-        return DensePhysNetOutput(flow, r_v, r_p, r_a, next_state)
+        return r_a, flow_feat, flow
 
     # ---- tensordict forward ---------------------------------------------------------------
 
