@@ -46,7 +46,7 @@ from densephys import actions as A
 from densephys import keys
 from densephys.camera import Camera
 
-__all__ = ["NUM_CANDIDATES", "slide_candidates", "SlidePlanner", "FlowPlanner", "InversePlanner",
+__all__ = ["PLANNERS", "register_planner", "make_planner", "NUM_CANDIDATES", "slide_candidates", "SlidePlanner", "FlowPlanner", "InversePlanner",
            "PushNetPlanner", "SimulatedPlanner", "ExploreThenPlan", "prior_properties"]
 
 NUM_CANDIDATES = A.NUM_DIRECTIONS * A.NUM_SPEEDS
@@ -169,10 +169,9 @@ class FlowPlanner(SlidePlanner):
 
     def predicted_ends(self, td: TensorDictBase) -> torch.Tensor:
         """``[N, 64, 2]`` world xy (m) where each candidate leaves the object."""
-        flows = self.predicted_flows(td, self.candidate_vectors(td))
-        n, k = flows.shape[:2]
-        depth = td.get(keys.DEPTH).unsqueeze(1).expand(n, k, *td.get(keys.DEPTH).shape[1:])
-        mask = (td.get(keys.SEGMENTATION) == self.slot + 1).unsqueeze(1).expand(n, k, *td.get(keys.SEGMENTATION).shape[1:])
+        flows = self.predicted_flows(td, self.candidate_vectors(td))  # [N, 64, 2, H, W]
+        depth = td.get(keys.DEPTH).unsqueeze(1)  # [N, 1, 1, H, W]
+        mask = (td.get(keys.SEGMENTATION) == self.slot + 1).unsqueeze(1)  # [N, 1, H, W]
         return self.camera.object_positions(depth, mask, flows)
 
     def choose(self, td):
@@ -334,6 +333,31 @@ class ExploreThenPlan(TensorDictModuleBase):
             with torch.no_grad():
                 return self.planner.advance(tensordict)
         return self.planner(tensordict)
+
+
+PLANNERS: dict = {}
+"""Planner factories by model name: ``factory(model, camera, max_objects, slot) -> SlidePlanner``."""
+
+
+def register_planner(model_name: str, factory, *, replace: bool = False) -> None:
+    """Plan with ``factory(model, camera, max_objects, slot)`` for runs of model ``model_name``."""
+    if model_name in PLANNERS and not replace:
+        raise ValueError(f"a planner is already registered for model {model_name!r}; pass replace=True")
+    PLANNERS[model_name] = factory
+
+
+def make_planner(model_name: str, model, camera: Camera, max_objects: int, slot: int = 0) -> SlidePlanner:
+    """The planner of a trained model of ``model_name`` (see :data:`PLANNERS`)."""
+    if model_name not in PLANNERS:
+        raise ValueError(f"no planner for model {model_name!r}; registered: {sorted(PLANNERS)} "
+                         "(densephys.policies.planners.register_planner adds one)")
+    return PLANNERS[model_name](model, camera, max_objects, slot)
+
+
+register_planner("densephysnet", lambda m, cam, k, slot: FlowPlanner(m, cam, k, slot))
+register_planner("forward", lambda m, cam, k, slot: FlowPlanner(m, cam, k, slot))
+register_planner("inverse", lambda m, cam, k, slot: InversePlanner(m, k, slot))
+register_planner("pushnet", lambda m, cam, k, slot: PushNetPlanner(m, k, slot))
 
 
 class _step_mode:

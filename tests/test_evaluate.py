@@ -106,6 +106,34 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
     assert json.loads((folder / "metrics.json").read_text())["config"]["probe"]["C"] == 1.0
 
 
+def test_planning_end_to_end(smoke_dirs):
+    # the decoding runs of seed 0 are reused; every planner plans in every trial and step count
+    res = run_experiment(["experiment=planning", "experiment.seeds=[0]", *smoke_dirs["common"]])
+    assert all(r["reused"] for r in res["runs"])
+    t = res["tables"]
+    rows = t["rows"]
+    names = {r["name"] for r in rows}
+    assert names == {"densephysnet", "forward", "inverse", "pushnet", "true_physics", "prior"}
+    assert {(r["family"], r["steps"]) for r in rows} == {(f, s) for f in ("common", "uncommon") for s in (0, 1)}
+    for r in rows:
+        assert set(r) >= {"name", "family", "steps", "error_m", "relative"}
+        assert r["error_m"]["n"] == 1 and r["error_m"]["mean"] >= 0
+        # relative = error / the mean target distance of the same trials
+        d = t["mean_target_distance_m"][r["family"]]
+        assert 0 < d <= t["radius_m"]
+    at = {(r["name"], r["family"], r["steps"]): r["error_m"]["mean"] for r in rows}
+    # the true-physics reference simulates exactly what is executed: no planner beats it
+    for fam in ("common", "uncommon"):
+        for s in (0, 1):
+            assert at["true_physics", fam, s] <= min(v for (n, f, st), v in at.items() if f == fam and st == s) + 1e-9
+    assert 0.03 < t["radius_m"] < 0.2 and t["radius_measured"]["n"] == 2
+    out = smoke_dirs["base"] / "results" / "smoke"
+    md = (out / "planning.md").read_text()
+    assert "true physics (reference)" in md and "0.167" in md and "## Targets" in md
+    assert (out / "planning.png").stat().st_size > 1000
+    assert (out / "planning_demo_common_0.png").stat().st_size > 1000
+
+
 def test_ablation_end_to_end(smoke_dirs):
     # two training processes at once: the 4 new runs train in subprocesses (datasets collected first)
     res = run_experiment(["experiment=ablation", "experiment.seeds=[0]", "experiment.jobs=2", *smoke_dirs["common"]])

@@ -68,22 +68,40 @@ class Camera:
         Args:
             depth: ``[..., 1, H, W]`` metres.
             mask: ``[..., H, W]`` bool, the object's pixels (an empty mask gives NaN).
-            flow: optional ``[..., 2, H, W]`` pixels: each pixel is first moved by its flow
-                (columns, rows), at its own depth, as an object sliding on the table moves.
+            flow: optional ``[..., 2, H, W]`` pixels (leading dims broadcast against depth's):
+                each pixel is first moved by its flow (columns, rows), at its own depth, as an
+                object sliding on the table moves. At a fixed depth the back-projection is linear
+                in the pixel, so the flow enters as one weighted mean per image.
         """
         h, w = mask.shape[-2:]
         dev = depth.device
-        rows, cols = torch.meshgrid(torch.arange(h, device=dev, dtype=torch.float64) + 0.5,
-                                    torch.arange(w, device=dev, dtype=torch.float64) + 0.5, indexing="ij")
-        u, v = cols.expand(mask.shape), rows.expand(mask.shape)
+        dt = torch.float64
+        rows, cols = torch.meshgrid(torch.arange(h, device=dev, dtype=dt) + 0.5,
+                                    torch.arange(w, device=dev, dtype=dt) + 0.5, indexing="ij")
+        z = depth[..., 0, :, :].to(dt)
+        m = mask.to(dt)
+        weight = m / m.sum((-1, -2), keepdim=True)  # NaN where the mask is empty
+        pts = self.backproject(cols.expand(mask.shape), rows.expand(mask.shape), torch.where(mask, z, torch.ones_like(z)))
+        centre = (pts * weight[..., None]).sum((-2, -3))  # [..., 3]
         if flow is not None:
-            u = u + flow[..., 0, :, :].to(torch.float64)
-            v = v + flow[..., 1, :, :].to(torch.float64)
-        z = depth[..., 0, :, :].to(torch.float64)
-        pts = self.backproject(u, v, torch.where(mask, z, torch.ones_like(z)))[..., :2]  # [..., H, W, 2]
-        m = mask.to(torch.float64)[..., None]
-        area = m.sum((-2, -3))
-        return (pts * m).sum((-2, -3)) / area  # NaN where the mask is empty
+            k = torch.as_tensor(self.intrinsic, dtype=dt, device=dev)
+            r = torch.as_tensor(self.extrinsic[:, :3], dtype=dt, device=dev)
+            wz = (weight * torch.where(mask, z, torch.zeros_like(z))).unsqueeze(-3)  # [..., 1, H, W]
+            fz = (flow.to(dt) * wz).sum((-1, -2))  # [..., 2]: mean of flow x depth over the silhouette
+            dy = fz[..., 1] / k[1, 1]
+            dx = (fz[..., 0] - k[0, 1] * dy) / k[0, 0]
+            d_cam = torch.stack([dx, dy, torch.zeros_like(dx)], -1)
+            centre = centre + d_cam @ r  # R^T d, row vectors
+        return centre[..., :2]
+
+    def project(self, points: torch.Tensor) -> torch.Tensor:
+        """Image points ``(u, v)`` ``[..., 2]`` of world points ``[..., 3]`` (pixel ``j`` spans
+        ``u`` in ``[j, j + 1)``)."""
+        dt = torch.float64
+        p = torch.as_tensor(points, dtype=dt)
+        cam = p @ torch.as_tensor(self.extrinsic[:, :3], dtype=dt).T + torch.as_tensor(self.extrinsic[:, 3], dtype=dt)
+        uvw = cam @ torch.as_tensor(self.intrinsic, dtype=dt).T
+        return uvw[..., :2] / uvw[..., 2:3]
 
     def metres_per_pixel(self, depth: float) -> float:
         """The side of a pixel (m) on a plane at ``depth`` facing the camera."""

@@ -44,7 +44,7 @@ class Analysis:
 
 
 _REGISTRY: dict[str, Callable[..., Analysis]] = {}
-_BUILTIN = ("decoding", "ablation", "materials")
+_BUILTIN = ("decoding", "ablation", "materials", "planning")
 
 
 def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:
