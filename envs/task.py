@@ -428,13 +428,17 @@ class DensePhysTask(BaseEnv):
         with the acted-on object's mass (kg) and / or nominal friction replaced; the scene (poses,
         velocities, properties) is restored afterwards. No rendering."""
         a = self.parse_action(action)
-        slot = a["object"]
+        return self.simulate_restored(lambda: self.run_interaction(a), a["object"], mass, friction)
+
+    def simulate_restored(self, run, slot: int, mass: float | None = None, friction: float | None = None) -> np.ndarray:
+        """Call ``run()`` (which simulates) with the mass / friction of ``slot`` replaced, and return
+        the object poses after it; the objects' poses, velocities and properties are restored."""
         snap = self.object_snapshot()
         old_m, old_f = float(self._props.mass[slot]), float(self._props.friction[slot])
         try:
             if mass is not None or friction is not None:
                 self.set_properties(slot, mass=mass, friction=friction)
-            self.run_interaction(a)
+            run()
             return self.object_poses()
         finally:
             self.set_properties(slot, mass=old_m, friction=old_f)

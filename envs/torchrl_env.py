@@ -49,6 +49,8 @@ class DensePhysEnv(EnvBase):
         seed: episode seed of the first reset (see module docs); ``None`` keeps 0.
         max_steps: interactions per sequence: the step that reaches it sets ``truncated`` (and
             ``done``), so rollouts and collectors see where sequences end; ``None``: never.
+        task_cls: the ManiSkill task class (a :class:`DensePhysTask`; e.g.
+            :class:`densephys.envs.novel_task.CubeHitTask`), built with ``task_kwargs``.
 
     Observations (see :mod:`densephys.keys`): ``depth``, ``segmentation``, ``flow`` (zero at
     reset; at ``("next", "flow")`` the flow of the step), ``object_pose``, ``physics``,
@@ -67,7 +69,7 @@ class DensePhysEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, config: TaskConfig | dict | None = None, seed: int | None = None,
-                 max_steps: int | None = None):
+                 max_steps: int | None = None, task_cls: type[DensePhysTask] = DensePhysTask, **task_kwargs):
         super().__init__(device="cpu", batch_size=torch.Size([]))
         if config is None:
             config = TaskConfig()
@@ -79,7 +81,7 @@ class DensePhysEnv(EnvBase):
         self.max_steps = None if max_steps is None else int(max_steps)
         self._step_count = 0
         self._counts = torch.zeros(A.NUM_TYPES, config.max_objects, dtype=torch.int64)
-        self.task = DensePhysTask(task_config=config, obs_mode="none")
+        self.task = task_cls(task_config=config, obs_mode="none", **task_kwargs)
         params = self.task.camera.get_params()
         self.intrinsic = params["intrinsic_cv"][0].numpy().astype(np.float64)
         self.extrinsic = params["extrinsic_cv"][0].numpy().astype(np.float64)

@@ -134,6 +134,24 @@ def test_planning_end_to_end(smoke_dirs):
     assert (out / "planning_demo_common_0.png").stat().st_size > 1000
 
 
+def test_novel_task_end_to_end(smoke_dirs):
+    # reuses the decoding runs; trains the slide-only DensePhysNet of the smoke scale
+    res = run_experiment(["experiment=novel_task", "experiment.seeds=[0]", *smoke_dirs["common"]])
+    t = res["tables"]
+    rows = {r["name"]: r for r in t["rows"]}
+    assert set(rows) == {"densephysnet", "densephysnet_argmax", "densephysnet_slide", "inverse", "pushnet",
+                         "true_properties", "prior"}
+    for r in rows.values():
+        assert r["error_m"]["n"] == 1 and r["error_m"]["mean"] >= 0
+    # the search with the true properties executes what it simulated: nothing beats it by more than noise
+    assert rows["true_properties"]["error_m"]["mean"] <= min(r["error_m"]["mean"] for r in rows.values()) + 1e-3
+    near, far = t["target_range_m"]
+    assert 0 <= near < far < 0.5 and t["target_range_measured"] == [near, far]
+    assert t["search_ms_mean"] < 2000
+    md = (smoke_dirs["base"] / "results" / "smoke" / "novel_task.md").read_text()
+    assert "true properties (reference)" in md and "## Targets" in md
+
+
 def test_ablation_end_to_end(smoke_dirs):
     # two training processes at once: the 4 new runs train in subprocesses (datasets collected first)
     res = run_experiment(["experiment=ablation", "experiment.seeds=[0]", "experiment.jobs=2", *smoke_dirs["common"]])

@@ -1,4 +1,4 @@
-"""Benchmarks that print figures: ``python -m densephys.bench env``, ``... model`` and ``... physics``.
+"""Benchmarks that print figures: ``python -m densephys.bench env``, ``... model``, ``... physics``, ``... planner``.
 
 ``physics``: what the interactions reveal (:mod:`densephys.envs.calibration`): launch speeds,
 distances and their slopes on friction and mass, over the training shapes.
@@ -12,6 +12,9 @@ one bare SAPIEN render (depth + segmentation) per interaction. "physics ms" is t
 interaction loop, "(PhysX part)" the time spent inside PhysX steps of our scene (the rest is the
 Python driving the pusher / striker and the rest checks); times are per interaction, renders
 per frame.
+
+``planner``: milliseconds per planned slide (64 candidates in one batched step) of DensePhysNet's
+slide-to-target planner at the cpu scale, and of the simulated reference (64 SAPIEN slides).
 
 ``model``: training throughput of the model against this machine's convolution ceiling
 (:mod:`densephys.bench_model`).
@@ -162,10 +165,68 @@ def bench_physics(num_shapes: int = 24, grid: int = 6, **task_fields) -> dict[st
     return out
 
 
+def bench_planner(repeats: int = 20, threads: int = 2, run: str | None = None) -> dict:
+    """Milliseconds per planned slide (64 candidates) of DensePhysNet's planner at the cpu scale
+    (a trained run's model with ``run``, else a fresh one of the cpu config: the cost is the same),
+    and of the simulated true-physics reference (64 SAPIEN slides)."""
+    import torch
+    from omegaconf import OmegaConf
+    from torchrl.envs import TransformedEnv
+
+    from densephys.camera import Camera
+    from densephys.cli import compose
+    from densephys.envs import DensePhysEnv, SlideTarget, TaskConfig
+    from densephys.models import build_model
+    from densephys.policies.planners import FlowPlanner, SimulatedPlanner
+    from densephys.runs import load_trained_model
+
+    cfg = compose("config", ["env=slide_collide", "scale=cpu"])
+    torch.set_num_threads(threads)
+    if run:
+        model = load_trained_model(run)
+    else:
+        model, _ = build_model("densephysnet", OmegaConf.to_container(cfg.model, resolve=True))
+        model.eval()
+    task = OmegaConf.to_container(cfg.env.task, resolve=True)
+    env = TransformedEnv(DensePhysEnv(TaskConfig.from_dict(task), seed=0), SlideTarget())
+    td = env.reset()
+    env.transform.set_target([0.05, 0.05])
+    td = env.transform.observe(td)
+    planner = FlowPlanner(model, Camera.from_info(env.base_env.camera_info()), env.base_env.config.max_objects)
+    for _ in range(3):
+        planner(td.clone())
+    t = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        planner(td.clone())
+        t.append(time.perf_counter() - t0)
+    sim = SimulatedPlanner(env.base_env.task, "true")
+    ts = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        sim(td.clone())
+        ts.append(time.perf_counter() - t0)
+    env.close()
+    out = {"plan_ms": 1000 * float(np.median(t)), "plan_ms_min": 1000 * float(np.min(t)),
+           "simulated_ms": 1000 * float(np.median(ts)), "threads": threads, "resolution": int(task["resolution"])}
+    print(f"planner: {out['plan_ms']:.0f} ms per planned step (median of {repeats}, min {out['plan_ms_min']:.0f}; "
+          f"64 candidates, cpu scale {out['resolution']}x{out['resolution']}, {threads} threads); simulated true-physics "
+          f"reference {out['simulated_ms']:.0f} ms (64 SAPIEN slides)")
+    return out
+
+
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv or argv[0] not in ("env", "model", "physics"):
-        sys.exit("usage: python -m densephys.bench {env,model,physics} [options]")
+    if not argv or argv[0] not in ("env", "model", "physics", "planner"):
+        sys.exit("usage: python -m densephys.bench {env,model,physics,planner} [options]")
+    if argv[0] == "planner":
+        p = argparse.ArgumentParser(prog="python -m densephys.bench planner")
+        p.add_argument("--repeats", type=int, default=20)
+        p.add_argument("--threads", type=int, default=2)
+        p.add_argument("--run", default=None, help="a run folder whose trained model plans (default: a fresh model)")
+        a = p.parse_args(argv[1:])
+        bench_planner(a.repeats, a.threads, a.run)
+        return None
     if argv[0] == "physics":
         p = argparse.ArgumentParser(prog="python -m densephys.bench physics")
         p.add_argument("--shapes", type=int, default=24)

@@ -87,6 +87,26 @@ class Sequences:
         td.set(keys.NEXT_FLOW, self.flow[idx].to(td.device))
         return td
 
+    @classmethod
+    def from_tensordict(cls, td: TensorDict, start: int = 0) -> "Sequences":
+        """From ``[N, T]`` sequences as collected (a dataset's, or stacked ``env.rollout`` outputs)."""
+        phys = td.get(keys.PHYSICS)
+        n = td.shape[0]
+        return cls(
+            depth=td.get(keys.DEPTH).to(torch.float32).contiguous(),
+            action=td.get(keys.ACTION_VECTOR).to(torch.float32).contiguous(),
+            is_init=td.get(keys.IS_INIT).to(torch.bool).contiguous(),
+            flow=td.get(keys.NEXT_FLOW).to(torch.float32).contiguous(),
+            segmentation=td.get(keys.SEGMENTATION).to(torch.uint8).contiguous(),
+            next_depth=td.get(keys.NEXT_DEPTH).to(torch.float32).contiguous(),
+            next_segmentation=td.get(keys.NEXT_SEGMENTATION).to(torch.uint8).contiguous(),
+            # properties are constant within a sequence: read them at step 0
+            mass_bin=phys.get(keys.MASS_BIN)[:, 0].to(torch.int64).clone(),
+            friction_bin=phys.get(keys.FRICTION_BIN)[:, 0].to(torch.int64).clone(),
+            material=phys.get(keys.MATERIAL)[:, 0].to(torch.int64).clone(),
+            index=torch.arange(start, start + n, dtype=torch.int64),
+        )
+
     def nbytes(self) -> int:
         return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self))
 
@@ -108,22 +128,7 @@ def load_sequences(path: str | Path, max_sequences: int | None = None, start: in
     stop = n if max_sequences is None else min(n, start + int(max_sequences))
     if not 0 <= start < stop:
         raise ValueError(f"no sequences to load from {path}: start={start}, stop={stop}, dataset has {n}")
-    td = td[start:stop]
-    phys = td.get(keys.PHYSICS)
-    return Sequences(
-        depth=td.get(keys.DEPTH).to(torch.float32).contiguous(),
-        action=td.get(keys.ACTION_VECTOR).to(torch.float32).contiguous(),
-        is_init=td.get(keys.IS_INIT).to(torch.bool).contiguous(),
-        flow=td.get(keys.NEXT_FLOW).to(torch.float32).contiguous(),
-        segmentation=td.get(keys.SEGMENTATION).to(torch.uint8).contiguous(),
-        next_depth=td.get(keys.NEXT_DEPTH).to(torch.float32).contiguous(),
-        next_segmentation=td.get(keys.NEXT_SEGMENTATION).to(torch.uint8).contiguous(),
-        # properties are constant within a sequence: read them at step 0
-        mass_bin=phys.get(keys.MASS_BIN)[:, 0].to(torch.int64).clone(),
-        friction_bin=phys.get(keys.FRICTION_BIN)[:, 0].to(torch.int64).clone(),
-        material=phys.get(keys.MATERIAL)[:, 0].to(torch.int64).clone(),
-        index=torch.arange(start, stop, dtype=torch.int64),
-    )
+    return Sequences.from_tensordict(td[start:stop], start=start)
 
 
 def iterate_batches(n: int, batch_size: int, generator: torch.Generator | None = None,

@@ -1,0 +1,252 @@
+"""The novel collision task (paper 4.4): decoded properties drive a physics engine.
+
+Per trial, on a novel shape with grid properties: the robot interacts ``interactions`` times with
+one object at the workspace centre (balanced-random slides and collisions; slides only for the
+slide-only model), with no fine-tuning; each trained model's representation at that step is
+decoded by the decoding experiment's decoders (30-way linear, fit on the run's train split at the
+same step) into friction and mass: the expected value under the decoder's probabilities (rows
+without a suffix) and the most probable bin (``argmax``). Then an auxiliary cube is launched at
+the object (:class:`densephys.envs.novel_task.CubeHitTask`, a second SAPIEN scene into which the
+object is copied): the (cube mass, speed) of the 11 x 11 grid whose hit, simulated with the
+*decoded* properties, ends the object nearest a target north of it is executed with the *true*
+properties, and the distance to the target is scored. References: the same search with the true
+properties (the best the grid allows) and with the prior mean.
+
+Targets: uniform in ``target_range`` metres north of the object; by default the range of ends
+that the grid reaches for the prior-mean object (measured; the paper's 0.1-0.3 m is beyond what
+our cube reaches, see :mod:`densephys.envs.novel_task`).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from densephys import keys
+from densephys.experiments import Analysis, register_experiment
+from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, separation
+
+LABELS = {"densephysnet": "DensePhysNet, slide + collide (expected value)",
+          "densephysnet_argmax": "DensePhysNet, slide + collide (argmax)",
+          "densephysnet_slide": "DensePhysNet, slide only (expected value)",
+          "inverse": "inverse model (expected value)", "pushnet": "Push-Net-style LSTM (expected value)",
+          "true_properties": "true properties (reference)", "prior": "prior mean (reference)"}
+REFERENCES = ("true_properties", "prior")
+
+
+def _params(exp: DictConfig, scale: str) -> dict:
+    p = {k: OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
+         for k, v in exp.items() if k in ("trials", "interactions", "target_range", "seed")}
+    p.update(OmegaConf.to_container(exp.get("by_scale", {}), resolve=True).get(scale) or {})
+    if not isinstance(p["trials"], int) or p["trials"] < 1:
+        raise ExperimentError(f"experiment.trials={p['trials']!r}: expected a positive integer")
+    if not isinstance(p["interactions"], int) or p["interactions"] < 1:
+        raise ExperimentError(f"experiment.interactions={p['interactions']!r}: expected a positive integer")
+    tr = p["target_range"]
+    if tr is not None and not (isinstance(tr, list) and len(tr) == 2 and 0 <= tr[0] < tr[1]):
+        raise ExperimentError(f"experiment.target_range={tr!r}: expected null (measured) or [near, far] metres")
+    return p
+
+
+def _task_config(run: RunResult):
+    from densephys.envs import TaskConfig
+
+    task = OmegaConf.to_container(run.cfg.env.task, resolve=True)
+    task.update(shape_split="test", start_half=0.001)  # the object starts at the workspace centre
+    return TaskConfig.from_dict(task)
+
+
+def fit_decoders(run: RunResult, step: int) -> dict:
+    """The run's 30-way friction and mass decoders on its R_p features at ``step`` (train split,
+    the probe's number of sequences and C), as in the decoding experiment."""
+    from densephys.data.sequences import load_sequences
+    from densephys.data.splits import dataset_path
+    from densephys.inference import extract_representations
+    from densephys.probes import PropertyDecoder
+    from densephys.runs import load_trained_model
+
+    model = load_trained_model(run.folder)
+    n = run.cfg.probe.train_sequences
+    data = load_sequences(dataset_path(run.cfg, "train"), max_sequences=None if n is None else int(n))
+    if step >= data.steps:
+        raise ExperimentError(f"experiment.interactions={step}: the run's sequences have only {data.steps} steps")
+    reps = extract_representations(model, data, pool=int(run.cfg.probe.pool))
+    x = reps["R_p"][:, step]
+    dec = {prop: PropertyDecoder(C=float(run.cfg.probe.C)).fit(x, reps[f"{prop}_bin"]) for prop in ("friction", "mass")}
+    return {"model": model, "decoders": dec, "pool": int(run.cfg.probe.pool)}
+
+
+def decode(fitted: dict, rollout, step: int) -> dict:
+    """Expected and argmax friction / mass of one explored sequence (``[T]`` rollout)."""
+    from densephys.data.sequences import Sequences
+    from densephys.envs.properties import FRICTION_GRID, MASS_GRID
+    from densephys.inference import extract_representations
+
+    seq = Sequences.from_tensordict(rollout[None])
+    x = extract_representations(fitted["model"], seq, pool=fitted["pool"])["R_p"][:, step]
+    out = {}
+    for prop, grid in (("friction", FRICTION_GRID), ("mass", MASS_GRID)):
+        p = fitted["decoders"][prop].predict_proba(x)[0]
+        out[prop] = {"expected": float(p @ grid), "argmax": float(grid[int(np.argmax(p))])}
+    return out
+
+
+def _explore(env, policy, steps: int, seed: int):
+    env.set_seed(seed)
+    policy.set_seed(seed)
+    return env.rollout(steps, policy, auto_reset=True, break_when_any_done=False)
+
+
+def measure_target_range(hit_task, shape_id: int) -> list[float]:
+    """The nearest and farthest end (m north of the start) of the grid's hits on a prior-mean object."""
+    from densephys.envs.novel_task import search_hit
+    from densephys.policies.planners import prior_properties
+
+    pr = prior_properties()
+    hit_task.place(shape_id, [0, 0, 0, 1, 0, 0, 0], pr["mass"], pr["friction"])
+    ends = search_hit(hit_task, [0.0, 0.0])["ends"][..., 1]
+    return [float(ends.min()), float(ends.max())]
+
+
+def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
+    from densephys.envs import DensePhysEnv
+    from densephys.envs.novel_task import CubeHitTask, search_hit
+    from densephys.policies.exploration import BalancedRandomPolicy
+    from densephys.policies.planners import prior_properties
+
+    scale = str(results[0].cfg.scale.name)
+    p = _params(exp, scale)
+    step = int(p["interactions"])
+    t_start = time.perf_counter()
+    # the models and their decoders
+    fitted: dict[tuple[str, int], dict] = {}
+    for r in results:
+        name = "densephysnet_slide" if (r.env == "slide" and r.model == "densephysnet") else r.model
+        if r.env not in ("slide_collide", "slide"):
+            raise ExperimentError(f"novel_task runs are slide_collide or slide runs, got env {r.env!r}")
+        t0 = time.perf_counter()
+        fitted[(name, r.seed)] = fitted_r = fit_decoders(r, step)
+        fitted_r["env"] = r.env
+        log(f"novel task: decoders of {r.env}/{r.model}/seed {r.seed} at step {step} ({time.perf_counter() - t0:.0f} s)")
+    envs, policies = {}, {}
+    for r in results:
+        if r.env not in envs:
+            cfg = _task_config(r)
+            envs[r.env] = DensePhysEnv(cfg, max_steps=None)
+            policies[r.env] = BalancedRandomPolicy(cfg)
+    base_cfg = envs["slide_collide" if "slide_collide" in envs else next(iter(envs))].config
+    hit_task = CubeHitTask(task_config=base_cfg, obs_mode="none")
+    errors: dict[str, dict[int, list[float]]] = {}
+    search_s, decoded_log = [], []
+    trange = p["target_range"]
+    try:
+        range_info = None
+        if trange is None:
+            trange = measure_target_range(hit_task, _first_test_shape(base_cfg))
+            range_info = list(trange)
+            log(f"novel task: targets {trange[0]:.3f}-{trange[1]:.3f} m north (the grid's reach on a prior-mean object)")
+        for i in range(int(p["trials"])):
+            seed = int(p["seed"]) + i
+            rng = np.random.default_rng(seed)
+            rolls = {name: _explore(env, policies[name], step + 1, seed) for name, env in envs.items()}
+            main = "slide_collide" if "slide_collide" in envs else next(iter(envs))
+            task = envs[main].task
+            truth = {"mass": float(task.physics()["mass"][0]), "friction": float(task.physics()["friction"][0])}
+            # the hit happens where the slide + collide exploration left the object
+            pose = task.object_poses()[0]
+            shape = int(task.physics()["shape_id"][0])
+            hit_task.place(shape, pose, truth["mass"], truth["friction"])
+            target = pose[:2].astype(np.float64) + np.array([0.0, rng.uniform(*trange)])
+            cache: dict[tuple, float] = {}
+
+            def score(mass, friction, name, seed_key):
+                key = (None if mass is None else round(mass, 6), None if friction is None else round(friction, 6))
+                if key not in cache:
+                    t0 = time.perf_counter()
+                    best = search_hit(hit_task, target, mass=mass, friction=friction)
+                    search_s.append(time.perf_counter() - t0)
+                    end = hit_task.what_if_hit(0, best["cube_mass"], best["cube_speed"])[0, :2]  # true properties
+                    cache[key] = float(np.linalg.norm(end - target))
+                errors.setdefault(name, {}).setdefault(seed_key, []).append(cache[key])
+
+            score(None, None, "true_properties", -1)
+            pr = prior_properties()
+            score(pr["mass"], pr["friction"], "prior", -1)
+            for (name, s), f in fitted.items():
+                d = decode(f, rolls[f["env"]], step)
+                decoded_log.append({"trial": i, "name": name, "seed": s, "decoded": d, "true": truth})
+                score(d["mass"]["expected"], d["friction"]["expected"], name, s)
+                if name == "densephysnet":
+                    score(d["mass"]["argmax"], d["friction"]["argmax"], "densephysnet_argmax", s)
+            if i == 0 or (i + 1) % 20 == 0:
+                log(f"novel task: trial {i + 1}/{p['trials']} ({time.perf_counter() - t_start:.0f} s)")
+    finally:
+        hit_task.close()
+        for env in envs.values():
+            env.close()
+    rows = []
+    order = ["densephysnet", "densephysnet_argmax", "densephysnet_slide", "inverse", "pushnet", *REFERENCES]
+    for name in [n for n in order if n in errors] + [n for n in errors if n not in order]:
+        per_seed = [float(np.mean(v)) for v in errors[name].values()]
+        rows.append({"name": name, "label": LABELS.get(name, name), "error_m": mean_std(per_seed),
+                     "trial_std_m": float(np.std([x for v in errors[name].values() for x in v]))})
+    by = {r["name"]: r for r in rows}
+    # decoding error of the properties the search used (mean absolute, per model)
+    dec_err = {}
+    for rec in decoded_log:
+        e = dec_err.setdefault(rec["name"], {"friction": [], "mass": []})
+        for prop in ("friction", "mass"):
+            e[prop].append(abs(rec["decoded"][prop]["expected"] - rec["true"][prop]))
+    dec_mae = {n: {prop: float(np.mean(v)) for prop, v in e.items()} for n, e in dec_err.items()}
+    search_ms = 1000 * float(np.mean(search_s)) if search_s else None
+    tables = {"rows": rows, "target_range_m": list(trange), "target_range_measured": range_info,
+              "trials": int(p["trials"]), "interactions": step, "search_ms_mean": search_ms,
+              "decoded_mean_abs_error": dec_mae, "seconds": time.perf_counter() - t_start,
+              "paper": OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}}
+    lines = ["| method | distance to target (m) | sd over trials (m) | decoded |mu error| / |m error| (kg) |",
+             "|---|---|---|---|"]
+    for r in rows:
+        mae = dec_mae.get(r["name"])
+        lines.append(f"| {r['label']} | {fmt(r['error_m'], 3, seeds=None if r['name'] in REFERENCES else len(seeds))} | "
+                     f"{r['trial_std_m']:.3f} | " + (f"{mae['friction']:.3f} / {mae['mass']:.4f}" if mae else "–") + " |")
+    targets = []
+    d = by.get("densephysnet")
+    if d:
+        for other in ("densephysnet_slide", "inverse", "pushnet", "prior"):
+            if other in by:
+                o = by[other]["error_m"]
+                if other in REFERENCES:  # one number: the seeds' spread of DensePhysNet alone
+                    se = d["error_m"]["std"] / np.sqrt(d["error_m"]["n"]) if d["error_m"]["n"] > 1 else None
+                    gap = o["mean"] - d["error_m"]["mean"]
+                    verdict = ("spread unknown (fewer than 2 seeds)" if se is None else
+                               f"gap {gap:.3f} m, " + ("below by more than 2 standard errors" if gap > 2 * se else
+                                                       "not below by 2 standard errors") + f" ({2 * se:.3f})")
+                else:
+                    verdict = separation(d["error_m"], o)
+                targets.append(f"- DensePhysNet slide + collide ({d['error_m']['mean']:.3f} m) below {LABELS[other]} "
+                               f"({o['mean']:.3f} m): {verdict}")
+        if "true_properties" in by:
+            ratio = d["error_m"]["mean"] / by["true_properties"]["error_m"]["mean"]
+            targets.append(f"- within 1.5x of the true-properties reference: {ratio:.2f}x: " + ("**yes**" if ratio <= 1.5 else "**no**"))
+    if search_ms is not None:
+        targets.append(f"- the 121-candidate search <= 2 s per trial on one core: {search_ms:.0f} ms (mean, in this run)")
+    notes = [f"{p['trials']} trials on novel shapes with grid properties; the object starts at the workspace centre and is "
+             f"explored with {step + 1} balanced-random interactions (the representation is read after {step}); the "
+             f"cube (friction 0.25, the lowest this table allows; the paper's is 0.2) starts 0.01 m south of the "
+             f"object's bounding circle; targets {trange[0]:.3f}-{trange[1]:.3f} m north of the object"
+             + (" (the range the grid reaches on a prior-mean object, measured)" if range_info else "")
+             + ". Mean ± std over training seeds of the mean distance over trials; references have no seeds.", ""]
+    return Analysis(tables, targets, lines, notes, {})
+
+
+def _first_test_shape(cfg) -> int:
+    from densephys.envs.shapes import shape_ids
+
+    return int(shape_ids("test", cfg.num_train_shapes, cfg.num_test_shapes)[0])
+
+
+register_experiment("novel_task", analyse)
