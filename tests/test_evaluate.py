@@ -152,6 +152,23 @@ def test_novel_task_end_to_end(smoke_dirs):
     assert "true properties (reference)" in md and "## Targets" in md
 
 
+def test_objects_end_to_end(smoke_dirs):
+    res = run_experiment(["experiment=objects", "experiment.seeds=[0]", *smoke_dirs["common"]])
+    rows = {r["objects"]: r for r in res["tables"]["rows"]}
+    assert set(rows) == {2, 3, 4}
+    for k, r in rows.items():
+        for prop in ("friction", "mass"):
+            assert r[prop]["n"] == 1 and 0 <= r[prop]["mean"] <= 29
+        assert r["paper"]["friction"] is not None
+    data = smoke_dirs["base"] / "data" / "two_objects-smoke"
+    for k in (3, 4):  # collected with k objects on novel shapes
+        meta = json.loads((data / f"test_{k}objects" / "densephys_dataset.json").read_text())
+        assert meta["task"]["num_objects"] == k and meta["task"]["shape_split"] == "test"
+    md = (smoke_dirs["base"] / "results" / "smoke" / "objects.md").read_text()
+    assert "4.59" in md and "1 (decoding experiment" in md
+    assert (smoke_dirs["base"] / "results" / "smoke" / "objects.png").stat().st_size > 1000
+
+
 def test_ablation_end_to_end(smoke_dirs):
     # two training processes at once: the 4 new runs train in subprocesses (datasets collected first)
     res = run_experiment(["experiment=ablation", "experiment.seeds=[0]", "experiment.jobs=2", *smoke_dirs["common"]])

@@ -44,7 +44,7 @@ class Analysis:
 
 
 _REGISTRY: dict[str, Callable[..., Analysis]] = {}
-_BUILTIN = ("decoding", "ablation", "materials", "planning", "novel_task")
+_BUILTIN = ("decoding", "ablation", "materials", "planning", "novel_task", "objects")
 
 
 def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:
