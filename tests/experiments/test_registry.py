@@ -7,12 +7,18 @@ from densephys.experiments.suite import ExperimentError
 
 
 def test_builtin_experiments_are_registered():
-    assert available_experiments() == ["ablation", "decoding", "materials"]
+    # every module of densephys.experiments (but the runner) is an experiment, each with its config
+    from importlib.resources import files
+
+    names = ["ablation", "decoding", "materials", "novel_task", "objects", "planning"]
+    assert available_experiments() == names
+    conf = files("densephys.conf") / "experiment"
+    assert all((conf / f"{n}.yaml").is_file() for n in names)
     assert callable(get_experiment("decoding"))
 
 
 def test_unknown_experiment_names_the_choices():
-    with pytest.raises(ExperimentError, match=r"experiment.name 'planing'.*\['ablation', 'decoding', 'materials'"):
+    with pytest.raises(ExperimentError, match=r"experiment.name 'planing'.*\['ablation', 'decoding', 'materials', 'novel_task'"):
         get_experiment("planing")
 
 

@@ -44,7 +44,7 @@ class Analysis:
 
 
 _REGISTRY: dict[str, Callable[..., Analysis]] = {}
-_BUILTIN = ("decoding", "ablation", "materials", "planning", "novel_task", "objects")
+_NOT_EXPERIMENTS = ("suite",)  # modules of this package that are not experiments
 
 
 def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:
@@ -55,8 +55,13 @@ def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:
 
 
 def _load_builtin() -> None:
-    for name in _BUILTIN:
-        importlib.import_module(f"densephys.experiments.{name}")
+    """Import every module of this package (each registers its experiment): a new experiment is
+    one module here plus its ``conf/experiment/<name>.yaml``."""
+    import pkgutil
+
+    for mod in pkgutil.iter_modules(__path__):
+        if mod.name not in _NOT_EXPERIMENTS and not mod.name.startswith("_"):
+            importlib.import_module(f"densephys.experiments.{mod.name}")
 
 
 def available_experiments() -> list[str]:
