@@ -1,4 +1,4 @@
-# densephys.evaluate: `python -m densephys.evaluate experiment=decoding|ablation|materials [overrides]`.
+# densephys.evaluate: `python -m densephys.evaluate experiment=decoding|ablation|materials|planning|objects|novel_task [overrides]`.
 # Overrides that start with `experiment` configure the experiment (this node and conf/experiment/);
 # every other override (scale=, train.*, probe.*, workers=, logger.mode=, data_dir=, run_dir=, ...)
 # is passed to each training run (conf/config.yaml), which validates it.

@@ -23,7 +23,7 @@ import math
 import numpy as np
 import sapien
 
-from densephys.envs.task import DensePhysTask
+from densephys.envs.task import DensePhysTask, TaskConfig
 
 __all__ = ["CubeHitTask", "CUBE_MASSES", "CUBE_SPEEDS", "search_hit"]
 
@@ -57,10 +57,13 @@ class CubeHitTask(DensePhysTask):
             raise ValueError(f"cube_half must be positive (m), got {cube_half!r}")
         if not self.gap >= 0:
             raise ValueError(f"gap must be >= 0 (m), got {gap!r}")
-        super().__init__(*args, **kwargs)
-        if self.cube_friction < self.cfg.table_friction / 2:
+        cfg = kwargs.get("task_config")
+        cfg = TaskConfig.from_dict(cfg) if isinstance(cfg, dict) else (cfg or TaskConfig())
+        if self.cube_friction < cfg.table_friction / 2:
             raise ValueError(f"cube_friction={cube_friction!r}: the lowest nominal friction on a table of friction "
-                             f"{self.cfg.table_friction} is {self.cfg.table_friction / 2} (PhysX averages materials)")
+                             f"{cfg.table_friction} is {cfg.table_friction / 2} (PhysX averages materials)")
+        kwargs["task_config"] = cfg
+        super().__init__(*args, **kwargs)
 
     @property
     def _default_sim_config(self):

@@ -10,6 +10,12 @@ Experiments (``conf/experiment/<name>.yaml`` plus a module of :mod:`densephys.ex
 - ``ablation`` (Table 2): DensePhysNet trained and probed per interaction set.
 - ``materials`` (4.1, Fig. 4): a linear SVM on per-pixel features inside OpenCV silhouettes
   (background subtraction of the depth), plastic / wood / metal; t-SNE figures.
+- ``planning`` (4.3): slide an unknown object to a target with one planned slide after 0, 3 and 7
+  exploration steps; each trained model's planner (:mod:`densephys.policies.planners`) beside
+  simulated true-physics and prior-mean references; common and uncommon objects.
+- ``objects`` (4.4): DensePhysNet trained on 2-object scenes, D_err per object with 2, 3, 4.
+- ``novel_task`` (4.4): decoded friction and mass choose the mass and speed of a cube launched at
+  the object, in SAPIEN; scored with the true properties.
 
 One command runs a whole experiment: every ``(run, seed)`` of the experiment is a run of the
 main job in its own run folder (the default ``run_name``: ``<env>-<scale>/<model>-e<epochs>-s<seed>``),
