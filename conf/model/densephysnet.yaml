@@ -16,3 +16,4 @@ image_size: ['${oc.select:env.task.resolution,64}', '${oc.select:env.task.resolu
 channels_last: false                # conv memory format (see python -m densephys.bench_model)
 norm: batch                         # batch (paper) | group: GroupNorm, the same function in train and eval mode
 norm_groups: 8                      # groups of GroupNorm
+object_weight: 1.0                  # flow-loss weight of object pixels (background 1); 1.0: the paper's plain MSE

@@ -452,3 +452,30 @@ def test_flops_per_frame():
     assert 3.9 < ratio <= 4.0
     down = dataclasses.replace(cfg, downsample=2)
     assert 3.5 < f160 / flops_per_frame(down, 160, 160) < 4.5
+
+
+def test_training_loss_is_the_plain_mse_or_the_object_weighted_mean():
+    import numpy as np
+    from tensordict import TensorDict
+
+    from densephys import keys
+
+    torch.manual_seed(0)
+    b, t, h = 2, 3, 16
+    seg = torch.zeros(b, t, h, h, dtype=torch.uint8)
+    seg[..., 4:8, 4:8] = 1
+    td = TensorDict({keys.DEPTH: torch.rand(b, t, 1, h, h) * 0.05 + 0.65, keys.ACTION_VECTOR: torch.rand(b, t, 27),
+                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
+                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, h, h)}}, [b, t])
+    for w in (1.0, 5.0):
+        net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(h, h), norm="group", object_weight=w)
+        loss, stats = net.training_loss(td.clone())
+        with net.set_recurrent_mode(True), torch.no_grad():
+            pred = net(td.clone())[keys.PRED_FLOW].numpy()
+        err = (pred - td[keys.NEXT, keys.FLOW].numpy()) ** 2  # [b, t, 2, h, h]
+        wpx = np.where(seg.numpy()[:, :, None] > 0, w, 1.0) * np.ones_like(err)
+        expected = (err * wpx).sum() / wpx.sum()
+        assert float(loss) == pytest.approx(expected, rel=1e-5)
+        assert float(stats["mse"]) == pytest.approx(err.mean(), rel=1e-5)
+    with pytest.raises(ValueError, match="object_weight"):
+        DensePhysNet(object_weight=0.0)

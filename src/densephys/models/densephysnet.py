@@ -133,6 +133,11 @@ class DensePhysNetConfig:
             time steps of a sequence, whose distributions differ, and eval mode then lags
             train mode; see ``densephys.train``).
         norm_groups: groups of GroupNorm (must divide every normalised width).
+        object_weight: weight of the object pixels (segmentation at t > 0) in the flow loss,
+            the background's being 1; the loss is the weighted mean of the squared flow error.
+            1.0 is the paper's plain MSE (the default). Larger values are a remedy for the
+            zero-flow plateau at the start of training, where predicting no motion is a good
+            fit of the ~95% background pixels.
     """
 
     channels: int = 32
@@ -149,6 +154,7 @@ class DensePhysNetConfig:
     channels_last: bool = False
     norm: Literal["batch", "group"] = "batch"
     norm_groups: int = 8
+    object_weight: float = 1.0
 
     def __post_init__(self) -> None:
         # hydra / yaml give lists: store tuples so the config stays hashable and frozen
@@ -192,6 +198,11 @@ class DensePhysNetConfig:
                     f"DensePhysNetConfig.norm_groups must divide every normalised width "
                     f"(channels and predictor_channels {widths}), got {self.norm_groups!r}"
                 )
+        if (isinstance(self.object_weight, bool) or not isinstance(self.object_weight, (int, float))
+                or not math.isfinite(self.object_weight) or self.object_weight <= 0):
+            raise ValueError(
+                f"DensePhysNetConfig.object_weight must be a positive finite number, got {self.object_weight!r}"
+            )
         if not isinstance(self.channels_last, bool):
             raise ValueError(
                 f"DensePhysNetConfig.channels_last must be a bool, got {self.channels_last!r}"
@@ -604,20 +615,31 @@ class DensePhysNet(TensorDictModuleBase):
     # ---- training -------------------------------------------------------------------------
 
     def training_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """MSE of the predicted flow of every step against ``("next", keys.FLOW)`` (the paper's loss).
+        """Squared error of the predicted flow of every step against ``("next", keys.FLOW)``:
+        the paper's MSE, or with ``config.object_weight != 1`` the mean weighted by pixel (object
+        pixels, ``keys.SEGMENTATION > 0`` at t, weigh ``object_weight``, the others 1).
 
         Args:
-            tensordict: ``[B, T]`` whole sequences with :attr:`in_keys` and ``("next", keys.FLOW)``
-                ``[2, H, W]``; run in sequence mode, the outputs are written into it.
+            tensordict: ``[B, T]`` whole sequences with :attr:`in_keys`, ``("next", keys.FLOW)``
+                ``[2, H, W]`` and (when weighting) ``keys.SEGMENTATION``; run in sequence mode,
+                the outputs are written into it.
 
         Returns:
-            ``(loss, {"loss": loss detached})``.
+            ``(loss, {"loss": loss detached, "mse": plain MSE detached})``.
         """
         with self.set_recurrent_mode(True):
             out = self(tensordict)
         pred = out.get(keys.PRED_FLOW)
-        loss = F.mse_loss(pred, tensordict.get(keys.NEXT_FLOW).to(pred.dtype))
-        return loss, {"loss": loss.detach()}
+        target = tensordict.get(keys.NEXT_FLOW).to(pred.dtype)
+        sq = (pred - target).square()
+        mse = sq.mean()
+        w = float(self.config.object_weight)
+        if w == 1.0:
+            return mse, {"loss": mse.detach(), "mse": mse.detach()}
+        obj = (tensordict.get(keys.SEGMENTATION) > 0).to(pred.dtype).reshape(*sq.shape[:-3], 1, *sq.shape[-2:])
+        weight = 1.0 + (w - 1.0) * obj  # [..., 1, H, W], broadcast over the 2 flow channels
+        loss = (sq * weight).sum() / (weight.sum() * sq.shape[-3])
+        return loss, {"loss": loss.detach(), "mse": mse.detach()}
 
     # ---- helpers --------------------------------------------------------------------------
 
