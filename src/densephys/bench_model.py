@@ -24,6 +24,7 @@ Usage::
     python -m densephys.bench_model                       # cpu and paper scales
     python -m densephys.bench_model --scales cpu --iters 5
     python -m densephys.bench_model --threads 1 2 --json out.json
+    python -m densephys.bench_model --profile --scales cpu   # where one training step's time goes
 """
 
 from __future__ import annotations
@@ -111,6 +112,133 @@ def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.dev
     return _timeit(step, iters, warmup, device)
 
 
+_PARTS = ("image_encoder", "aggregator", "action_encoder", "motion_predictor")
+
+
+def _op_category(name: str) -> str:
+    """The category of a profiled op (backward ops are named by what they differentiate)."""
+    n = name.lower()
+    if "convolution" in n or "conv2d" in n or "mkldnn_conv" in n:
+        return "conv (incl. backward)"
+    if "group_norm" in n or "batch_norm" in n:
+        return "norm (incl. backward)"
+    if "scatter" in n or "gather" in n:
+        return "scatter / gather (splat)"
+    if "copy_" in n or "contiguous" in n or "to_copy" in n or "clone" in n:
+        return "copies"
+    if "adam" in n or "_foreach" in n or "lerp" in n or "addcdiv" in n:
+        return "optimizer"
+    return "other"
+
+
+def profile_train_step(scale: str = "cpu", iters: int = 3, batch: int | None = None) -> dict[str, Any]:
+    """Where one training step of the main job goes: ``model.training_loss`` on a ``[B, T]``
+    batch of synthetic sequences (the scale's batch, steps and resolution; the memory, its
+    warp and backpropagation through time included), backward and Adam, under
+    ``torch.profiler``. Returns (and prints) milliseconds per step by forward part (the model's
+    sub-modules, the cross-convolution, the memory's forward splat, the loss), and self CPU time
+    by op category over the whole step (forward + backward + optimizer)."""
+    from tensordict import TensorDict
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    from densephys import keys
+    from densephys.actions import ACTION_VECTOR_DIM
+    from densephys.config import model_config_from, train_config_from
+    from densephys.data.splits import steps_per_sequence
+    from densephys.models import DensePhysNet
+    from densephys.models import densephysnet as dpn
+
+    cfg = compose_scale(scale)
+    mcfg = model_config_from(cfg.model)
+    b = batch or train_config_from(cfg.train).batch_size
+    t = steps_per_sequence(cfg)
+    res = int(cfg.env.task.resolution)
+    torch.manual_seed(0)
+    net = DensePhysNet(mcfg)
+    net.train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    seg = torch.zeros(b, t, res, res, dtype=torch.uint8)
+    seg[..., res // 3: res // 2, res // 3: res // 2] = 1
+    td = TensorDict({keys.DEPTH: 0.7 - 0.03 * torch.rand(b, t, 1, res, res), keys.ACTION_VECTOR: torch.rand(b, t, ACTION_VECTOR_DIM),
+                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
+                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, res, res)}}, [b, t])
+    hooks = []
+    for name in _PARTS:
+        mod = getattr(net, name)
+        ranges = {}
+
+        def pre(m, inp, name=name, ranges=ranges):
+            ranges[id(inp)] = r = record_function(f"part::{name}")
+            r.__enter__()
+            m._densephys_range = r
+
+        def post(m, inp, out):
+            m._densephys_range.__exit__(None, None, None)
+
+        hooks += [mod.register_forward_pre_hook(pre), mod.register_forward_hook(post)]
+    originals = {f: getattr(dpn, f) for f in ("cross_convolution", "forward_splat")}
+
+    def wrap(fn, label):
+        def inner(*a, **k):
+            with record_function(f"part::{label}"):
+                return fn(*a, **k)
+        return inner
+
+    for f, fn in originals.items():
+        setattr(dpn, f, wrap(fn, f))
+
+    def step():
+        with record_function("part::loss+forward"):
+            loss, _ = net.training_loss(td.clone())
+        opt.zero_grad(set_to_none=True)
+        with record_function("part::backward"):
+            loss.backward()
+        with record_function("part::optimizer"):
+            opt.step()
+
+    try:
+        step()  # warm-up
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            t0 = time.perf_counter()
+            for _ in range(iters):
+                step()
+            wall = (time.perf_counter() - t0) / iters
+    finally:
+        for h in hooks:
+            h.remove()
+        for f, fn in originals.items():
+            setattr(dpn, f, fn)
+    parts, cats, other = {}, {}, {}
+    for e in prof.key_averages():
+        if e.key.startswith("part::"):
+            parts[e.key[6:]] = e.cpu_time_total / 1e3 / iters
+        else:
+            c = _op_category(e.key)
+            cats[c] = cats.get(c, 0.0) + e.self_cpu_time_total / 1e3 / iters
+            if c == "other":
+                other[e.key] = e.self_cpu_time_total / 1e3 / iters
+    frames = b * t
+    out = {"scale": scale, "batch": b, "steps": t, "resolution": res, "threads": torch.get_num_threads(),
+           "step_ms": 1e3 * wall, "frames_per_s": frames / wall, "parts_ms": parts, "categories_ms": cats}
+    print(f"\nprofile of one training step, scale {scale}: batch {b} x {t} steps at {res}x{res}, "
+          f"{out['threads']} threads: {1e3 * wall:.0f} ms ({frames / wall:.1f} frames/s, with the profiler's overhead)")
+    total_fwd = parts.get("loss+forward", 0.0)
+    print("| part (forward, inclusive) | ms per step | share of forward |\n|---|---|---|")
+    for k in (*_PARTS, "cross_convolution", "forward_splat"):
+        if k in parts:
+            print(f"| {k} | {parts[k]:.0f} | {parts[k] / max(total_fwd, 1e-9):.0%} |")
+    print(f"| **forward + loss** | {total_fwd:.0f} | |\n| **backward** | {parts.get('backward', 0):.0f} | |\n"
+          f"| **optimizer** | {parts.get('optimizer', 0):.0f} | |")
+    tot = sum(cats.values())
+    print("\n| op category (self time, whole step) | ms per step | share |\n|---|---|---|")
+    for k, v in sorted(cats.items(), key=lambda kv: -kv[1]):
+        print(f"| {k} | {v:.0f} | {v / max(tot, 1e-9):.0%} |")
+    top = sorted(other.items(), key=lambda kv: -kv[1])[:8]
+    out["other_top_ms"] = dict(top)
+    print("\nlargest ops in 'other': " + ", ".join(f"{k} {v:.0f} ms" for k, v in top))
+    return out
+
+
 def bench_scale(scale: str, device: torch.device, iters: int, max_batch_cpu: int,
                 batch_override: int | None, conv_ref: dict[bool, float]) -> list[dict[str, Any]]:
     from densephys.models import flops_per_frame
@@ -160,7 +288,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--ref-batch", type=int, default=16, help="batch of the big reference conv")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    p.add_argument("--profile", action="store_true",
+                   help="profile one training step of the first scale's main job (torch.profiler) instead")
     args = p.parse_args(argv)
+    if args.profile:
+        if args.threads:
+            torch.set_num_threads(args.threads[0])
+        res = profile_train_step(args.scales[0], iters=max(1, min(args.iters, 3)), batch=args.batch_size)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(res, f, indent=2)
+        return res
     device = torch.device("cuda" if (args.device == "auto" and torch.cuda.is_available()) else
                           ("cpu" if args.device == "auto" else args.device))
     thread_counts = args.threads or [torch.get_num_threads()]

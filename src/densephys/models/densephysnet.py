@@ -622,13 +622,13 @@ class DensePhysNet(TensorDictModuleBase):
         Args:
             tensordict: ``[B, T]`` whole sequences with :attr:`in_keys`, ``("next", keys.FLOW)``
                 ``[2, H, W]`` and (when weighting) ``keys.SEGMENTATION``; run in sequence mode,
-                the outputs are written into it.
+                the predicted flow is written into it (only the flow: stacking the
+                representations of every step would cost copies the loss never reads).
 
         Returns:
             ``(loss, {"loss": loss detached, "mse": plain MSE detached})``.
         """
-        with self.set_recurrent_mode(True):
-            out = self(tensordict)
+        out = self._forward_sequence(tensordict, keep=("flow",))
         pred = out.get(keys.PRED_FLOW)
         target = tensordict.get(keys.NEXT_FLOW).to(pred.dtype)
         sq = (pred - target).square()
@@ -801,15 +801,13 @@ class DensePhysNet(TensorDictModuleBase):
 
         return flat(depth), flat(action), flat(is_init), flat(state)
 
-    def _write(self, td: TensorDictBase, out: DensePhysNetOutput, batch: torch.Size) -> None:
-        for key, value in (
-            (keys.PRED_FLOW, out.flow),
-            (keys.R_V, out.r_v),
-            (keys.R_P, out.r_p),
-            (keys.R_A, out.r_a),
-            ((keys.NEXT, keys.MODEL_STATE), out.next_state),
-        ):
-            td.set(key, value.reshape(*batch, *value.shape[1:]))
+    _OUT_KEYS = {"flow": keys.PRED_FLOW, "r_v": keys.R_V, "r_p": keys.R_P, "r_a": keys.R_A,
+                 "next_state": (keys.NEXT, keys.MODEL_STATE)}
+
+    def _write(self, td: TensorDictBase, out: DensePhysNetOutput | dict, batch: torch.Size) -> None:
+        items = out._asdict().items() if isinstance(out, tuple) else out.items()
+        for field, value in items:
+            td.set(self._OUT_KEYS[field], value.reshape(*batch, *value.shape[1:]))
 
     def _forward_step(self, td: TensorDictBase) -> TensorDictBase:
         batch = td.batch_size
@@ -817,7 +815,7 @@ class DensePhysNet(TensorDictModuleBase):
         self._write(td, self.step(depth, action, state, is_init), batch)
         return td
 
-    def _forward_sequence(self, td: TensorDictBase) -> TensorDictBase:
+    def _forward_sequence(self, td: TensorDictBase, keep: tuple[str, ...] | None = None) -> TensorDictBase:
         batch = td.batch_size
         if len(batch) == 0:
             raise ValueError(
@@ -840,8 +838,11 @@ class DensePhysNet(TensorDictModuleBase):
             out = self.step(
                 depth[:, t], action[:, t], state, None if is_init is None else is_init[:, t]
             )
-            outputs.append(out)
+            outputs.append(out if keep is None else {f: getattr(out, f) for f in keep})
             state = out.next_state
-        stacked = DensePhysNetOutput(*(torch.stack(seq, 1).flatten(0, 1) for seq in zip(*outputs)))
+        if keep is None:
+            stacked = DensePhysNetOutput(*(torch.stack(seq, 1).flatten(0, 1) for seq in zip(*outputs)))
+        else:  # only what the caller reads (training: the flow), sparing the copies of the rest
+            stacked = {f: torch.stack([o[f] for o in outputs], 1).flatten(0, 1) for f in keep}
         self._write(td, stacked, batch)
         return td
