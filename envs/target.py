@@ -55,12 +55,19 @@ class SlideTarget(Transform):
     Args:
         slot: the object slot the target is for (the goal image moves this object).
         render_goal: render the goal images when a target is set (else they stay zeros).
+        radius: if given (m), every reset draws a target uniformly in this disc around the
+            object, inside the workspace (:func:`sample_target`; for collectors); else resets clear it.
+        seed: seed of those draws.
     """
 
-    def __init__(self, slot: int = 0, render_goal: bool = True):
+    def __init__(self, slot: int = 0, render_goal: bool = True, radius: float | None = None, seed: int = 0):
         super().__init__(in_keys=[], out_keys=[keys.TARGET, keys.GOAL_DEPTH, keys.GOAL_SEGMENTATION])
         self.slot = int(slot)
         self.render_goal = bool(render_goal)
+        if radius is not None and not radius > 0:
+            raise ValueError(f"radius must be positive (m) or None, got {radius!r}")
+        self.radius = radius
+        self.rng = np.random.default_rng(seed)
         self._target: torch.Tensor | None = None
         self._goal: tuple[torch.Tensor, torch.Tensor] | None = None
 
@@ -110,6 +117,10 @@ class SlideTarget(Transform):
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         self.clear_target()
+        if self.radius is not None:
+            base = self._base()
+            xy = tensordict_reset.get(keys.OBJECT_POSE)[..., self.slot, :2].reshape(-1, 2)[0].double().numpy()
+            self.set_target(sample_target(self.rng, xy, self.radius, base.config.workspace_half))
         return self._call(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec):

@@ -1,5 +1,9 @@
-"""densephys.policies: exploration and planning policies (torchrl-style tensordict modules)."""
+"""densephys.policies: the paper's balanced-random exploration and the slide-to-target planners,
+as torchrl policies (tensordict modules)."""
 
 from densephys.policies.exploration import BalancedRandomPolicy
+from densephys.policies.planners import (ExploreThenPlan, FlowPlanner, InversePlanner, PushNetPlanner,
+                                         SimulatedPlanner, make_planner, register_planner)
 
-__all__ = ["BalancedRandomPolicy"]
+__all__ = ["BalancedRandomPolicy", "ExploreThenPlan", "FlowPlanner", "InversePlanner", "PushNetPlanner",
+           "SimulatedPlanner", "make_planner", "register_planner"]

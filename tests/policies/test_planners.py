@@ -244,3 +244,23 @@ def test_push_net_planner_history_is_the_model_roll(target_env):
         h4, _ = planner._history(last[None])
     torch.testing.assert_close(roll["next", keys.PUSHNET_STATE, "h"][1:], h[0, :-1], rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(h4[0], h[0, -1], rtol=1e-4, atol=1e-5)
+
+
+def test_planner_in_a_collector_with_targets_drawn_at_reset(env):
+    from torchrl.collectors import Collector
+
+    cfg = env.config
+    torch.manual_seed(0)
+    net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(cfg.resolution,) * 2, norm="group").eval()
+    planner = FlowPlanner(net, Camera.from_info(env.camera_info()), cfg.max_objects)
+    tenv = TransformedEnv(env, Compose(SlideTarget(radius=0.08, seed=0), net.make_tensordict_primer()))
+    policy = ExploreThenPlan(BalancedRandomPolicy(cfg, seed=0), planner, explore_steps=1)
+    collector = Collector(tenv, policy, frames_per_batch=4, total_frames=4)
+    batch = next(iter(collector))
+    collector.shutdown()
+    assert batch.numel() == 4
+    target = batch[keys.TARGET].reshape(-1, 2)
+    assert torch.isfinite(target).all() and (target.abs() <= cfg.workspace_half).all()
+    steps = batch[keys.INTERACTION_COUNTS].flatten(-2).sum(-1).reshape(-1)
+    types = batch["action", "type"].reshape(-1)
+    assert (types[steps >= 1] == A.SLIDE).all()  # planned slides after the exploration step
