@@ -18,7 +18,6 @@ table's is ``table_friction`` (0.5), so the lowest nominal friction of anything 
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import sapien

@@ -23,10 +23,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from omegaconf import DictConfig, OmegaConf
 
-from densephys import keys
 from densephys.experiments import Analysis, register_experiment
 from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, separation
 
@@ -112,135 +110,165 @@ def measure_target_range(hit_task, shape_id: int) -> list[float]:
     return [float(ends.min()), float(ends.max())]
 
 
-def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
-    from densephys.envs import DensePhysEnv
-    from densephys.envs.novel_task import CubeHitTask, search_hit
+def _fit_all(results: list[RunResult], step: int) -> dict[tuple[str, int], dict]:
+    """Every run's model and decoders, by (row name, seed); the slide-only run is ``densephysnet_slide``."""
+    fitted = {}
+    for r in results:
+        if r.env not in ("slide_collide", "slide"):
+            raise ExperimentError(f"novel_task runs are slide_collide or slide runs, got env {r.env!r}")
+        name = "densephysnet_slide" if (r.env == "slide" and r.model == "densephysnet") else r.model
+        t0 = time.perf_counter()
+        fitted[(name, r.seed)] = f = fit_decoders(r, step)
+        f["env"] = r.env
+        log(f"novel task: decoders of {r.env}/{r.model}/seed {r.seed} at step {step} ({time.perf_counter() - t0:.0f} s)")
+    return fitted
+
+
+class _Trial:
+    """One trial's scene in the cube task and its target; scores a property estimate by the
+    distance that its chosen hit, executed with the true properties, leaves (cached per estimate)."""
+
+    def __init__(self, hit_task, target):
+        self.hit_task, self.target, self.cache, self.search_s = hit_task, target, {}, []
+
+    def error(self, mass: float | None, friction: float | None) -> float:
+        from densephys.envs.novel_task import search_hit
+
+        key = (None if mass is None else round(mass, 6), None if friction is None else round(friction, 6))
+        if key not in self.cache:
+            t0 = time.perf_counter()
+            best = search_hit(self.hit_task, self.target, mass=mass, friction=friction)
+            self.search_s.append(time.perf_counter() - t0)
+            end = self.hit_task.what_if_hit(0, best["cube_mass"], best["cube_speed"])[0, :2]  # the true properties
+            self.cache[key] = float(np.linalg.norm(end - self.target))
+        return self.cache[key]
+
+
+def run_trials(fitted: dict, envs: dict, hit_task, trials: int, step: int, seed0: int, trange) -> dict:
+    """Explore, decode, search and score every trial; ``{"errors": {name: {seed: [m]}}, "decoded":
+    [...], "search_s": [...]}``."""
     from densephys.policies.exploration import BalancedRandomPolicy
     from densephys.policies.planners import prior_properties
 
-    scale = str(results[0].cfg.scale.name)
-    p = _params(exp, scale)
-    step = int(p["interactions"])
-    t_start = time.perf_counter()
-    # the models and their decoders
-    fitted: dict[tuple[str, int], dict] = {}
-    for r in results:
-        name = "densephysnet_slide" if (r.env == "slide" and r.model == "densephysnet") else r.model
-        if r.env not in ("slide_collide", "slide"):
-            raise ExperimentError(f"novel_task runs are slide_collide or slide runs, got env {r.env!r}")
-        t0 = time.perf_counter()
-        fitted[(name, r.seed)] = fitted_r = fit_decoders(r, step)
-        fitted_r["env"] = r.env
-        log(f"novel task: decoders of {r.env}/{r.model}/seed {r.seed} at step {step} ({time.perf_counter() - t0:.0f} s)")
-    envs, policies = {}, {}
-    for r in results:
-        if r.env not in envs:
-            cfg = _task_config(r)
-            envs[r.env] = DensePhysEnv(cfg, max_steps=None)
-            policies[r.env] = BalancedRandomPolicy(cfg)
-    base_cfg = envs["slide_collide" if "slide_collide" in envs else next(iter(envs))].config
-    hit_task = CubeHitTask(task_config=base_cfg, obs_mode="none")
+    policies = {name: BalancedRandomPolicy(env.config) for name, env in envs.items()}
+    main = "slide_collide" if "slide_collide" in envs else next(iter(envs))
     errors: dict[str, dict[int, list[float]]] = {}
-    search_s, decoded_log = [], []
-    trange = p["target_range"]
-    try:
-        range_info = None
-        if trange is None:
-            trange = measure_target_range(hit_task, _first_test_shape(base_cfg))
-            range_info = list(trange)
-            log(f"novel task: targets {trange[0]:.3f}-{trange[1]:.3f} m north (the grid's reach on a prior-mean object)")
-        for i in range(int(p["trials"])):
-            seed = int(p["seed"]) + i
-            rng = np.random.default_rng(seed)
-            rolls = {name: _explore(env, policies[name], step + 1, seed) for name, env in envs.items()}
-            main = "slide_collide" if "slide_collide" in envs else next(iter(envs))
-            task = envs[main].task
-            truth = {"mass": float(task.physics()["mass"][0]), "friction": float(task.physics()["friction"][0])}
-            # the hit happens where the slide + collide exploration left the object
-            pose = task.object_poses()[0]
-            shape = int(task.physics()["shape_id"][0])
-            hit_task.place(shape, pose, truth["mass"], truth["friction"])
-            target = pose[:2].astype(np.float64) + np.array([0.0, rng.uniform(*trange)])
-            cache: dict[tuple, float] = {}
+    decoded, search_s = [], []
+    prior = prior_properties()
+    t_start = time.perf_counter()
 
-            def score(mass, friction, name, seed_key):
-                key = (None if mass is None else round(mass, 6), None if friction is None else round(friction, 6))
-                if key not in cache:
-                    t0 = time.perf_counter()
-                    best = search_hit(hit_task, target, mass=mass, friction=friction)
-                    search_s.append(time.perf_counter() - t0)
-                    end = hit_task.what_if_hit(0, best["cube_mass"], best["cube_speed"])[0, :2]  # true properties
-                    cache[key] = float(np.linalg.norm(end - target))
-                errors.setdefault(name, {}).setdefault(seed_key, []).append(cache[key])
+    def add(name, seed, value):
+        errors.setdefault(name, {}).setdefault(seed, []).append(value)
 
-            score(None, None, "true_properties", -1)
-            pr = prior_properties()
-            score(pr["mass"], pr["friction"], "prior", -1)
-            for (name, s), f in fitted.items():
-                d = decode(f, rolls[f["env"]], step)
-                decoded_log.append({"trial": i, "name": name, "seed": s, "decoded": d, "true": truth})
-                score(d["mass"]["expected"], d["friction"]["expected"], name, s)
-                if name == "densephysnet":
-                    score(d["mass"]["argmax"], d["friction"]["argmax"], "densephysnet_argmax", s)
-            if i == 0 or (i + 1) % 20 == 0:
-                log(f"novel task: trial {i + 1}/{p['trials']} ({time.perf_counter() - t_start:.0f} s)")
-    finally:
-        hit_task.close()
-        for env in envs.values():
-            env.close()
+    for i in range(trials):
+        seed = seed0 + i
+        rolls = {name: _explore(env, policies[name], step + 1, seed) for name, env in envs.items()}
+        task = envs[main].task  # the hit happens where the slide + collide exploration left the object
+        phys = task.physics()
+        truth = {"mass": float(phys["mass"][0]), "friction": float(phys["friction"][0])}
+        pose = task.object_poses()[0]
+        hit_task.place(int(phys["shape_id"][0]), pose, truth["mass"], truth["friction"])
+        trial = _Trial(hit_task, pose[:2].astype(np.float64) + np.array([0.0, np.random.default_rng(seed).uniform(*trange)]))
+        add("true_properties", -1, trial.error(None, None))
+        add("prior", -1, trial.error(prior["mass"], prior["friction"]))
+        for (name, s), f in fitted.items():
+            d = decode(f, rolls[f["env"]], step)
+            decoded.append({"trial": i, "name": name, "seed": s, "decoded": d, "true": truth})
+            add(name, s, trial.error(d["mass"]["expected"], d["friction"]["expected"]))
+            if name == "densephysnet":
+                add("densephysnet_argmax", s, trial.error(d["mass"]["argmax"], d["friction"]["argmax"]))
+        search_s += trial.search_s
+        if i == 0 or (i + 1) % 20 == 0:
+            log(f"novel task: trial {i + 1}/{trials} ({time.perf_counter() - t_start:.0f} s)")
+    return {"errors": errors, "decoded": decoded, "search_s": search_s}
+
+
+def _tables(res: dict, seeds: list[int]) -> tuple[list[dict], dict]:
     rows = []
     order = ["densephysnet", "densephysnet_argmax", "densephysnet_slide", "inverse", "pushnet", *REFERENCES]
+    errors = res["errors"]
     for name in [n for n in order if n in errors] + [n for n in errors if n not in order]:
         per_seed = [float(np.mean(v)) for v in errors[name].values()]
         rows.append({"name": name, "label": LABELS.get(name, name), "error_m": mean_std(per_seed),
                      "trial_std_m": float(np.std([x for v in errors[name].values() for x in v]))})
-    by = {r["name"]: r for r in rows}
-    # decoding error of the properties the search used (mean absolute, per model)
-    dec_err = {}
-    for rec in decoded_log:
+    dec_err: dict[str, dict[str, list[float]]] = {}
+    for rec in res["decoded"]:  # how far the decoded properties the search used were from the truth
         e = dec_err.setdefault(rec["name"], {"friction": [], "mass": []})
         for prop in ("friction", "mass"):
             e[prop].append(abs(rec["decoded"][prop]["expected"] - rec["true"][prop]))
-    dec_mae = {n: {prop: float(np.mean(v)) for prop, v in e.items()} for n, e in dec_err.items()}
-    search_ms = 1000 * float(np.mean(search_s)) if search_s else None
+    return rows, {n: {prop: float(np.mean(v)) for prop, v in e.items()} for n, e in dec_err.items()}
+
+
+def _targets(rows: list[dict], search_ms: float | None) -> list[str]:
+    by = {r["name"]: r for r in rows}
+    out = []
+    d = by.get("densephysnet")
+    if d:
+        for other in ("densephysnet_slide", "inverse", "pushnet", "prior"):
+            if other not in by:
+                continue
+            o = by[other]["error_m"]
+            if other in REFERENCES:  # one number: the seeds' spread of DensePhysNet alone
+                se = d["error_m"]["std"] / np.sqrt(d["error_m"]["n"]) if d["error_m"]["n"] > 1 else None
+                gap = o["mean"] - d["error_m"]["mean"]
+                verdict = ("spread unknown (fewer than 2 seeds)" if se is None else
+                           f"gap {gap:.3f} m, " + ("below by more than 2 standard errors" if gap > 2 * se else
+                                                   "not below by 2 standard errors") + f" ({2 * se:.3f})")
+            else:
+                verdict = separation(d["error_m"], o)
+            out.append(f"- DensePhysNet slide + collide ({d['error_m']['mean']:.3f} m) below {LABELS[other]} "
+                       f"({o['mean']:.3f} m): {verdict}")
+        if "true_properties" in by:
+            ratio = d["error_m"]["mean"] / by["true_properties"]["error_m"]["mean"]
+            out.append(f"- within 1.5x of the true-properties reference: {ratio:.2f}x: " + ("**yes**" if ratio <= 1.5 else "**no**"))
+    if search_ms is not None:
+        out.append(f"- the 121-candidate search <= 2 s per trial on one core: {search_ms:.0f} ms (mean, in this run)")
+    return out
+
+
+def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
+    from densephys.envs import DensePhysEnv
+    from densephys.envs.novel_task import CubeHitTask
+
+    p = _params(exp, str(results[0].cfg.scale.name))
+    step = int(p["interactions"])
+    t_start = time.perf_counter()
+    fitted = _fit_all(results, step)
+    envs = {}
+    for r in results:
+        if r.env not in envs:
+            envs[r.env] = DensePhysEnv(_task_config(r), max_steps=None)
+    base_cfg = envs["slide_collide" if "slide_collide" in envs else next(iter(envs))].config
+    hit_task = CubeHitTask(task_config=base_cfg, obs_mode="none")
+    try:
+        trange, range_info = p["target_range"], None
+        if trange is None:
+            trange = range_info = measure_target_range(hit_task, _first_test_shape(base_cfg))
+            log(f"novel task: targets {trange[0]:.3f}-{trange[1]:.3f} m north (the grid's reach on a prior-mean object)")
+        res = run_trials(fitted, envs, hit_task, int(p["trials"]), step, int(p["seed"]), trange)
+    finally:
+        hit_task.close()
+        for env in envs.values():
+            env.close()
+    rows, dec_mae = _tables(res, seeds)
+    search_ms = 1000 * float(np.mean(res["search_s"])) if res["search_s"] else None
     tables = {"rows": rows, "target_range_m": list(trange), "target_range_measured": range_info,
               "trials": int(p["trials"]), "interactions": step, "search_ms_mean": search_ms,
               "decoded_mean_abs_error": dec_mae, "seconds": time.perf_counter() - t_start,
               "paper": OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}}
-    lines = ["| method | distance to target (m) | sd over trials (m) | decoded |mu error| / |m error| (kg) |",
+    lines = ["| method | distance to target (m) | sd over trials (m) | decoded mean abs. error: friction / mass (kg) |",
              "|---|---|---|---|"]
     for r in rows:
         mae = dec_mae.get(r["name"])
         lines.append(f"| {r['label']} | {fmt(r['error_m'], 3, seeds=None if r['name'] in REFERENCES else len(seeds))} | "
                      f"{r['trial_std_m']:.3f} | " + (f"{mae['friction']:.3f} / {mae['mass']:.4f}" if mae else "–") + " |")
-    targets = []
-    d = by.get("densephysnet")
-    if d:
-        for other in ("densephysnet_slide", "inverse", "pushnet", "prior"):
-            if other in by:
-                o = by[other]["error_m"]
-                if other in REFERENCES:  # one number: the seeds' spread of DensePhysNet alone
-                    se = d["error_m"]["std"] / np.sqrt(d["error_m"]["n"]) if d["error_m"]["n"] > 1 else None
-                    gap = o["mean"] - d["error_m"]["mean"]
-                    verdict = ("spread unknown (fewer than 2 seeds)" if se is None else
-                               f"gap {gap:.3f} m, " + ("below by more than 2 standard errors" if gap > 2 * se else
-                                                       "not below by 2 standard errors") + f" ({2 * se:.3f})")
-                else:
-                    verdict = separation(d["error_m"], o)
-                targets.append(f"- DensePhysNet slide + collide ({d['error_m']['mean']:.3f} m) below {LABELS[other]} "
-                               f"({o['mean']:.3f} m): {verdict}")
-        if "true_properties" in by:
-            ratio = d["error_m"]["mean"] / by["true_properties"]["error_m"]["mean"]
-            targets.append(f"- within 1.5x of the true-properties reference: {ratio:.2f}x: " + ("**yes**" if ratio <= 1.5 else "**no**"))
-    if search_ms is not None:
-        targets.append(f"- the 121-candidate search <= 2 s per trial on one core: {search_ms:.0f} ms (mean, in this run)")
     notes = [f"{p['trials']} trials on novel shapes with grid properties; the object starts at the workspace centre and is "
              f"explored with {step + 1} balanced-random interactions (the representation is read after {step}); the "
              f"cube (friction 0.25, the lowest this table allows; the paper's is 0.2) starts 0.01 m south of the "
              f"object's bounding circle; targets {trange[0]:.3f}-{trange[1]:.3f} m north of the object"
              + (" (the range the grid reaches on a prior-mean object, measured)" if range_info else "")
              + ". Mean ± std over training seeds of the mean distance over trials; references have no seeds.", ""]
-    return Analysis(tables, targets, lines, notes, {})
+    return Analysis(tables, _targets(rows, search_ms), lines, notes, {})
 
 
 def _first_test_shape(cfg) -> int:
