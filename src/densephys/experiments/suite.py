@@ -322,93 +322,108 @@ def run_experiment(overrides: list[str]) -> dict:
     exp = compose("evaluate", exp_over).experiment
     analyse = get_experiment(str(exp.name))
     scale = _scale_of(run_over)
-    by_scale = exp.get("run_overrides") or {}
-    extra = list(by_scale.get(scale) or [])
-    if by_scale and scale not in by_scale:
-        log(f"experiment.run_overrides has no entry for scale {scale!r} (only {sorted(by_scale)}): its runs "
-             f"use the scale's own sizes; add experiment.run_overrides.{scale}=[...] to change them")
-    per_run = [*extra, *run_over]
+    per_run = _run_overrides(exp, scale, run_over)
     seeds = [int(s) for s in exp.seeds]
     if not seeds:
         raise ExperimentError("experiment.seeds is empty; give at least one seed, e.g. experiment.seeds=[0]")
-    plan = [(r.env, r.model, s) for s in seeds for r in exp.runs]
     log(f"experiment {exp.name} at scale {scale}: {len(exp.runs)} runs x {len(seeds)} seeds; "
-         f"run overrides {per_run}")
+        f"run overrides {per_run}")
     t_start = time.perf_counter()
-    results = []
-    missing = []
+    results, missing = _gather_runs(exp, seeds, per_run, scale)
+    out_dir = Path(exp.results_dir) / scale
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    analysis = analyse(exp, results, out_dir, seeds)
+    analysis_s = time.perf_counter() - t0
+    wall = time.perf_counter() - t_start
+    runs_info = [_run_info(r) for r in results]
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    command = ("python -m densephys.evaluate " + " ".join(overrides)).strip()
+    md = _markdown(exp, analysis, scale, seeds, per_run, missing, runs_info, when, command, wall, analysis_s)
+    (out_dir / f"{exp.name}.md").write_text("\n".join(md) + "\n")
+    result = {"experiment": exp.name, "scale": scale, "seeds": seeds, "run_overrides": per_run, "date": when,
+              "command": command, "missing": missing, "tables": analysis.tables, "targets": analysis.targets,
+              "runs": runs_info, "wall_seconds": wall, "figures": {k: str(v) for k, v in analysis.figures.items()}}
+    (out_dir / f"{exp.name}.json").write_text(json.dumps(result, indent=2, default=json_default))
+    cfg0 = results[0].cfg
+    _log_wandb(cfg0.logger, Path(cfg0.run_dir), exp, scale, result, analysis.lines, analysis.figures)
+    log(f"wrote {out_dir / (exp.name + '.md')} ({wall:.0f} s)")
+    print("\n".join(analysis.lines), flush=True)
+    for t in analysis.targets:
+        print(t, flush=True)
+    return result
+
+
+def _run_overrides(exp: DictConfig, scale: str, run_over: list[str]) -> list[str]:
+    """The experiment's ``run_overrides`` for this scale, then the command line's."""
+    by_scale = exp.get("run_overrides") or {}
+    if by_scale and scale not in by_scale:
+        log(f"experiment.run_overrides has no entry for scale {scale!r} (only {sorted(by_scale)}): its runs "
+            f"use the scale's own sizes; add experiment.run_overrides.{scale}=[...] to change them")
+    return [*list(by_scale.get(scale) or []), *run_over]
+
+
+def _gather_runs(exp: DictConfig, seeds: list[int], per_run: list[str], scale: str) -> tuple[list[RunResult], list[dict]]:
+    """Every (run, seed) of the experiment, reused or trained (``experiment.train_missing``,
+    ``experiment.jobs``); returns the finished ones and those left out."""
+    plan = [(r.env, r.model, s) for s in seeds for r in exp.runs]
     train_missing = bool(exp.get("train_missing", True))
     jobs = exp.get("jobs", 1)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ExperimentError(f"experiment.jobs={jobs!r}: expected a positive integer (training processes at once)")
     failed, trained = _train_in_parallel(plan, per_run, jobs) if (train_missing and jobs > 1) else ({}, set())
+    results, missing = [], []
     for i, (env, model, seed) in enumerate(plan):
-        log(f"run {i + 1}/{len(plan)}: env={env} model={model} seed={seed}")
+        tag = f"run {i + 1}/{len(plan)}"
+        log(f"{tag}: env={env} model={model} seed={seed}")
         if (env, model, seed) in failed:
-            log(f"run {i + 1}/{len(plan)} failed in its own process (log: {failed[env, model, seed]}): left out")
+            log(f"{tag} failed in its own process (log: {failed[env, model, seed]}): left out")
             missing.append({"env": env, "model": model, "seed": seed, "failed": str(failed[env, model, seed])})
             continue
         r = _train_or_reuse(env, model, seed, per_run, train=train_missing)
         if r is None:
-            log(f"run {i + 1}/{len(plan)} not finished and experiment.train_missing=false: left out")
+            log(f"{tag} not finished and experiment.train_missing=false: left out")
             missing.append({"env": env, "model": model, "seed": seed})
             continue
         if (env, model, seed) in trained:
             r.reused = False
-        log(f"run {i + 1}/{len(plan)} {'reused' if r.reused else 'trained'}: {r.folder} ({r.seconds:.0f} s)")
+        log(f"{tag} {'reused' if r.reused else 'trained'}: {r.folder} ({r.seconds:.0f} s)")
         results.append(r)
     if not results:
         raise ExperimentError(f"no finished runs for experiment {exp.name} at scale {scale} "
                               "(experiment.train_missing=false trains none)")
-    cfg0 = results[0].cfg
-    logger_cfg = cfg0.logger
-    run_dir = Path(cfg0.run_dir)
-    out_dir = Path(exp.results_dir) / scale
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    analysis = analyse(exp, results, out_dir, seeds)
-    tables, targets, lines, figures = analysis.tables, analysis.targets, analysis.lines, analysis.figures
-    analysis_s = time.perf_counter() - t0
-    wall = time.perf_counter() - t_start
-    train_s = sum(float(r.metrics.get("train_seconds_all_invocations") or 0) for r in results)
-    runs_info = [{"env": r.env, "model": r.model, "seed": r.seed, "folder": str(r.folder), "reused": r.reused,
-                  "epochs": r.metrics.get("epochs"), "train_sequences": r.metrics.get("train_sequences"),
-                  "test_sequences": r.metrics.get("test_sequences"),
-                  "train_seconds": r.metrics.get("train_seconds_all_invocations"),
-                  "total_seconds_last_invocation": (r.metrics.get("timings_s") or {}).get("total_this_invocation"),
-                  "val": r.metrics.get("val")} for r in results]
-    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    command = "python -m densephys.evaluate " + " ".join(overrides)
+    return results, missing
+
+
+def _run_info(r: RunResult) -> dict:
+    m = r.metrics
+    return {"env": r.env, "model": r.model, "seed": r.seed, "folder": str(r.folder), "reused": r.reused,
+            "epochs": m.get("epochs"), "train_sequences": m.get("train_sequences"),
+            "test_sequences": m.get("test_sequences"), "train_seconds": m.get("train_seconds_all_invocations"),
+            "total_seconds_last_invocation": (m.get("timings_s") or {}).get("total_this_invocation"),
+            "val": m.get("val")}
+
+
+def _markdown(exp, analysis, scale, seeds, per_run, missing, runs_info, when, command, wall, analysis_s) -> list[str]:
     md = [f"# {exp.title}", "",
-          f"`{command.strip()}` — {when}; scale `{scale}`, seeds {seeds}, run overrides `{per_run}`.",
+          f"`{command}` — {when}; scale `{scale}`, seeds {seeds}, run overrides `{per_run}`.",
           f"Mean ± standard deviation over {len(seeds)} training seed(s) (datasets shared); paper: simulation numbers.",
-          "", *lines, ""]
-    md += analysis.notes
-    if figures:
-        md += [f"![{k}]({v.name})" for k, v in figures.items()] + [""]
+          "", *analysis.lines, "", *analysis.notes]
+    if analysis.figures:
+        md += [f"![{k}]({v.name})" for k, v in analysis.figures.items()] + [""]
     if missing:
         md += ["Runs not finished yet, left out of the tables (`experiment.train_missing=false`, or failed): "
                + ", ".join(f"{m['env']}/{m['model']}/seed {m['seed']}"
                            + (f" (failed, log `{m['failed']}`)" if m.get("failed") else "") for m in missing) + ".", ""]
-    md += ["## Targets", "", *targets, "",
-           "## Runs", "",
+    md += ["## Targets", "", *analysis.targets, "", "## Runs", "",
            "| env | model | seed | epochs | train seq. | train s | reused | run folder |", "|---|---|---|---|---|---|---|---|"]
     for ri in runs_info:
         md.append(f"| {ri['env']} | {ri['model']} | {ri['seed']} | {ri['epochs']} | {ri['train_sequences']} | "
                   f"{(ri['train_seconds'] or 0):.0f} | {ri['reused']} | `{ri['folder']}` |")
+    train_s = sum(float(ri["train_seconds"] or 0) for ri in runs_info)
     md += ["", f"Wall time of this command: {wall:.0f} s (analysis {analysis_s:.0f} s); training time of the runs "
            f"(all their invocations): {train_s:.0f} s."]
-    (out_dir / f"{exp.name}.md").write_text("\n".join(md) + "\n")
-    result = {"experiment": exp.name, "scale": scale, "seeds": seeds, "run_overrides": per_run, "date": when,
-              "command": command.strip(), "missing": missing, "tables": tables, "targets": targets, "runs": runs_info,
-              "wall_seconds": wall, "figures": {k: str(v) for k, v in figures.items()}}
-    (out_dir / f"{exp.name}.json").write_text(json.dumps(result, indent=2, default=json_default))
-    _log_wandb(logger_cfg, run_dir, exp, scale, result, lines, figures)
-    log(f"wrote {out_dir / (exp.name + '.md')} ({wall:.0f} s)")
-    print("\n".join(lines), flush=True)
-    for t in targets:
-        print(t, flush=True)
-    return result
+    return md
 
 
 def json_default(o: Any) -> Any:
