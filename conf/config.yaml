@@ -45,6 +45,7 @@ train:
   log_every: 10           # steps between logged training losses
   flow_examples: 3        # test sequences drawn (every step) in flow_examples.png
   progress: true          # tqdm bars
+  stream_data: false      # true: read the datasets batch by batch from disk (paper scale), not into RAM
   debug_nan_at_step: null # TEST HOOK: the loss at this global step becomes NaN (checks the NaN stop)
 
 # the property-decoding probe at the end of every run (densephys.train.ProbeConfig)

@@ -121,6 +121,17 @@ def test_resume_continues_the_curve(smoke_run):
     assert load_checkpoint(folder / "checkpoint.pt")["global_step"] == 4
 
 
+def test_streamed_data_trains_and_probes_exactly_as_in_ram(smoke_run):
+    torch.set_num_threads(1)
+    ram = run(_compose(_overrides(smoke_run, "in-ram", "train.epochs=2")))
+    streamed = run(_compose(_overrides(smoke_run, "streamed", "train.epochs=2", "train.stream_data=true")))
+    a = load_checkpoint(smoke_run["run_dir"] / "in-ram" / "checkpoint.pt")["history"]
+    b = load_checkpoint(smoke_run["run_dir"] / "streamed" / "checkpoint.pt")["history"]
+    assert [h["loss"] for h in a["train"]] == [h["loss"] for h in b["train"]]
+    assert ram["val"]["epe"] == streamed["val"]["epe"]
+    assert ram["probe"]["last_step"] == streamed["probe"]["last_step"]
+
+
 def test_config_differences_skip_non_semantic_and_unshared_keys():
     from densephys.runs import config_differences
 

@@ -49,6 +49,9 @@ class TrainConfig:
         log_every: log the training loss every this many steps.
         flow_examples: sequences shown in the flow images.
         progress: tqdm progress bars.
+        stream_data: read the per-step fields of the datasets from disk batch by batch
+            (:class:`densephys.data.sequences.StreamedField`) instead of loading both splits into
+            RAM as float32; the same values, so the same results.
         debug_nan_at_step: TEST HOOK: make the loss of this global step NaN (null: off). Steps
             count optimizer steps from 1, as logged (``history.json``, wandb's step axis).
     """
@@ -69,6 +72,7 @@ class TrainConfig:
     log_every: int = dataclasses.field(default=10, metadata={"semantic": False})
     flow_examples: int = dataclasses.field(default=3, metadata={"semantic": False})
     progress: bool = dataclasses.field(default=True, metadata={"semantic": False})
+    stream_data: bool = dataclasses.field(default=False, metadata={"semantic": False})
     debug_nan_at_step: int | None = dataclasses.field(default=None, metadata={"semantic": False})
 
     def __post_init__(self) -> None:

@@ -271,15 +271,15 @@ def stage_datasets(job: Job) -> None:
     timings["collect"] = time.perf_counter() - t0
     _log(f"datasets: train {job.paths['train']}, test {job.paths['test']} ({timings['collect']:.1f} s)")
     t0 = time.perf_counter()
-    job.train_data = load_sequences(job.paths["train"], tcfg.max_train_sequences)
-    job.test_data = load_sequences(job.paths["test"])
+    job.train_data = load_sequences(job.paths["train"], tcfg.max_train_sequences, stream=tcfg.stream_data)
+    job.test_data = load_sequences(job.paths["test"], stream=tcfg.stream_data)
     res = job.train_data.resolution
     if hasattr(job.model_config, "image_size") and tuple(job.model_config.image_size) != res:
         job.model_config = dataclasses.replace(job.model_config, image_size=res)
     timings["load"] = time.perf_counter() - t0
     _log(f"loaded {len(job.train_data)} train / {len(job.test_data)} test sequences of {job.train_data.steps} steps "
-         f"at {res[0]}x{res[1]} ({(job.train_data.nbytes() + job.test_data.nbytes()) / 2**20:.0f} MiB, "
-         f"{timings['load']:.1f} s)")
+         f"at {res[0]}x{res[1]} ({(job.train_data.nbytes() + job.test_data.nbytes()) / 2**20:.0f} MiB as float32"
+         + (", streamed from disk" if tcfg.stream_data else ", in RAM") + f", {timings['load']:.1f} s)")
     job.val_data = (job.test_data if tcfg.val_sequences is None
                     else job.test_data.select(slice(0, tcfg.val_sequences)))
 

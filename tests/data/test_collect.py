@@ -226,3 +226,17 @@ def test_collect_verify_command_names_the_damage(reference, tmp_path, capsys):
     assert verify_splits(cfg) == 1
     out = capsys.readouterr().out
     assert "train: " in out and "whole" in out and "segmentation.memmap: sequences 4-4 differ" in out, out
+
+
+def test_streamed_fields_read_what_ram_holds(tmp_path):
+    """StreamedField batches (any index order) equal the in-RAM float32 tensors."""
+    from densephys.data.sequences import StreamedField
+
+    torch.manual_seed(0)
+    src = torch.randn(7, 3, 1, 4, 4).to(torch.float16)
+    td = TensorDict({"x": src}, [7]).memmap_(str(tmp_path / "td"))
+    field = StreamedField(td.get("x"), torch.float32)
+    ram = src.to(torch.float32)
+    for idx in (torch.tensor([5, 0, 3]), torch.tensor([2]), slice(1, 4), 6, torch.tensor([4, 4, 1])):
+        assert torch.equal(field[idx], ram[idx])
+    assert field.shape == ram.shape and field.nbytes == ram.nbytes

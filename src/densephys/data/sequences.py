@@ -1,7 +1,9 @@
-"""Collected sequences in RAM, the way models and probes read them.
+"""Collected sequences, the way models and probes read them.
 
 - :func:`load_sequences`: a collected dataset (:func:`densephys.data.load_dataset`, checked whole)
-  as float32 tensors in RAM (:class:`Sequences`), the fields a model and the probes need.
+  as float32 tensors in RAM (:class:`Sequences`), the fields a model and the probes need; with
+  ``stream=True`` the per-step fields stay on disk (memory-mapped) and each indexed batch is read
+  and converted when it is taken (:class:`StreamedField`): the same values as in RAM.
 - :func:`iterate_batches`: batches of sequence indices, shuffled by a generator or in order.
 """
 
@@ -16,7 +18,32 @@ from tensordict import TensorDict
 
 from densephys import keys
 
-__all__ = ["Sequences", "load_sequences", "iterate_batches"]
+__all__ = ["Sequences", "StreamedField", "load_sequences", "iterate_batches"]
+
+
+class StreamedField:
+    """A dataset field left on disk: indexing reads those entries and converts them to ``dtype``.
+
+    Supports what the pipeline does with a field: ``field[idx]`` (any index), ``.shape`` and
+    ``.nbytes`` (of the converted whole).
+    """
+
+    def __init__(self, source: torch.Tensor, dtype: torch.dtype):
+        self.source, self.dtype = source, dtype
+
+    def __getitem__(self, idx) -> torch.Tensor:
+        if isinstance(idx, torch.Tensor) and idx.dtype != torch.bool and idx.ndim == 1 and idx.numel() > 1:
+            order = torch.argsort(idx)  # read the file in order, hand back in the order asked for
+            return self.source[idx[order]].to(self.dtype)[torch.argsort(order)]
+        return self.source[idx].to(self.dtype)
+
+    @property
+    def shape(self) -> torch.Size:
+        return self.source.shape
+
+    @property
+    def nbytes(self) -> int:
+        return self.source.numel() * torch.empty((), dtype=self.dtype).element_size()
 
 
 @dataclasses.dataclass
@@ -88,18 +115,19 @@ class Sequences:
         return td
 
     @classmethod
-    def from_tensordict(cls, td: TensorDict, start: int = 0) -> "Sequences":
-        """From ``[N, T]`` sequences as collected (a dataset's, or stacked ``env.rollout`` outputs)."""
+    def from_tensordict(cls, td: TensorDict, start: int = 0, stream: bool = False) -> "Sequences":
+        """From ``[N, T]`` sequences as collected (a dataset's, or stacked ``env.rollout`` outputs);
+        ``stream``: leave the per-step fields where they are (see :func:`load_sequences`)."""
         phys = td.get(keys.PHYSICS)
         n = td.shape[0]
+        sources = {"depth": (keys.DEPTH, torch.float32), "action": (keys.ACTION_VECTOR, torch.float32),
+                   "is_init": (keys.IS_INIT, torch.bool), "flow": (keys.NEXT_FLOW, torch.float32),
+                   "segmentation": (keys.SEGMENTATION, torch.uint8), "next_depth": (keys.NEXT_DEPTH, torch.float32),
+                   "next_segmentation": (keys.NEXT_SEGMENTATION, torch.uint8)}
+        fields = {name: (StreamedField(td.get(key), dt) if stream else td.get(key).to(dt).contiguous())
+                  for name, (key, dt) in sources.items()}
         return cls(
-            depth=td.get(keys.DEPTH).to(torch.float32).contiguous(),
-            action=td.get(keys.ACTION_VECTOR).to(torch.float32).contiguous(),
-            is_init=td.get(keys.IS_INIT).to(torch.bool).contiguous(),
-            flow=td.get(keys.NEXT_FLOW).to(torch.float32).contiguous(),
-            segmentation=td.get(keys.SEGMENTATION).to(torch.uint8).contiguous(),
-            next_depth=td.get(keys.NEXT_DEPTH).to(torch.float32).contiguous(),
-            next_segmentation=td.get(keys.NEXT_SEGMENTATION).to(torch.uint8).contiguous(),
+            **fields,
             # properties are constant within a sequence: read them at step 0
             mass_bin=phys.get(keys.MASS_BIN)[:, 0].to(torch.int64).clone(),
             friction_bin=phys.get(keys.FRICTION_BIN)[:, 0].to(torch.int64).clone(),
@@ -112,7 +140,7 @@ class Sequences:
 
 
 def load_sequences(path: str | Path, max_sequences: int | None = None, start: int = 0,
-                   verify: bool = True) -> Sequences:
+                   verify: bool = True, stream: bool = False) -> Sequences:
     """Load sequences ``start .. start + max_sequences`` of a dataset into RAM (float32).
 
     Args:
@@ -120,6 +148,8 @@ def load_sequences(path: str | Path, max_sequences: int | None = None, start: in
         max_sequences: how many (default: all from ``start``).
         start: first sequence.
         verify: refuse a dataset whose checksums do not match (:func:`densephys.data.verify_dataset`).
+        stream: keep the per-step fields on disk (:class:`StreamedField`): RAM then holds one batch
+            at a time instead of the split in float32 (~16 GB per 1000 sequences of 9 steps at 160x160).
     """
     from densephys.data import load_dataset
 
@@ -128,7 +158,7 @@ def load_sequences(path: str | Path, max_sequences: int | None = None, start: in
     stop = n if max_sequences is None else min(n, start + int(max_sequences))
     if not 0 <= start < stop:
         raise ValueError(f"no sequences to load from {path}: start={start}, stop={stop}, dataset has {n}")
-    return Sequences.from_tensordict(td[start:stop], start=start)
+    return Sequences.from_tensordict(td[start:stop], start=start, stream=stream)
 
 
 def iterate_batches(n: int, batch_size: int, generator: torch.Generator | None = None,
