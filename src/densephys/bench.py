@@ -215,10 +215,99 @@ def bench_planner(repeats: int = 20, threads: int = 2, run: str | None = None) -
     return out
 
 
+def _rss() -> dict[str, int]:
+    """This process's resident memory (bytes): total, anonymous, file-backed (Linux)."""
+    out = {}
+    with open("/proc/self/status") as f:
+        for line in f:
+            for key, name in (("VmRSS:", "rss"), ("RssAnon:", "anon"), ("RssFile:", "file")):
+                if line.startswith(key):
+                    out[name] = int(line.split()[1]) * 1024
+    return out
+
+
+def bench_data(sequences: int = 8000, steps: int = 9, resolution: int = 160, batch_size: int = 32,
+               folder: str | None = None, keep: bool = False) -> dict:
+    """Peak memory of one epoch of the streamed data path at (by default) the paper's sizes.
+
+    Writes a synthetic dataset of that shape (the collected layout: float16 depth and flow,
+    uint8 segmentations; random values) as a memmap, then reads one epoch of shuffled training
+    batches through :class:`densephys.data.sequences.Sequences` with ``stream=True`` (what
+    ``train.stream_data=true`` does), converting to float32, and records the peak resident memory
+    after each batch (no model: the data path's own footprint)."""
+    import shutil
+    import tempfile
+
+    import torch
+    from tensordict import TensorDict
+
+    from densephys import keys
+    from densephys.data.sequences import Sequences, iterate_batches
+
+    base = folder or tempfile.mkdtemp(prefix="densephys-bench-data-")
+    path = f"{base}/train"
+    n, t, r = sequences, steps, resolution
+    t0 = time.perf_counter()
+    shapes = {keys.DEPTH: ((n, t, 1, r, r), torch.float16), keys.SEGMENTATION: ((n, t, r, r), torch.uint8),
+              keys.ACTION_VECTOR: ((n, t, 27), torch.float32), keys.IS_INIT: ((n, t, 1), torch.bool),
+              keys.NEXT_DEPTH: ((n, t, 1, r, r), torch.float16), keys.NEXT_SEGMENTATION: ((n, t, r, r), torch.uint8),
+              keys.NEXT_FLOW: ((n, t, 2, r, r), torch.float16)}
+    td = TensorDict({}, [n, t])
+    phys = {keys.MASS_BIN: torch.zeros(n, t, 4, dtype=torch.int64), keys.FRICTION_BIN: torch.zeros(n, t, 4, dtype=torch.int64),
+            keys.MATERIAL: torch.zeros(n, t, 4, dtype=torch.int64)}
+    td.set(keys.PHYSICS, TensorDict(phys, [n, t]))
+    for k, (shape, dt) in shapes.items():
+        td.set(k, torch.zeros((), dtype=dt).expand(shape))  # shape and dtype only: no memory
+    mm = td.memmap_like(path)  # the layout on disk
+    chunk = 100
+    g = torch.Generator().manual_seed(0)
+    for i in range(0, n, chunk):  # fill chunk by chunk (random depth / flow so nothing is sparse)
+        j = min(n, i + chunk)
+        mm[i:j].get(keys.DEPTH).copy_((0.7 - 0.05 * torch.rand(j - i, t, 1, r, r, generator=g)).half())
+        mm[i:j].get(keys.NEXT_FLOW).copy_(torch.randn(j - i, t, 2, r, r, generator=g).half())
+    write_s = time.perf_counter() - t0
+    del td
+    start = _rss()
+    data = Sequences.from_tensordict(TensorDict.load_memmap(path), stream=True)
+    peak = dict(start)
+    t0 = time.perf_counter()
+    for idx in iterate_batches(len(data), batch_size, generator=torch.Generator().manual_seed(0)):
+        batch = data.training_input(idx)
+        assert batch.get(keys.DEPTH).dtype == torch.float32
+        del batch
+        now = _rss()
+        peak = {k: max(peak[k], now[k]) for k in peak}
+    epoch_s = time.perf_counter() - t0
+    on_disk = sum(p.stat().st_size for p in __import__("pathlib").Path(path).rglob("*") if p.is_file())
+    in_ram = data.nbytes()
+    if not keep and folder is None:
+        shutil.rmtree(base, ignore_errors=True)
+    gib = 2**30
+    out = {"sequences": n, "steps": t, "resolution": r, "batch_size": batch_size, "on_disk_gib": on_disk / gib,
+           "in_ram_float32_gib": in_ram / gib, "peak_rss_gib": peak["rss"] / gib, "peak_anon_gib": peak["anon"] / gib,
+           "peak_file_gib": peak["file"] / gib, "start_rss_gib": start["rss"] / gib, "epoch_s": epoch_s,
+           "write_s": write_s}
+    print(f"data: one streamed epoch of {n} x {t} steps at {r}x{r} (batch {batch_size}): peak RSS "
+          f"{out['peak_rss_gib']:.2f} GiB (anonymous {out['peak_anon_gib']:.2f}, file-backed {out['peak_file_gib']:.2f}; "
+          f"{out['start_rss_gib']:.2f} before), {epoch_s:.0f} s; in RAM as float32 it would be {out['in_ram_float32_gib']:.1f} GiB "
+          f"({out['on_disk_gib']:.1f} GiB on disk)")
+    return out
+
+
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv or argv[0] not in ("env", "model", "physics", "planner"):
-        sys.exit("usage: python -m densephys.bench {env,model,physics,planner} [options]")
+    if not argv or argv[0] not in ("env", "model", "physics", "planner", "data"):
+        sys.exit("usage: python -m densephys.bench {env,model,physics,planner,data} [options]")
+    if argv[0] == "data":
+        p = argparse.ArgumentParser(prog="python -m densephys.bench data")
+        p.add_argument("--sequences", type=int, default=8000)
+        p.add_argument("--steps", type=int, default=9)
+        p.add_argument("--resolution", type=int, default=160)
+        p.add_argument("--batch-size", type=int, default=32)
+        p.add_argument("--folder", default=None, help="where to write the synthetic dataset (default: a temp folder, removed)")
+        a = p.parse_args(argv[1:])
+        bench_data(a.sequences, a.steps, a.resolution, a.batch_size, a.folder)
+        return None
     if argv[0] == "planner":
         p = argparse.ArgumentParser(prog="python -m densephys.bench planner")
         p.add_argument("--repeats", type=int, default=20)
