@@ -333,7 +333,10 @@ def run_experiment(overrides: list[str]) -> dict:
     out_dir = Path(exp.results_dir) / scale
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    analysis = analyse(exp, results, out_dir, seeds)
+    from densephys.training import thread_limits
+
+    with thread_limits(results[0].cfg.train.num_threads):  # the runs' thread count (train.num_threads=1 beside others)
+        analysis = analyse(exp, results, out_dir, seeds)
     analysis_s = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
     runs_info = [_run_info(r) for r in results]
