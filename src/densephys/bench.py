@@ -226,6 +226,31 @@ def _rss() -> dict[str, int]:
     return out
 
 
+def _write_synthetic(path: str, n: int, t: int, r: int) -> None:
+    """A dataset of ``n`` sequences of ``t`` steps at ``r x r`` in the collected layout (float16
+    depth and flow, uint8 segmentations), written chunk by chunk; depth and flow random."""
+    import torch
+    from tensordict import TensorDict
+
+    from densephys import keys
+
+    shapes = {keys.DEPTH: ((n, t, 1, r, r), torch.float16), keys.SEGMENTATION: ((n, t, r, r), torch.uint8),
+              keys.ACTION_VECTOR: ((n, t, 27), torch.float32), keys.IS_INIT: ((n, t, 1), torch.bool),
+              keys.NEXT_DEPTH: ((n, t, 1, r, r), torch.float16), keys.NEXT_SEGMENTATION: ((n, t, r, r), torch.uint8),
+              keys.NEXT_FLOW: ((n, t, 2, r, r), torch.float16)}
+    td = TensorDict({}, [n, t])
+    phys = {k: torch.zeros((), dtype=torch.int64).expand(n, t, 4) for k in (keys.MASS_BIN, keys.FRICTION_BIN, keys.MATERIAL)}
+    td.set(keys.PHYSICS, TensorDict(phys, [n, t]))
+    for k, (shape, dt) in shapes.items():
+        td.set(k, torch.zeros((), dtype=dt).expand(shape))  # shape and dtype only: no memory
+    mm = td.memmap_like(path)
+    g = torch.Generator().manual_seed(0)
+    for i in range(0, n, 100):
+        j = min(n, i + 100)
+        mm[i:j].get(keys.DEPTH).copy_((0.7 - 0.05 * torch.rand(j - i, t, 1, r, r, generator=g)).half())
+        mm[i:j].get(keys.NEXT_FLOW).copy_(torch.randn(j - i, t, 2, r, r, generator=g).half())
+
+
 def bench_data(sequences: int = 8000, steps: int = 9, resolution: int = 160, batch_size: int = 32,
                folder: str | None = None, keep: bool = False) -> dict:
     """Peak memory of one epoch of the streamed data path at (by default) the paper's sizes.
@@ -235,8 +260,10 @@ def bench_data(sequences: int = 8000, steps: int = 9, resolution: int = 160, bat
     batches through :class:`densephys.data.sequences.Sequences` with ``stream=True`` (what
     ``train.stream_data=true`` does), converting to float32, and records the peak resident memory
     after each batch (no model: the data path's own footprint)."""
+    import multiprocessing as mp
     import shutil
     import tempfile
+    from pathlib import Path
 
     import torch
     from tensordict import TensorDict
@@ -246,27 +273,15 @@ def bench_data(sequences: int = 8000, steps: int = 9, resolution: int = 160, bat
 
     base = folder or tempfile.mkdtemp(prefix="densephys-bench-data-")
     path = f"{base}/train"
-    n, t, r = sequences, steps, resolution
     t0 = time.perf_counter()
-    shapes = {keys.DEPTH: ((n, t, 1, r, r), torch.float16), keys.SEGMENTATION: ((n, t, r, r), torch.uint8),
-              keys.ACTION_VECTOR: ((n, t, 27), torch.float32), keys.IS_INIT: ((n, t, 1), torch.bool),
-              keys.NEXT_DEPTH: ((n, t, 1, r, r), torch.float16), keys.NEXT_SEGMENTATION: ((n, t, r, r), torch.uint8),
-              keys.NEXT_FLOW: ((n, t, 2, r, r), torch.float16)}
-    td = TensorDict({}, [n, t])
-    phys = {keys.MASS_BIN: torch.zeros(n, t, 4, dtype=torch.int64), keys.FRICTION_BIN: torch.zeros(n, t, 4, dtype=torch.int64),
-            keys.MATERIAL: torch.zeros(n, t, 4, dtype=torch.int64)}
-    td.set(keys.PHYSICS, TensorDict(phys, [n, t]))
-    for k, (shape, dt) in shapes.items():
-        td.set(k, torch.zeros((), dtype=dt).expand(shape))  # shape and dtype only: no memory
-    mm = td.memmap_like(path)  # the layout on disk
-    chunk = 100
-    g = torch.Generator().manual_seed(0)
-    for i in range(0, n, chunk):  # fill chunk by chunk (random depth / flow so nothing is sparse)
-        j = min(n, i + chunk)
-        mm[i:j].get(keys.DEPTH).copy_((0.7 - 0.05 * torch.rand(j - i, t, 1, r, r, generator=g)).half())
-        mm[i:j].get(keys.NEXT_FLOW).copy_(torch.randn(j - i, t, 2, r, r, generator=g).half())
+    # written by another process, so that none of its pages is resident in this one
+    proc = mp.get_context("spawn").Process(target=_write_synthetic, args=(path, sequences, steps, resolution))
+    proc.start()
+    proc.join()
+    if proc.exitcode != 0:
+        raise RuntimeError(f"writing the synthetic dataset failed (exit {proc.exitcode})")
     write_s = time.perf_counter() - t0
-    del td
+    n, t, r = sequences, steps, resolution
     start = _rss()
     data = Sequences.from_tensordict(TensorDict.load_memmap(path), stream=True)
     peak = dict(start)
@@ -278,7 +293,7 @@ def bench_data(sequences: int = 8000, steps: int = 9, resolution: int = 160, bat
         now = _rss()
         peak = {k: max(peak[k], now[k]) for k in peak}
     epoch_s = time.perf_counter() - t0
-    on_disk = sum(p.stat().st_size for p in __import__("pathlib").Path(path).rglob("*") if p.is_file())
+    on_disk = sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
     in_ram = data.nbytes()
     if not keep and folder is None:
         shutil.rmtree(base, ignore_errors=True)

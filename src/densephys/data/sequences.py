@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -24,17 +25,45 @@ __all__ = ["Sequences", "StreamedField", "load_sequences", "iterate_batches"]
 class StreamedField:
     """A dataset field left on disk: indexing reads those entries and converts them to ``dtype``.
 
-    Supports what the pipeline does with a field: ``field[idx]`` (any index), ``.shape`` and
-    ``.nbytes`` (of the converted whole).
+    Whole sequences (an int, a slice or a 1-D index tensor over the first dim) of a memory-mapped
+    field are read with ``os.preadv`` into a fresh buffer, so they never become resident pages of
+    a mapping (the process's RSS holds the batch, not the file); other indexing goes through the
+    mapping. Supports what the pipeline does with a field: ``field[idx]``, ``.shape``, ``.nbytes``.
     """
 
     def __init__(self, source: torch.Tensor, dtype: torch.dtype):
         self.source, self.dtype = source, dtype
+        name = getattr(source, "filename", None)
+        self._file = name if (name and source.is_contiguous() and source.ndim >= 1) else None
+
+    def _rows(self, rows: list[int]) -> torch.Tensor:
+        src = self.source
+        item = src.element_size()
+        row = (src[0].numel() if src.shape[0] else 0) * item
+        base = src.storage_offset() * item
+        buf = bytearray(len(rows) * row)
+        view = memoryview(buf)
+        fd = os.open(self._file, os.O_RDONLY)
+        try:
+            for k, i in enumerate(rows):
+                got = os.preadv(fd, [view[k * row:(k + 1) * row]], base + i * row)
+                if got != row:
+                    raise OSError(f"{self._file}: read {got} of {row} bytes of sequence {i} (truncated?)")
+        finally:
+            os.close(fd)
+        if not buf:
+            return torch.empty(0, *src.shape[1:], dtype=src.dtype)
+        return torch.frombuffer(buf, dtype=src.dtype).reshape(len(rows), *src.shape[1:])
 
     def __getitem__(self, idx) -> torch.Tensor:
-        if isinstance(idx, torch.Tensor) and idx.dtype != torch.bool and idx.ndim == 1 and idx.numel() > 1:
-            order = torch.argsort(idx)  # read the file in order, hand back in the order asked for
-            return self.source[idx[order]].to(self.dtype)[torch.argsort(order)]
+        n = self.source.shape[0]
+        if self._file is not None:
+            if isinstance(idx, int):
+                return self._rows([range(n)[idx]])[0].to(self.dtype)
+            if isinstance(idx, slice):
+                return self._rows(list(range(n))[idx]).to(self.dtype)
+            if isinstance(idx, torch.Tensor) and idx.dtype != torch.bool and idx.ndim == 1:
+                return self._rows([range(n)[int(i)] for i in idx]).to(self.dtype)
         return self.source[idx].to(self.dtype)
 
     @property
