@@ -177,6 +177,8 @@ def run_trials(env, planners: dict, steps: list[int], trials: int, radius: float
                 break
         if not ok:  # an exploration step pushed the object out: this trial's later step counts are missing
             skipped.append(i)
+        if not progress and (i + 1) % 20 == 0:
+            log(f"planning: trial {i + 1}/{trials}")
         if i < demo_trials:
             demos.append(demo)
     return {"errors": errors, "distances": distances, "times": times, "skipped": skipped, "demos": demos}
