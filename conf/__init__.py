@@ -5,16 +5,22 @@ Importing this package (hydra does, to read the configs) registers the schema of
 ``densephys_schema/task``, which each ``conf/env/*.yaml`` lists first in its defaults. So each
 ``TaskConfig`` default is written once (in the dataclass), every field can be overridden as
 ``env.task.<field>=...`` without ``+``, and a value of the wrong type is refused with the field
-named.
+named. Likewise each registered model's config dataclass is ``densephys_schema/model_<name>``,
+the first default of ``conf/model/<name>.yaml``.
 """
 
 from hydra.core.config_store import ConfigStore
 
 
 def _register() -> None:
+    from densephys.config import schema_of
     from densephys.envs.task import TaskConfig
+    from densephys.models import MODELS
 
-    ConfigStore.instance().store(group="densephys_schema", name="task", node=TaskConfig)
+    store = ConfigStore.instance()
+    store.store(group="densephys_schema", name="task", node=TaskConfig)
+    for name, spec in MODELS.items():  # conf/model/<name>.yaml lists densephys_schema/model_<name> first
+        store.store(group="densephys_schema", name=f"model_{name}", node=schema_of(spec.config_cls, name))
 
 
 _register()

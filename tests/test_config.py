@@ -28,7 +28,7 @@ def test_good_values_pass_and_ints_count_as_numbers():
 
 def test_non_semantic_keys_follow_the_field_metadata():
     fields = non_semantic_fields(TrainConfig)
-    assert set(fields) == {"num_threads", "device", "eval_batch_size", "log_every", "flow_examples", "progress",
+    assert set(fields) == {"num_threads", "device", "eval_batch_size", "log_every", "flow_examples", "progress", "stream_data",
                            "debug_nan_at_step"}
     assert {f"train.{f}" for f in fields} <= set(NON_SEMANTIC_KEYS)
     assert "train.lr" not in NON_SEMANTIC_KEYS
@@ -49,3 +49,22 @@ def test_every_task_field_can_be_overridden_and_is_typed():
         assert set(compose("config", [f"env={env}"]).env.task) == {f for f in TaskConfig.__dataclass_fields__}, env
     with pytest.raises(Exception, match="env.task.ramp_height"):
         compose("config", ["env.task.ramp_height=abc"])
+
+
+def test_every_model_field_comes_from_its_dataclass_and_is_typed():
+    """Each registered model's config dataclass is the schema of its model node (conf/__init__.py)."""
+    import dataclasses
+
+    from densephys.cli import compose
+    from densephys.models import MODELS
+
+    for name, spec in MODELS.items():
+        node = compose("config", [f"model={name}", "scale=paper"]).model
+        assert set(node) == {"name"} | {f.name for f in dataclasses.fields(spec.config_cls)}, name
+    # a default written once, in the dataclass, and every field overridable without +
+    from densephys.models import DensePhysNetConfig
+
+    assert compose("config", ["scale=paper"]).model.action_dim == DensePhysNetConfig().action_dim
+    assert compose("config", ["model.object_weight=3"]).model.object_weight == 3.0
+    with pytest.raises(Exception, match="model.channels"):
+        compose("config", ["model.channels=abc"])

@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from densephys.models import available_models, build_config
 __all__ = ["ConfigError", "DEVICES", "TrainConfig", "ProbeConfig", "model_name_from", "model_config_from", "train_config_from",
-           "probe_config_from", "resolve_device", "non_semantic_fields"]
+           "probe_config_from", "resolve_device", "non_semantic_fields", "schema_of"]
 
 class ConfigError(ValueError):
     """A config node holds an unknown key or a bad value (the message names it)."""
@@ -263,3 +263,37 @@ def resolve_device(name: str) -> torch.device:
 def non_semantic_fields(cls) -> tuple[str, ...]:
     """The fields of a config dataclass marked ``metadata={"semantic": False}``."""
     return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get("semantic", True) is False)
+
+
+def _schema_type(tp):
+    """The OmegaConf-typable form of a dataclass field's type: ``Literal`` -> ``str``, tuples -> lists."""
+    import typing
+    from typing import Any, List, Literal, get_args, get_origin
+
+    origin = get_origin(tp)
+    if origin is Literal:
+        return str
+    if origin is tuple:
+        args = [a for a in get_args(tp) if a is not Ellipsis]
+        return List[_schema_type(args[0]) if args else Any]
+    if origin is typing.Union or type(tp).__name__ == "UnionType":
+        args = [a for a in get_args(tp) if a is not type(None)]
+        return typing.Optional[_schema_type(args[0]) if len(args) == 1 else Any]
+    return tp
+
+
+def schema_of(cls: type, name: str) -> type:
+    """A hydra structured-config schema of the config dataclass ``cls`` for the model ``name``:
+    the same fields, types and defaults (the dataclass stays their one home), plus ``name``;
+    not frozen, so that configs and overrides can set it (values are validated again when the
+    dataclass itself is built)."""
+    from typing import get_type_hints
+
+    hints = get_type_hints(cls)
+    fields = [("name", str, dataclasses.field(default=name))]
+    for f in dataclasses.fields(cls):
+        d = f.default
+        default = (dataclasses.field(default_factory=lambda d=d: list(d)) if isinstance(d, tuple)
+                   else dataclasses.field(default=d))
+        fields.append((f.name, _schema_type(hints[f.name]), default))
+    return dataclasses.make_dataclass(f"{cls.__name__}Schema_{name}", fields)
