@@ -68,3 +68,14 @@ def test_every_model_field_comes_from_its_dataclass_and_is_typed():
     assert compose("config", ["model.object_weight=3"]).model.object_weight == 3.0
     with pytest.raises(Exception, match="model.channels"):
         compose("config", ["model.channels=abc"])
+
+
+def test_bf16_autocast_is_for_cuda_only():
+    from densephys.cli import compose
+    from densephys.config import ConfigError, train_config_from
+
+    assert train_config_from(compose("config", []).train).amp == "off"
+    with pytest.raises(ConfigError, match=r"train.amp=bf16 is for CUDA"):
+        train_config_from(compose("config", ["train.amp=bf16", "train.device=cpu"]).train)
+    with pytest.raises(ConfigError, match=r"train.amp must be one of \('off', 'bf16'\)"):
+        train_config_from(compose("config", ["train.amp=fp8"]).train)

@@ -25,6 +25,7 @@ class ConfigError(ValueError):
 
 
 DEVICES = ("auto", "cpu", "cuda")
+AMP_MODES = ("off", "bf16")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +42,8 @@ class TrainConfig:
         grad_clip: max global gradient norm (null: no clipping).
         num_threads: torch CPU threads (null: torch's default).
         device: ``auto`` (cuda if available), ``cpu`` or ``cuda``.
+        amp: ``off`` or ``bf16``: the training step's forward under bfloat16 autocast (CUDA only;
+            the CPU path is unchanged).
         seed: seed of the model init and the batch order.
         max_train_sequences: use only the first this many train sequences (null: all).
         val_sequences: test-split sequences validated after each epoch (null: all); the final
@@ -65,6 +68,7 @@ class TrainConfig:
     grad_clip: float | None = None
     num_threads: int | None = dataclasses.field(default=None, metadata={"semantic": False})
     device: str = dataclasses.field(default="auto", metadata={"semantic": False})
+    amp: str = "off"
     seed: int = 0
     max_train_sequences: int | None = None
     val_sequences: int | None = None
@@ -95,6 +99,11 @@ class TrainConfig:
             raise ConfigError(f"train.grad_clip must be > 0 or null, got {self.grad_clip!r}")
         if self.device not in DEVICES:
             raise ConfigError(f"train.device must be one of {DEVICES}, got {self.device!r}")
+        if self.amp not in AMP_MODES:
+            raise ConfigError(f"train.amp must be one of {AMP_MODES}, got {self.amp!r}")
+        if self.amp != "off" and self.device == "cpu":
+            raise ConfigError(f"train.amp={self.amp} is for CUDA (train.device=cuda or auto on a GPU machine); "
+                              "the CPU path trains in float32")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -372,8 +372,11 @@ def _train_epoch(job: Job) -> None:
     lr = job.optimizer.param_groups[0]["lr"]
     run_loss, run_n, run_frames = 0.0, 0, 0
     t_log = time.perf_counter()
+    amp = tcfg.amp == "bf16" and job.device.type == "cuda"
     for idx in iterate_batches(len(data), tcfg.batch_size, generator=gen):
-        loss, _ = model.training_loss(data.training_input(idx, job.device))
+        with torch.autocast(device_type=job.device.type, dtype=torch.bfloat16, enabled=amp):
+            loss, _ = model.training_loss(data.training_input(idx, job.device))
+        loss = loss.float()
         if tcfg.debug_nan_at_step is not None and job.global_step + 1 == tcfg.debug_nan_at_step:
             loss = loss * float("nan")  # test hook (see TrainConfig)
         value = float(loss.detach())

@@ -125,6 +125,15 @@ class Sequences:
         Keys: ``keys.DEPTH``, ``keys.ACTION_VECTOR``, ``keys.IS_INIT``, ``keys.SEGMENTATION``,
         ``("next", keys.DEPTH)`` and ``("next", keys.SEGMENTATION)``.
         """
+        return _to_device(self._cpu_input(idx), device)
+
+    def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
+        """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``)."""
+        td = self._cpu_input(idx)
+        td.set(keys.NEXT_FLOW, self.flow[idx])
+        return _to_device(td, device)
+
+    def _cpu_input(self, idx) -> TensorDict:
         d = self.depth[idx]
         return TensorDict(
             {
@@ -135,13 +144,7 @@ class Sequences:
                 keys.NEXT: {keys.DEPTH: self.next_depth[idx], keys.SEGMENTATION: self.next_segmentation[idx]},
             },
             batch_size=d.shape[:2],
-        ).to(device)
-
-    def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
-        """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``)."""
-        td = self.model_input(idx, device)
-        td.set(keys.NEXT_FLOW, self.flow[idx].to(td.device))
-        return td
+        )
 
     @classmethod
     def from_tensordict(cls, td: TensorDict, start: int = 0, stream: bool = False) -> "Sequences":
@@ -166,6 +169,14 @@ class Sequences:
 
     def nbytes(self) -> int:
         return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self))
+
+
+def _to_device(td: TensorDict, device: torch.device | str) -> TensorDict:
+    """The batch on ``device``: as it is on the CPU; to a GPU from pinned memory, without blocking."""
+    device = torch.device(device)
+    if device.type == "cpu":
+        return td
+    return td.pin_memory().to(device, non_blocking=True)
 
 
 def load_sequences(path: str | Path, max_sequences: int | None = None, start: int = 0,
