@@ -83,16 +83,19 @@ class BalancedRandomPolicy(TensorDictModuleBase):
             raise KeyError(f"BalancedRandomPolicy reads {keys.INTERACTION_COUNTS!r} (the env's interaction counts "
                            "observation, see densephys.envs.DensePhysEnv); the tensordict has none")
         counts = flat.get(keys.INTERACTION_COUNTS)[:, self.types, :no].to(torch.float64)  # [n, nt, no]
-        poses = flat.get(keys.OBJECT_POSE)[:, :no, :2].double()
+        poses = flat.get(keys.OBJECT_POSE)[:, :no, :2].double()  # [n, no, 2]
+        # vectorised over the batch: the pick weights and, for every object, which directions
+        # (per slide speed and for the slow push) and collision sides keep it inside
+        weights = (0.5 ** counts).flatten(1).float()  # [n, nt * no]
+        dir_ok, side_ok = self._valid_parameters(poses)  # [n, no, 1 + NUM_SPEEDS, 16], [n, no, 2]
         out = {k: torch.zeros(n, dtype=torch.int64) for k in A.FIELD_NAMES}
-        for b in range(n):
-            w = (0.5 ** counts[b]).flatten().float()
-            pick = int(torch.multinomial(w, 1, generator=self.generator))
+        for b in range(n):  # the random draws, in the generator's order (so datasets stay the same)
+            pick = int(torch.multinomial(weights[b], 1, generator=self.generator))
             ti, obj = divmod(pick, no)
             t = self.types[ti]
             out["type"][b], out["object"][b] = t, obj
-            d, s, side = self._draw_parameters(t, poses[b, obj])
-            out["direction"][b], out["speed"][b], out["side"][b] = d, s, side
+            d, sp, side = self._draw_parameters(t, poses[b, obj], dir_ok[b, obj], side_ok[b, obj])
+            out["direction"][b], out["speed"][b], out["side"][b] = d, sp, side
         for name, val in out.items():
             tensordict.set((keys.ACTION, name), val.reshape(batch))
         act = tensordict.get(keys.ACTION)
@@ -102,22 +105,29 @@ class BalancedRandomPolicy(TensorDictModuleBase):
     def _rand(self, k: int) -> int:
         return int(torch.randint(k, (1,), generator=self.generator))
 
-    def _inside(self, p: torch.Tensor, u: tuple[float, float], dist: float) -> bool:
+    def _valid_parameters(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(dir_ok [n, no, 1 + NUM_SPEEDS, 16], side_ok [n, no, 2])``: index 0 of the third dim
+        is the slow push, ``1 + s`` the slide at speed ``s``; True where the push keeps the
+        object's centroid inside ``|x|, |y| <= workspace_half - margin``."""
         lim = self.config.workspace_half - self.margin
-        x, y = float(p[0]) + u[0] * dist, float(p[1]) + u[1] * dist
-        return abs(x) <= lim and abs(y) <= lim
+        ang = [2 * math.pi * d / A.NUM_DIRECTIONS for d in range(A.NUM_DIRECTIONS)]
+        u = torch.tensor([[math.cos(a), math.sin(a)] for a in ang], dtype=torch.float64)  # [16, 2]
+        reach = torch.tensor([self.reach(A.SLOW_PUSH, 0)] + [self.reach(A.SLIDE, s) for s in range(A.NUM_SPEEDS)],
+                             dtype=torch.float64)  # [1 + S]
+        end = poses[:, :, None, None, :] + u[None, None, None] * reach[None, None, :, None, None]  # [n, no, 1+S, 16, 2]
+        dir_ok = (end.abs() <= lim).all(-1)
+        sides = torch.tensor([[1.0, 0.0], [-1.0, 0.0]], dtype=torch.float64)  # side 0 pushes +x
+        side_end = poses[:, :, None, :] + sides[None, None] * self.collide_reach  # [n, no, 2, 2]
+        return dir_ok, (side_end.abs() <= lim).all(-1)
 
-    def _draw_parameters(self, t: int, p: torch.Tensor) -> tuple[int, int, int]:
+    def _draw_parameters(self, t: int, p: torch.Tensor, dir_ok: torch.Tensor, side_ok: torch.Tensor) -> tuple[int, int, int]:
         if t == A.COLLIDE:
-            # side 0: striker from -x, pushes the object towards +x; side 1 the opposite
-            ok = [s for s in range(A.NUM_SIDES) if self._inside(p, (1.0 if s == 0 else -1.0, 0.0), self.collide_reach)]
-            ok = ok or list(range(A.NUM_SIDES))
+            ok = [s for s in range(A.NUM_SIDES) if bool(side_ok[s])] or list(range(A.NUM_SIDES))
             return 0, 0, ok[self._rand(len(ok))]
         speed = self._rand(A.NUM_SPEEDS) if t == A.SLIDE else 0
         for s in range(speed, -1, -1):
-            dist = self.reach(t, s)
-            dirs = [d for d in range(A.NUM_DIRECTIONS)
-                    if self._inside(p, (math.cos(2 * math.pi * d / A.NUM_DIRECTIONS), math.sin(2 * math.pi * d / A.NUM_DIRECTIONS)), dist)]
+            row = dir_ok[1 + s] if t == A.SLIDE else dir_ok[0]
+            dirs = [d for d in range(A.NUM_DIRECTIONS) if bool(row[d])]
             if dirs:
                 return dirs[self._rand(len(dirs))], s, 0
         # nothing fits even at the lowest speed: push towards the centre

@@ -151,3 +151,16 @@ def test_workspace_guard_holds_in_the_simulator(env):
             assert not task.out_of_workspace(), (x, y, a, p)
             tried += 1
     assert tried == 32
+
+
+def test_a_batch_draws_what_one_sample_at_a_time_draws():
+    """The guard is computed for the whole batch at once; the draws keep the generator's order."""
+    cfg = TaskConfig(num_objects=2)
+    g = torch.Generator().manual_seed(0)
+    obs = [_obs([tuple(x) for x in ((torch.rand(2, 2, generator=g) * 2 - 1) * 0.15).tolist()],
+                counts=torch.randint(0, 3, (A.NUM_TYPES, 4), generator=g)) for _ in range(12)]
+    one = BalancedRandomPolicy(cfg, seed=5)
+    singles = [one(o.clone()) for o in obs]
+    batched = BalancedRandomPolicy(cfg, seed=5)(torch.stack(obs))
+    for name in A.FIELD_NAMES:
+        assert batched["action", name].tolist() == [int(s["action", name]) for s in singles], name
