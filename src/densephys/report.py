@@ -170,29 +170,45 @@ def _fmt(v: Any, digits: int = 3) -> str:
 def write_report(folder: str | Path, metrics: dict, history: dict, examples: list[dict]) -> dict[str, Path]:
     """Write ``report.md`` and the plots into ``folder``; returns ``{name: png path}``."""
     folder = Path(folder)
-    figures: dict[str, Path] = {}
     flow = metrics["val"]
     has_flow = flow.get("epe") is not None
+    probe = metrics.get("probe")
+    figures = _figures(folder, history, examples, probe, has_flow)
+    name = metrics["model"].get("name", "densephysnet")
+    lines = [*_header_section(metrics, name), *_validation_section(flow, history, name, has_flow)]
+    if "loss" in figures:
+        lines += ["![loss](loss.png)", ""]
+    if "flow_examples" in figures:
+        lines += ["Flow examples (hue = direction, brightness = magnitude):", "", "![flow](flow_examples.png)", ""]
+    if probe:
+        lines += _probe_section(probe, figures)
+    lines += ["All numbers: `metrics.json`; training curve: `history.json`.", ""]
+    (folder / "report.md").write_text("\n".join(lines))
+    return figures
+
+
+def _figures(folder: Path, history: dict, examples: list[dict], probe: dict | None, has_flow: bool) -> dict[str, Path]:
+    figures: dict[str, Path] = {}
     for name, p in (("loss", _plot_loss(folder, history, has_flow)), ("flow_examples", _plot_flow(folder, examples))):
         if p is not None:
             figures[name] = p
-    probe = metrics.get("probe")
     if probe:
         figures["d_err"] = _plot_d_err(folder, probe)
         p = _plot_d_err_steps(folder, probe)
         if p is not None:
             figures["d_err_per_step"] = p
+    return figures
 
-    m = metrics
+
+def _header_section(m: dict, name: str) -> list[str]:
     mc = m["model"]["config"]
-    name = m["model"].get("name", "densephysnet")
     if m["model"].get("macs_per_frame") is not None:  # a DensePhysNet config
         model_line = (f"{mc['channels']} channels, {mc['num_res_blocks']} residual blocks, "
                       f"downsample {mc['downsample']}, memory `{mc['memory']}`; {m['model']['parameters']:,} "
                       f"parameters, {m['model']['macs_per_frame'] / 1e6:.1f} MMAC per frame.")
     else:
         model_line = (", ".join(f"{k} {v}" for k, v in mc.items()) + f"; {m['model']['parameters']:,} parameters.")
-    lines = [
+    return [
         f"# densephys run `{m['run_name']}`",
         "",
         f"env `{m['env']}`, scale `{m['scale']}`; {m['train_sequences']} train / {m['test_sequences']} test "
@@ -213,8 +229,11 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
         *[f"| {k} | {v:.1f} |" for k, v in m["timings_s"].items()],
         "",
     ]
+
+
+def _validation_section(flow: dict, history: dict, name: str, has_flow: bool) -> list[str]:
     if has_flow:
-        lines += [
+        lines = [
             "## Flow prediction (test split, novel shapes)",
             "",
             "Endpoint error (px) on object pixels (segmentation > 0 at t), eval mode, whole sequences.",
@@ -231,7 +250,7 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
             "",
         ]
     else:
-        lines += [
+        lines = [
             "## Validation (test split, novel shapes)",
             "",
             f"The model predicts no flow: its training loss on the test split, eval mode: {_fmt(flow.get('loss'), 4)}.",
@@ -249,52 +268,49 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
         lines += [f"| {h['epoch']} | {h['step']} | {_fmt(h.get('loss'), 4)} | {h.get('epoch_seconds', 0):.0f} |"
                   for h in history["val"]]
         lines.append("")
-    if "loss" in figures:
-        lines += ["![loss](loss.png)", ""]
-    if "flow_examples" in figures:
-        lines += ["Flow examples (hue = direction, brightness = magnitude):", "", "![flow](flow_examples.png)", ""]
-    if probe:
-        ls = probe["last_step"]
-        reps_ls = [r for r in ("R_p", "R_v") if r in ls]
-        if probe.get("feature_kind", {}).get("R_p") == "vector":
-            feats = f"R_p is a vector, decoded as it is ({probe['feature_dim']} values)"
-        else:
-            feats = (f"Bounding-box features of slot 0 ({probe['feature_dim']} = channels x "
-                     f"{probe['pool']}x{probe['pool']})")
-        lines += [
-            "## Property decoding (30-way linear decoders, D_err in bins)",
-            "",
-            f"{feats}; {probe['protocol']}. Lower is better.",
-            "",
-            "| representation | friction | mass |",
-            "|---|---|---|",
-            *[f"| {r} (last step) | {ls[r]['friction']['d_err']:.2f} | {ls[r]['mass']['d_err']:.2f} |"
-              for r in reps_ls],
-            f"| predict the middle (these labels) | {ls['R_p']['friction']['middle']:.2f} | "
-            f"{ls['R_p']['mass']['middle']:.2f} |",
-            f"| predict the middle (uniform labels) | {probe['middle']:.2f} | {probe['middle']:.2f} |",
-            f"| random | {probe['random']:.2f} | {probe['random']:.2f} |",
-            "",
-            "Accuracy (exact bin): "
-            + "; ".join(f"{r} friction {ls[r]['friction']['accuracy']:.3f}, mass {ls[r]['mass']['accuracy']:.3f}"
-                        for r in reps_ls) + " (chance 0.033).",
-            "",
-        ]
-        if "d_err" in figures:
-            lines += ["![d_err](d_err.png)", ""]
-        per = probe.get("per_step") or {}
-        reps = [r for r in ("R_p", "R_v") if r in per]
-        if reps:
-            steps = len(per[reps[0]]["friction"])
-            lines += ["D_err after each step (one decoder per step):", "",
-                      "| step | " + " | ".join(f"{r} {p}" for r in reps for p in ("friction", "mass")) + " |",
-                      "|---|" + "---|" * (2 * len(reps))]
-            for t in range(steps):
-                lines.append(f"| {t} | " + " | ".join(f"{per[r][p][t]:.2f}" for r in reps
-                                                      for p in ("friction", "mass")) + " |")
-            lines.append("")
-            if "d_err_per_step" in figures:
-                lines += ["![d_err per step](d_err_per_step.png)", ""]
-    lines += ["All numbers: `metrics.json`; training curve: `history.json`.", ""]
-    (folder / "report.md").write_text("\n".join(lines))
-    return figures
+    return lines
+
+
+def _probe_section(probe: dict, figures: dict[str, Path]) -> list[str]:
+    ls = probe["last_step"]
+    reps_ls = [r for r in ("R_p", "R_v") if r in ls]
+    if probe.get("feature_kind", {}).get("R_p") == "vector":
+        feats = f"R_p is a vector, decoded as it is ({probe['feature_dim']} values)"
+    else:
+        feats = (f"Bounding-box features of slot 0 ({probe['feature_dim']} = channels x "
+                 f"{probe['pool']}x{probe['pool']})")
+    lines = [
+        "## Property decoding (30-way linear decoders, D_err in bins)",
+        "",
+        f"{feats}; {probe['protocol']}. Lower is better.",
+        "",
+        "| representation | friction | mass |",
+        "|---|---|---|",
+        *[f"| {r} (last step) | {ls[r]['friction']['d_err']:.2f} | {ls[r]['mass']['d_err']:.2f} |"
+          for r in reps_ls],
+        f"| predict the middle (these labels) | {ls['R_p']['friction']['middle']:.2f} | "
+        f"{ls['R_p']['mass']['middle']:.2f} |",
+        f"| predict the middle (uniform labels) | {probe['middle']:.2f} | {probe['middle']:.2f} |",
+        f"| random | {probe['random']:.2f} | {probe['random']:.2f} |",
+        "",
+        "Accuracy (exact bin): "
+        + "; ".join(f"{r} friction {ls[r]['friction']['accuracy']:.3f}, mass {ls[r]['mass']['accuracy']:.3f}"
+                    for r in reps_ls) + " (chance 0.033).",
+        "",
+    ]
+    if "d_err" in figures:
+        lines += ["![d_err](d_err.png)", ""]
+    per = probe.get("per_step") or {}
+    reps = [r for r in ("R_p", "R_v") if r in per]
+    if reps:
+        steps = len(per[reps[0]]["friction"])
+        lines += ["D_err after each step (one decoder per step):", "",
+                  "| step | " + " | ".join(f"{r} {p}" for r in reps for p in ("friction", "mass")) + " |",
+                  "|---|" + "---|" * (2 * len(reps))]
+        for t in range(steps):
+            lines.append(f"| {t} | " + " | ".join(f"{per[r][p][t]:.2f}" for r in reps
+                                                  for p in ("friction", "mass")) + " |")
+        lines.append("")
+        if "d_err_per_step" in figures:
+            lines += ["![d_err per step](d_err_per_step.png)", ""]
+    return lines
