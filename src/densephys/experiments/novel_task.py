@@ -215,7 +215,7 @@ def _targets(rows: list[dict], search_ms: float | None) -> list[str]:
                            f"gap {gap:.3f} m, " + ("below by more than 2 standard errors" if gap > 2 * se else
                                                    "not below by 2 standard errors") + f" ({2 * se:.3f})")
             else:
-                verdict = separation(d["error_m"], o)
+                verdict = separation(d["error_m"], o, 3)
             out.append(f"- DensePhysNet slide + collide ({d['error_m']['mean']:.3f} m) below {LABELS[other]} "
                        f"({o['mean']:.3f} m): {verdict}")
         if "true_properties" in by:

@@ -216,12 +216,12 @@ def _targets(rows: list[dict], steps: list[int], plan_ms: float | None) -> list[
     dpn_u0, dpn_uk = get("densephysnet", "uncommon", s0), get("densephysnet", "uncommon", sk)
     if dpn_u0 and dpn_uk:
         out.append(f"- DensePhysNet, uncommon objects: error after {sk} steps ({dpn_uk['mean']:.3f} m) below after "
-                   f"{s0} ({dpn_u0['mean']:.3f} m): {separation(dpn_uk, dpn_u0)}")
+                   f"{s0} ({dpn_u0['mean']:.3f} m): {separation(dpn_uk, dpn_u0, 3)}")
         for other in ("forward", "inverse"):
             o = get(other, "uncommon", sk)
             if o:
                 out.append(f"- DensePhysNet, uncommon, {sk} steps, below the {LABELS[other]} ({o['mean']:.3f} m): "
-                           f"{separation(dpn_uk, o)}")
+                           f"{separation(dpn_uk, o, 3)}")
     for fam in FAMILIES:
         d, t = get("densephysnet", fam, sk), get("true_physics", fam, sk)
         if d and t:

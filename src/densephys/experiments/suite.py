@@ -258,9 +258,9 @@ def motion_oracle(res: RunResult) -> dict[str, float]:
     return d
 
 
-def separation(a: dict, b: dict) -> str:
+def separation(a: dict, b: dict, digits: int = 2) -> str:
     """Whether mean ``a`` is below (or above) mean ``b`` by more than twice the standard error of
-    the difference ``b - a`` (the gap; positive when ``a`` is lower)."""
+    the difference ``b - a`` (the gap; positive when ``a`` is lower), printed with ``digits``."""
     if a["n"] < 2 or b["n"] < 2:
         return "spread unknown (fewer than 2 seeds)"
     se = math.sqrt(a["std"] ** 2 / a["n"] + b["std"] ** 2 / b["n"])
@@ -271,7 +271,7 @@ def separation(a: dict, b: dict) -> str:
         verdict = "above by more than 2 standard errors"
     else:
         verdict = "within 2 standard errors"
-    return f"gap {gap:.2f}, {verdict} ({2 * se:.2f})"
+    return f"gap {gap:.{digits}f}, {verdict} ({2 * se:.{digits}f})"
 
 
 def d_err_table(t: dict, first_col: str, seeds: int) -> list[str]:
