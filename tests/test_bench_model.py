@@ -25,3 +25,19 @@ def test_bench_model_main_prints_table(capsys):
 
 def test_conv_gflops_positive():
     assert conv_gflops(1, 8, 8, 8, torch.device("cpu"), channels_last=False, iters=1, warmup=0) > 0
+
+
+def test_profile_attributes_the_step_to_the_models_parts():
+    import torch
+
+    from densephys.bench_model import profile_train_step
+
+    torch.set_num_threads(1)
+    out = profile_train_step("smoke", iters=1)
+    parts = out["parts_ms"]
+    for name in ("image_encoder", "aggregator", "action_encoder", "motion_predictor", "cross_convolution",
+                 "loss+forward", "backward", "optimizer"):
+        assert parts[name] > 0, name
+    # the parts are inside the forward, which is inside the step
+    assert sum(parts[k] for k in ("image_encoder", "aggregator", "motion_predictor")) <= parts["loss+forward"]
+    assert out["categories_ms"]["conv (incl. backward)"] > 0

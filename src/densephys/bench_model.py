@@ -30,6 +30,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -131,50 +132,24 @@ def _op_category(name: str) -> str:
     return "other"
 
 
-def profile_train_step(scale: str = "cpu", iters: int = 3, batch: int | None = None) -> dict[str, Any]:
-    """Where one training step of the main job goes: ``model.training_loss`` on a ``[B, T]``
-    batch of synthetic sequences (the scale's batch, steps and resolution; the memory, its
-    warp and backpropagation through time included), backward and Adam, under
-    ``torch.profiler``. Returns (and prints) milliseconds per step by forward part (the model's
-    sub-modules, the cross-convolution, the memory's forward splat, the loss), and self CPU time
-    by op category over the whole step (forward + backward + optimizer)."""
-    from tensordict import TensorDict
-    from torch.profiler import ProfilerActivity, profile, record_function
+@contextlib.contextmanager
+def _part_ranges(net):
+    """Profiler ranges ``part::<name>`` around the model's sub-modules, its cross-convolution and
+    its memory's forward splat while the block runs."""
+    from torch.profiler import record_function
 
-    from densephys import keys
-    from densephys.actions import ACTION_VECTOR_DIM
-    from densephys.config import model_config_from, train_config_from
-    from densephys.data.splits import steps_per_sequence
-    from densephys.models import DensePhysNet
     from densephys.models import densephysnet as dpn
 
-    cfg = compose_scale(scale)
-    mcfg = model_config_from(cfg.model)
-    b = batch or train_config_from(cfg.train).batch_size
-    t = steps_per_sequence(cfg)
-    res = int(cfg.env.task.resolution)
-    torch.manual_seed(0)
-    net = DensePhysNet(mcfg)
-    net.train()
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    seg = torch.zeros(b, t, res, res, dtype=torch.uint8)
-    seg[..., res // 3: res // 2, res // 3: res // 2] = 1
-    td = TensorDict({keys.DEPTH: 0.7 - 0.03 * torch.rand(b, t, 1, res, res), keys.ACTION_VECTOR: torch.rand(b, t, ACTION_VECTOR_DIM),
-                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
-                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, res, res)}}, [b, t])
     hooks = []
     for name in _PARTS:
-        mod = getattr(net, name)
-        ranges = {}
-
-        def pre(m, inp, name=name, ranges=ranges):
-            ranges[id(inp)] = r = record_function(f"part::{name}")
+        def pre(m, inp, name=name):
+            m._densephys_range = r = record_function(f"part::{name}")
             r.__enter__()
-            m._densephys_range = r
 
         def post(m, inp, out):
             m._densephys_range.__exit__(None, None, None)
 
+        mod = getattr(net, name)
         hooks += [mod.register_forward_pre_hook(pre), mod.register_forward_hook(post)]
     originals = {f: getattr(dpn, f) for f in ("cross_convolution", "forward_splat")}
 
@@ -186,40 +161,18 @@ def profile_train_step(scale: str = "cpu", iters: int = 3, batch: int | None = N
 
     for f, fn in originals.items():
         setattr(dpn, f, wrap(fn, f))
-
-    def step():
-        with record_function("part::loss+forward"):
-            loss, _ = net.training_loss(td.clone())
-        opt.zero_grad(set_to_none=True)
-        with record_function("part::backward"):
-            loss.backward()
-        with record_function("part::optimizer"):
-            opt.step()
-
     try:
-        step()  # warm-up
-        with profile(activities=[ProfilerActivity.CPU]) as prof:
-            t0 = time.perf_counter()
-            for _ in range(iters):
-                step()
-            wall = (time.perf_counter() - t0) / iters
+        yield
     finally:
         for h in hooks:
             h.remove()
         for f, fn in originals.items():
             setattr(dpn, f, fn)
-    parts, cats, other = {}, {}, {}
-    for e in prof.key_averages():
-        if e.key.startswith("part::"):
-            parts[e.key[6:]] = e.cpu_time_total / 1e3 / iters
-        else:
-            c = _op_category(e.key)
-            cats[c] = cats.get(c, 0.0) + e.self_cpu_time_total / 1e3 / iters
-            if c == "other":
-                other[e.key] = e.self_cpu_time_total / 1e3 / iters
-    frames = b * t
-    out = {"scale": scale, "batch": b, "steps": t, "resolution": res, "threads": torch.get_num_threads(),
-           "step_ms": 1e3 * wall, "frames_per_s": frames / wall, "parts_ms": parts, "categories_ms": cats}
+
+
+def _print_profile(out: dict, parts: dict, cats: dict, other: dict) -> None:
+    wall, frames = out["step_ms"] / 1e3, out["batch"] * out["steps"]
+    scale, b, t, res = out["scale"], out["batch"], out["steps"], out["resolution"]
     print(f"\nprofile of one training step, scale {scale}: batch {b} x {t} steps at {res}x{res}, "
           f"{out['threads']} threads: {1e3 * wall:.0f} ms ({frames / wall:.1f} frames/s, with the profiler's overhead)")
     total_fwd = parts.get("loss+forward", 0.0)
@@ -236,6 +189,67 @@ def profile_train_step(scale: str = "cpu", iters: int = 3, batch: int | None = N
     top = sorted(other.items(), key=lambda kv: -kv[1])[:8]
     out["other_top_ms"] = dict(top)
     print("\nlargest ops in 'other': " + ", ".join(f"{k} {v:.0f} ms" for k, v in top))
+
+
+def profile_train_step(scale: str = "cpu", iters: int = 3, batch: int | None = None) -> dict[str, Any]:
+    """Where one training step of the main job goes: ``model.training_loss`` on a ``[B, T]``
+    batch of synthetic sequences (the scale's batch, steps and resolution; the memory, its
+    warp and backpropagation through time included), backward and Adam, under
+    ``torch.profiler``. Returns (and prints) milliseconds per step by forward part (the model's
+    sub-modules, the cross-convolution, the memory's forward splat, the loss), and self CPU time
+    by op category over the whole step (forward + backward + optimizer)."""
+    from tensordict import TensorDict
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    from densephys import keys
+    from densephys.actions import ACTION_VECTOR_DIM
+    from densephys.config import model_config_from, train_config_from
+    from densephys.data.splits import steps_per_sequence
+    from densephys.models import DensePhysNet
+
+    cfg = compose_scale(scale)
+    mcfg = model_config_from(cfg.model)
+    b = batch or train_config_from(cfg.train).batch_size
+    t = steps_per_sequence(cfg)
+    res = int(cfg.env.task.resolution)
+    torch.manual_seed(0)
+    net = DensePhysNet(mcfg)
+    net.train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    seg = torch.zeros(b, t, res, res, dtype=torch.uint8)
+    seg[..., res // 3: res // 2, res // 3: res // 2] = 1
+    td = TensorDict({keys.DEPTH: 0.7 - 0.03 * torch.rand(b, t, 1, res, res), keys.ACTION_VECTOR: torch.rand(b, t, ACTION_VECTOR_DIM),
+                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
+                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, res, res)}}, [b, t])
+    def step():
+        with record_function("part::loss+forward"):
+            loss, _ = net.training_loss(td.clone())
+        opt.zero_grad(set_to_none=True)
+        with record_function("part::backward"):
+            loss.backward()
+        with record_function("part::optimizer"):
+            opt.step()
+
+    with _part_ranges(net):
+        step()  # warm-up
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            t0 = time.perf_counter()
+            for _ in range(iters):
+                step()
+            wall = (time.perf_counter() - t0) / iters
+    parts, cats, other = {}, {}, {}
+    for e in prof.key_averages():
+        if e.key.startswith("part::"):
+            parts[e.key[6:]] = e.cpu_time_total / 1e3 / iters
+        else:
+            c = _op_category(e.key)
+            cats[c] = cats.get(c, 0.0) + e.self_cpu_time_total / 1e3 / iters
+            if c == "other":
+                other[e.key] = e.self_cpu_time_total / 1e3 / iters
+    frames = b * t
+    out = {"scale": scale, "batch": b, "steps": t, "resolution": res, "threads": torch.get_num_threads(),
+           "step_ms": 1e3 * wall, "frames_per_s": frames / wall, "parts_ms": parts, "categories_ms": cats}
+    _print_profile(out, parts, cats, other)
     return out
 
 
