@@ -173,15 +173,16 @@ def test_ablation_end_to_end(smoke_dirs):
     # two training processes at once: the 4 new runs train in subprocesses (datasets collected first)
     res = run_experiment(["experiment=ablation", "experiment.seeds=[0]", "experiment.jobs=2", *smoke_dirs["common"]])
     for r in res["runs"]:
-        if r["env"] != "slide_collide":
+        if r["env"] not in ("slide_collide", "slide"):  # slide: trained by the novel-task test above
             assert not r["reused"] and "done in" in (Path(r["folder"]) / "train.log").read_text()
     rows = {r["name"]: r for r in res["tables"]["rows"]}
     assert set(rows) == {"slow_push", "slide", "collide", "slow_push_collide", "slide_collide"}
     md = (smoke_dirs["base"] / "results" / "smoke" / "ablation.md").read_text()
     assert "sliding + collision" in md and "8.87" in md and "## Targets" in md
     assert all(0 <= r["oracle"]["mass"] <= 29 for r in rows.values()) and "exact-motion oracle" in md
-    # the slide_collide DensePhysNet run of the decoding experiment is reused
-    assert [r["reused"] for r in res["runs"] if r["env"] == "slide_collide"] == [True]
+    # the slide_collide DensePhysNet run of the decoding experiment is reused, and so is the slide
+    # run that the novel-task experiment trained
+    assert [r["reused"] for r in res["runs"] if r["env"] in ("slide_collide", "slide")] == [True, True]
 
 
 def test_materials_end_to_end(smoke_dirs):

@@ -255,9 +255,9 @@ def test_planner_in_a_collector_with_targets_drawn_at_reset(env):
     planner = FlowPlanner(net, Camera.from_info(env.camera_info()), cfg.max_objects)
     tenv = TransformedEnv(env, Compose(SlideTarget(radius=0.08, seed=0), net.make_tensordict_primer()))
     policy = ExploreThenPlan(BalancedRandomPolicy(cfg, seed=0), planner, explore_steps=1)
-    collector = Collector(tenv, policy, frames_per_batch=4, total_frames=4)
+    collector = Collector(tenv, policy, frames_per_batch=4, total_frames=8)  # not run to its end: that closes the env
     batch = next(iter(collector))
-    collector.shutdown()
+    collector.shutdown(close_env=False)  # the env is the session's, shared with other tests
     assert batch.numel() == 4
     target = batch[keys.TARGET].reshape(-1, 2)
     assert torch.isfinite(target).all() and (target.abs() <= cfg.workspace_half).all()
