@@ -376,21 +376,29 @@ class DensePhysTask(BaseEnv):
             if o._bodies[0].is_enabled:
                 o._bodies[0].disable()
             o._objs[0].set_pose(sapien.Pose(self._park_position(k)))
-        placed: list[tuple[np.ndarray, float]] = []
-        for slot, k in enumerate(chosen):
-            r = self.shapes[k].radius
-            for _ in range(1000):
-                p = rng.uniform(-c.start_half, c.start_half, size=2)
-                if all(np.linalg.norm(p - q) > r + rq + 0.01 for q, rq in placed):
-                    break
-            else:
-                raise RuntimeError("could not place objects without overlap; lower num_objects or raise start_half")
-            placed.append((p, r))
-            o = self.objects[k]
-            o._objs[0].set_pose(sapien.Pose([p[0], p[1], 0.0], _quat_z(rng.uniform(0, 2 * math.pi))))
-            o._bodies[0].enable()
-            self._set_body(o, [p[0], p[1], 0.0], o._objs[0].pose.q)
-            self._set_physics(k, self._props.mass[slot], self._props.friction[slot])
+        # each object at a random free spot; if one finds none (crowded scenes), all start again
+        # (a scene placed at the first attempt draws exactly what it did before this retry existed)
+        for _attempt in range(100):
+            placed: list[tuple[np.ndarray, float]] = []
+            for slot, k in enumerate(chosen):
+                r = self.shapes[k].radius
+                for _ in range(1000):
+                    p = rng.uniform(-c.start_half, c.start_half, size=2)
+                    if all(np.linalg.norm(p - q) > r + rq + 0.01 for q, rq in placed):
+                        break
+                else:
+                    break  # no room for this one: start the scene again
+                placed.append((p, r))
+                o = self.objects[k]
+                o._objs[0].set_pose(sapien.Pose([p[0], p[1], 0.0], _quat_z(rng.uniform(0, 2 * math.pi))))
+                o._bodies[0].enable()
+                self._set_body(o, [p[0], p[1], 0.0], o._objs[0].pose.q)
+                self._set_physics(k, self._props.mass[slot], self._props.friction[slot])
+            if len(placed) == len(chosen):
+                break
+        else:
+            raise RuntimeError(f"could not place {len(chosen)} objects without overlap in 100 attempts; lower "
+                               f"num_objects or raise start_half ({c.start_half})")
         self._active = chosen
         self._park_striker()
         self._set_body(self.pusher, _PARK + [0, -1, c.pusher_radius], [1, 0, 0, 0])

@@ -247,3 +247,26 @@ def test_sequences_end_with_truncated(env):
     finally:
         e.close()
     assert make_env("slide", **SMALL).max_steps == 9  # the config's steps_per_sequence by default
+
+
+def test_crowded_scenes_are_placed_without_overlap():
+    """4 objects in the 2-object start box: a scene that finds no free spot starts again."""
+    import numpy as np
+
+    from densephys.envs import load_env_config
+    from densephys.envs.task import DensePhysTask
+
+    from ..conftest import SMALL
+
+    task = DensePhysTask(task_config=load_env_config("two_objects", num_objects=4, shape_split="test", **SMALL),
+                         obs_mode="none")
+    try:
+        for seed in range(40):
+            task.reset(seed=seed)
+            p = task.object_poses()[:4, :2]
+            r = np.array([task.shapes[k].radius for k in task.physics()["shape_id"][:4]])
+            for i in range(4):
+                for j in range(i):
+                    assert np.linalg.norm(p[i] - p[j]) > r[i] + r[j], (seed, i, j)
+    finally:
+        task.close()
