@@ -109,6 +109,9 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
                 gap = base[p]["mean"] - single[p]["mean"]
                 targets.append(f"- 2 objects, {p}: within 1.0 of the single-object decoding row ({base[p]['mean']:.2f} vs "
                                f"{single[p]['mean']:.2f}, {gap:+.2f}): " + ("**yes**" if abs(gap) <= 1.0 else "**no**"))
+    if base and all(base[p]["mean"] is not None and base[p]["mean"] > 7.5 for p in PROPS):
+        targets.append("- (these 'within 1.0' checks are vacuous here: the 2-object D_err is worse than predicting the "
+                       "middle bin, 7.5, so there is no information for more objects to lose)")
     figures = {"objects": _plot(out_dir, exp.name, rows, single)}
     tables = {"rows": rows, "single_object": single, "seconds": time.perf_counter() - t_start}
     notes = ["D_err (30 bins) of each object's friction and mass, decoded from the bounding-box features of its own "
