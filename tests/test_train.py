@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from densephys.runs import ConfigError, load_checkpoint
+from densephys.runs import ConfigError, load_checkpoint, save_checkpoint
 from densephys.training import run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -119,6 +119,23 @@ def test_resume_continues_the_curve(smoke_run):
     with pytest.raises(ConfigError, match=r"train\.batch_size"):
         run(_compose(_overrides(smoke_run, "resume", "train.epochs=3", "train.batch_size=2")))
     assert load_checkpoint(folder / "checkpoint.pt")["global_step"] == 4
+
+
+def test_resume_accepts_a_checkpoint_older_than_a_model_field(smoke_run):
+    """A checkpoint saved before a model field existed resumes (the field had its default then);
+    one whose model config differs is refused, naming the field."""
+    run(_compose(_overrides(smoke_run, "old-ckpt", "train.epochs=1")))
+    path = smoke_run["run_dir"] / "old-ckpt" / "checkpoint.pt"
+    ckpt = load_checkpoint(path)
+    del ckpt["model_config"]["object_weight"]  # as saved before the field was added
+    save_checkpoint(path, ckpt)
+    m = run(_compose(_overrides(smoke_run, "old-ckpt", "train.epochs=2")))
+    assert m["global_step"] == 4
+    ckpt = load_checkpoint(path)
+    ckpt["model_config"]["kernel_size"] = 3
+    save_checkpoint(path, ckpt)
+    with pytest.raises(ConfigError, match=r"kernel_size: 3 there, \d+ asked"):
+        run(_compose(_overrides(smoke_run, "old-ckpt", "train.epochs=3")))
 
 
 def test_streamed_data_trains_and_probes_exactly_as_in_ram(smoke_run):

@@ -298,6 +298,16 @@ def stage_model(job: Job) -> None:
     job.run_id = new_run_id()
 
 
+def _with_defaults(stored: dict, config_cls) -> dict:
+    """A checkpoint's model config with the fields added to ``config_cls`` since it was saved
+    set to their defaults (the behaviour the run was trained with)."""
+    out = dict(stored)
+    for f in dataclasses.fields(config_cls):
+        if f.name not in out and f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+    return out
+
+
 def stage_resume(job: Job) -> None:
     """Continue from the run folder's checkpoint, refusing one of another model or config."""
     mname, mcfg, ckpt_path = job.model_name, job.model_config, job.checkpoint
@@ -307,10 +317,13 @@ def stage_resume(job: Job) -> None:
             raise ConfigError(
                 f"{ckpt_path} holds a checkpoint of model {ckpt.get('model_name', 'densephysnet')!r}, "
                 f"not model.name={mname!r}; use another run_name or delete the run folder")
-        if ckpt["model_config"] != dataclasses.asdict(mcfg):
+        stored = _with_defaults(ckpt["model_config"], type(mcfg))
+        if stored != dataclasses.asdict(mcfg):
+            diffs = {k: (stored.get(k), v) for k, v in dataclasses.asdict(mcfg).items() if stored.get(k) != v}
             raise ConfigError(
-                f"{ckpt_path} holds a checkpoint of another {mname} config ({ckpt['model_config']}) than "
-                f"this run's ({dataclasses.asdict(mcfg)}); use another run_name or delete the run folder")
+                f"{ckpt_path} holds a checkpoint of another {mname} config than this run's: "
+                + ", ".join(f"{k}: {a!r} there, {b!r} asked" for k, (a, b) in diffs.items())
+                + "; use another run_name or delete the run folder")
         if "config" in ckpt:  # checkpoints of every version since the config was stored
             diffs = config_differences(ckpt["config"], job.resolved, ignore=("train.epochs", "probe"))
             if diffs:
