@@ -70,12 +70,11 @@ def test_every_model_field_comes_from_its_dataclass_and_is_typed():
         compose("config", ["model.channels=abc"])
 
 
-def test_bf16_autocast_is_for_cuda_only():
+def test_amp_modes():
     from densephys.cli import compose
     from densephys.config import ConfigError, train_config_from
 
     assert train_config_from(compose("config", []).train).amp == "off"
-    with pytest.raises(ConfigError, match=r"train.amp=bf16 is for CUDA"):
-        train_config_from(compose("config", ["train.amp=bf16", "train.device=cpu"]).train)
+    assert train_config_from(compose("config", ["train.amp=bf16", "train.device=cpu"]).train).amp == "bf16"
     with pytest.raises(ConfigError, match=r"train.amp must be one of \('off', 'bf16'\)"):
         train_config_from(compose("config", ["train.amp=fp8"]).train)

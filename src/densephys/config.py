@@ -42,8 +42,10 @@ class TrainConfig:
         grad_clip: max global gradient norm (null: no clipping).
         num_threads: torch CPU threads (null: torch's default).
         device: ``auto`` (cuda if available), ``cpu`` or ``cuda``.
-        amp: ``off`` or ``bf16``: the training step's forward under bfloat16 autocast (CUDA only;
-            the CPU path is unchanged).
+        amp: ``off`` or ``bf16``: the training step's forward under bfloat16 autocast (CUDA, or
+            a CPU with native bfloat16: measured 1.36x the frames/s of float32 on the 2-core
+            Xeon with AMX, ``python -m densephys.bench model --amp bf16``). Validation, the probe
+            and inference stay in float32.
         seed: seed of the model init and the batch order.
         max_train_sequences: use only the first this many train sequences (null: all).
         val_sequences: test-split sequences validated after each epoch (null: all); the final
@@ -101,9 +103,6 @@ class TrainConfig:
             raise ConfigError(f"train.device must be one of {DEVICES}, got {self.device!r}")
         if self.amp not in AMP_MODES:
             raise ConfigError(f"train.amp must be one of {AMP_MODES}, got {self.amp!r}")
-        if self.amp != "off" and self.device == "cpu":
-            raise ConfigError(f"train.amp={self.amp} is for CUDA (train.device=cuda or auto on a GPU machine); "
-                              "the CPU path trains in float32")
 
 
 @dataclasses.dataclass(frozen=True)

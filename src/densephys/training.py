@@ -253,11 +253,25 @@ def thread_limits(n: int | None):
 def setup_job(cfg: DictConfig) -> Job:
     """Validate the config nodes, make the run folder, set threads and device."""
     tcfg = train_config_from(cfg.train)
+    device = resolve_device(tcfg.device)
+    check_amp(tcfg.amp, device)
     folder = run_folder(cfg)
     folder.mkdir(parents=True, exist_ok=True)
     return Job(cfg=cfg, model_name=model_name_from(cfg.model), model_config=model_config_from(cfg.model), train=tcfg,
-               probe=probe_config_from(cfg.probe), folder=folder, device=resolve_device(tcfg.device),
+               probe=probe_config_from(cfg.probe), folder=folder, device=device,
                resolved=OmegaConf.to_container(cfg, resolve=True))
+
+
+def check_amp(amp: str, device: torch.device) -> None:
+    """Refuse ``train.amp=bf16`` where the device has no bfloat16 kernels."""
+    if amp != "bf16":
+        return
+    if device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        raise ConfigError("train.amp=bf16: this CPU has no bfloat16 support in oneDNN (it needs AVX512-BF16 or "
+                          "AMX); use train.amp=off")
+    if device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise ConfigError(f"train.amp=bf16: {torch.cuda.get_device_name(device)} has no bfloat16 support; "
+                          "use train.amp=off")
 
 
 def stage_datasets(job: Job) -> None:
@@ -385,7 +399,7 @@ def _train_epoch(job: Job) -> None:
     lr = job.optimizer.param_groups[0]["lr"]
     run_loss, run_n, run_frames = 0.0, 0, 0
     t_log = time.perf_counter()
-    amp = tcfg.amp == "bf16" and job.device.type == "cuda"
+    amp = tcfg.amp == "bf16"
     for idx in iterate_batches(len(data), tcfg.batch_size, generator=gen):
         with torch.autocast(device_type=job.device.type, dtype=torch.bfloat16, enabled=amp):
             loss, _ = model.training_loss(data.training_input(idx, job.device))

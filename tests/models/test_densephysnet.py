@@ -278,6 +278,63 @@ def test_forward_splat_moves_features_with_flow():
     torch.testing.assert_close(forward_splat(r, torch.zeros(2, 2, 5, 6)), r)
 
 
+def test_forward_splat_in_bfloat16_lands_where_float32_does():
+    """Pixel indices of a 32x32 grid are not exact in bfloat16 (31 * 32 + 31 rounds to 1024):
+    the splat computes positions in float32 whatever the features' dtype."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 4, 32, 32, generator=g)
+    flow = 3 * torch.randn(2, 2, 32, 32, generator=g)
+    out = forward_splat(x.bfloat16(), flow.bfloat16())
+    assert out.dtype == torch.bfloat16
+    torch.testing.assert_close(out.float(), forward_splat(x.bfloat16().float(), flow.bfloat16().float()),
+                               atol=2e-2, rtol=1e-2)
+    torch.testing.assert_close(forward_splat(x.bfloat16().float(), flow.bfloat16().float()),
+                               forward_splat(x.bfloat16().float().double(), flow.bfloat16().double()).float())
+
+
+def test_cross_convolution_keeps_the_callers_dtype_and_format():
+    x = torch.randn(2, 4, 9, 11)
+    k = torch.randn(2, 4, 5, 5)
+    ref = cross_convolution(x, k)
+    assert ref.is_contiguous()  # out in the features' memory format
+    cl = cross_convolution(x.contiguous(memory_format=torch.channels_last), k)
+    assert cl.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(cl, ref)
+    out = cross_convolution(x.bfloat16(), k.bfloat16())
+    assert out.dtype == torch.bfloat16
+    torch.testing.assert_close(out.float(), cross_convolution(x.bfloat16().float(), k.bfloat16().float()),
+                               atol=3e-2, rtol=1e-2)
+
+
+@pytest.mark.skipif(not torch.ops.mkldnn._is_mkldnn_bf16_supported(), reason="no bfloat16 on this CPU")
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_bf16_autocast_training_step_tracks_float32(channels_last):
+    """Under CPU bfloat16 autocast the loss and the gradient are float32's within bfloat16
+    rounding, and the memory stays in bfloat16 (a float32 memory would promote every step)."""
+    cfg = dataclasses.replace(TINY, memory="warp", norm="group", channels_last=channels_last, image_size=(H, W))
+    net = DensePhysNet(cfg)
+    td = _inputs((3, 4))
+    td[keys.IS_INIT][:, 0] = True
+    td[keys.NEXT, keys.FLOW] = torch.randn(3, 4, 2, H, W, generator=torch.Generator().manual_seed(2))
+
+    def loss_and_grad(amp):
+        net.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            loss, _ = net.training_loss(td.clone())
+        loss.backward()
+        return loss.detach(), torch.cat([p.grad.flatten() for p in net.parameters()])
+
+    l32, g32 = loss_and_grad(False)
+    l16, g16 = loss_and_grad(True)
+    assert l16.dtype == torch.float32
+    assert abs(l16 - l32) / l32 < 0.02, (l16, l32)
+    assert F.cosine_similarity(g16, g32, dim=0) > 0.98
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = net.step(td[:, 0][keys.DEPTH], td[:, 0][keys.ACTION_VECTOR])
+    assert out.next_state.dtype == out.r_p.dtype == torch.bfloat16
+    assert out.flow.dtype == torch.bfloat16
+
+
 def test_normalize_depth():
     d = torch.full((2, 1, 6, 6), 1.0)
     d[0, 0, 1, 1] = 0.95  # an object 5 cm above the table

@@ -286,13 +286,20 @@ def cross_convolution(features: torch.Tensor, kernels: torch.Tensor) -> torch.Te
             f"got {tuple(kernels.shape)}"
         )
     k = kernels.shape[-1]
-    out = F.conv2d(
-        features.reshape(1, n * c, h, w),  # [1, N*C, H, W]
-        kernels.reshape(n * c, 1, k, k),  # [N*C, 1, k, k]
-        padding=k // 2,
-        groups=n * c,
-    )  # [1, N*C, H, W]
-    return out.view(n, c, h, w)
+    dtype = features.dtype
+    # float32 and channels_last whatever the caller's dtype and format: measured on a 2-core Xeon
+    # (16 x 32 x 32x32, k = 5, forward + backward), 12.8 ms against 18.2 ms contiguous and
+    # 20-45 ms in bfloat16 (oneDNN's depthwise weight gradient)
+    with torch.autocast(features.device.type, enabled=False):
+        out = F.conv2d(
+            features.float().reshape(1, n * c, h, w).contiguous(memory_format=torch.channels_last),
+            kernels.float().reshape(n * c, 1, k, k),  # [N*C, 1, k, k]
+            padding=k // 2,
+            groups=n * c,
+        )  # [1, N*C, H, W]
+    fmt = torch.channels_last if features.is_contiguous(memory_format=torch.channels_last) and not \
+        features.is_contiguous() else torch.contiguous_format
+    return out.reshape(n, c, h, w).to(dtype).contiguous(memory_format=fmt)  # the features' dtype and format
 
 
 def forward_splat(features: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
@@ -317,9 +324,13 @@ def forward_splat(features: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
         ``[N, C, H, W]`` warped features.
     """
     n, c, h, w = features.shape
-    flow = flow.detach().to(features.dtype)
-    rows = torch.arange(h, device=features.device, dtype=features.dtype).view(1, h, 1)
-    cols = torch.arange(w, device=features.device, dtype=features.dtype).view(1, 1, w)
+    out_dtype = features.dtype
+    # positions and weights in float32 whatever the features' dtype: pixel indices up to H*W are
+    # not exact in bfloat16 (8 bits of mantissa)
+    features = features.float()
+    flow = flow.detach().float()
+    rows = torch.arange(h, device=features.device, dtype=torch.float32).view(1, h, 1)
+    cols = torch.arange(w, device=features.device, dtype=torch.float32).view(1, 1, w)
     tx = cols + flow[:, 0]  # [N, H, W] target column
     ty = rows + flow[:, 1]  # [N, H, W] target row
     importance = torch.exp(flow.norm(dim=1).clamp(max=_SPLAT_MAX_IMPORTANCE))  # [N, H, W]
@@ -339,7 +350,7 @@ def forward_splat(features: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
         index = (yi.clamp(0, h - 1) * w + xi.clamp(0, w - 1)).long().reshape(n, 1, h * w)
         num = num.scatter_add(2, index.expand(n, c, h * w), src * weight)
         den = den.scatter_add(2, index, weight)
-    return (num / den.clamp_min(_SPLAT_EPS)).view(n, c, h, w)
+    return (num / den.clamp_min(_SPLAT_EPS)).view(n, c, h, w).to(out_dtype)
 
 
 def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
@@ -629,7 +640,7 @@ class DensePhysNet(TensorDictModuleBase):
             ``(loss, {"loss": loss detached, "mse": plain MSE detached})``.
         """
         out = self._forward_sequence(tensordict, keep=("flow",))
-        pred = out.get(keys.PRED_FLOW)
+        pred = out.get(keys.PRED_FLOW).float()  # the loss in float32, under autocast too
         target = tensordict.get(keys.NEXT_FLOW).to(pred.dtype)
         sq = (pred - target).square()
         mse = sq.mean()
@@ -669,9 +680,14 @@ class DensePhysNet(TensorDictModuleBase):
     def _param(self) -> torch.Tensor:
         return next(self.parameters())
 
-    def _prepare_image(self, x: torch.Tensor) -> torch.Tensor:
+    def _prepare_image(self, x: torch.Tensor, autocast_dtype: bool = False) -> torch.Tensor:
+        """``x`` on the module's device, in its dtype (or, with ``autocast_dtype``, in autocast's
+        when autocast is on) and memory format."""
         p = self._param()
-        x = x.to(device=p.device, dtype=p.dtype)
+        dtype = p.dtype
+        if autocast_dtype and torch.is_autocast_enabled(p.device.type):
+            dtype = torch.get_autocast_dtype(p.device.type)
+        x = x.to(device=p.device, dtype=dtype)
         if self.config.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         return x
@@ -741,8 +757,9 @@ class DensePhysNet(TensorDictModuleBase):
         n, _, h, w = depth.shape
         if state is None:
             state = depth.new_zeros(n, *self.state_shape(h, w))
-        else:
-            state = self._prepare_image(state)
+        # the memory in the convs' dtype under autocast: a float32 memory would promote the gate
+        # and every residual add to float32, and each conv would cast its input back
+        state = self._prepare_image(state, autocast_dtype=True)
         if is_init is not None:
             reset = is_init.to(device=p.device, dtype=torch.bool).reshape(n, 1, 1, 1)
             state = torch.where(reset, torch.zeros_like(state), state)
