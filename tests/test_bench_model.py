@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+
+import pytest
 import torch
 
 from densephys.bench_model import conv_gflops, main
@@ -18,9 +21,18 @@ def test_bench_model_main_prints_table(capsys):
     rows = out["runs"][0]["rows"]
     assert {r["channels_last"] for r in rows} == {False, True}
     for r in rows:
-        assert r["scale"] == "smoke" and r["batch"] == 4 and r["resolution"] == 32
+        assert r["scale"] == "smoke" and r["batch"] == 4 and r["resolution"] == 32 and r["steps"] == 3
         assert r["frames_per_s"] > 0 and r["ceiling_frames_per_s"] > 0
         assert r["fraction_of_ceiling"] == r["frames_per_s"] / r["ceiling_frames_per_s"]
+        assert r["frames_per_s"] == r["batch"] * r["steps"] / r["step_s"]
+    # the last line is the machine-readable summary of the float32 row in the configured format
+    last = text.strip().splitlines()[-1]
+    m = re.fullmatch(r"training: ([\d.]+) frames/s, ([\d.]+) GFLOP/s, ([\d.]+) of the conv ceiling "
+                     r"\(smoke scale, (\d+) threads\)", last)
+    assert m, last
+    row = next(r for r in rows if r["amp"] == "off" and r["default_format"])
+    assert float(m.group(1)) == pytest.approx(row["frames_per_s"], abs=0.06)
+    assert float(m.group(3)) == pytest.approx(row["fraction_of_ceiling"], abs=0.006)
 
 
 def test_conv_gflops_positive():

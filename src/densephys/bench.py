@@ -11,7 +11,9 @@ steps taken, plus
 one bare SAPIEN render (depth + segmentation) per interaction. "physics ms" is the time of the
 interaction loop, "(PhysX part)" the time spent inside PhysX steps of our scene (the rest is the
 Python driving the pusher / striker and the rest checks); times are per interaction, renders
-per frame.
+per frame. It then times a whole collection (``densephys.data.collect``, 2000 sequences by
+default) with 1 and with 2 worker processes, and ends with the summary line
+``collection: <n> interactions/s per process, <ratio>x the floor (64x64); 2 workers <s>x one``.
 
 ``planner``: milliseconds per planned slide (64 candidates in one batched step) of DensePhysNet's
 slide-to-target planner at the cpu scale, and of the simulated reference (64 SAPIEN slides).
@@ -133,6 +135,48 @@ def bench_env(resolutions=(64, 160), sequences: int = 20, steps: int = 9) -> lis
               f"| {r['overhead_ms']:.2f} | {r['sim_steps']:.0f} | {r['sim_steps'] * r['bare_step_us'] / 1e3:.2f} "
               f"| {r['bare_render_ms']:.2f} |")
     return rows
+
+
+def bench_workers(sequences: int = 2000, workers=(1, 2), resolution: int = 64, steps: int = 9,
+                  folder: str | None = None) -> dict[int, float]:
+    """Wall seconds of :func:`densephys.data.collect` of ``sequences`` slide+collide sequences at
+    ``resolution`` with each number of ``workers`` (env processes), each into a fresh folder
+    (removed afterwards unless ``folder`` is given), start-up and shader compilation included.
+    Prints one line per count and returns ``{workers: seconds}``."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from densephys.data.collect import collect
+    from densephys.envs import load_env_config
+
+    cfg = load_env_config("slide_collide", resolution=resolution)
+    root = Path(folder) if folder else Path(tempfile.mkdtemp(prefix="densephys-bench-workers-"))
+    out = {}
+    try:
+        for w in workers:
+            path = root / f"workers{w}"
+            shutil.rmtree(path, ignore_errors=True)
+            t0 = time.perf_counter()
+            collect(path, cfg, steps, sequences, seed=0, workers=w, progress=False)
+            out[w] = time.perf_counter() - t0
+            print(f"collect {sequences} x {steps} at {resolution}x{resolution}, {w} worker(s): {out[w]:.1f} s "
+                  f"({sequences * steps / out[w]:.1f} interactions/s)", flush=True)
+            shutil.rmtree(path, ignore_errors=True)
+    finally:
+        if folder is None:
+            shutil.rmtree(root, ignore_errors=True)
+    return out
+
+
+def collection_summary(row: dict, worker_seconds: dict[int, float] | None) -> str:
+    """``collection: <n> interactions/s per process, <ratio>x the floor (64x64); 2 workers <s>x one``."""
+    line = (f"collection: {row['per_s']:.1f} interactions/s per process, {row['floor_per_s'] / row['per_s']:.2f}x "
+            f"the floor ({row['resolution']}x{row['resolution']})")
+    if worker_seconds and 1 in worker_seconds and len(worker_seconds) > 1:
+        w = max(worker_seconds)
+        line += f"; {w} workers {worker_seconds[1] / worker_seconds[w]:.2f}x one"
+    return line
 
 
 def bench_physics(num_shapes: int = 24, grid: int = 6, **task_fields) -> dict[str, dict]:
@@ -346,8 +390,14 @@ def main(argv=None) -> None:
     p.add_argument("--resolutions", type=int, nargs="+", default=[64, 160])
     p.add_argument("--sequences", type=int, default=20)
     p.add_argument("--steps", type=int, default=9)
+    p.add_argument("--worker-sequences", type=int, default=2000,
+                   help="sequences of the 1-vs-2-worker collection (0: skip it)")
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     a = p.parse_args(argv[1:])
-    bench_env(a.resolutions, a.sequences, a.steps)
+    rows = bench_env(a.resolutions, a.sequences, a.steps)
+    ws = bench_workers(a.worker_sequences, a.workers, a.resolutions[0], a.steps) if a.worker_sequences else None
+    print(collection_summary(rows[0], ws))
+    return {"rows": rows, "worker_seconds": ws}
 
 
 if __name__ == "__main__":

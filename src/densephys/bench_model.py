@@ -1,29 +1,34 @@
 """Training-speed benchmark of DensePhysNet: ``python -m densephys.bench_model`` (or
 ``python -m densephys.bench model``).
 
-For each scale (default ``cpu`` and ``paper``; the model, resolution and batch size come from
-that scale's composed config) it times one training step (forward + MSE loss + backward +
-Adam step, train mode) on a batch of frames and prints frames/s beside this machine's ceiling
-for the same work:
+For each scale (default ``cpu`` and ``paper``; the model, resolution, batch size and sequence
+length come from that scale's composed config) it times the main job's training step
+(``training_loss`` on a batch of whole sequences, the memory carried between steps, then
+backward and Adam; train mode), in float32 and under bfloat16 autocast (``--amp``), in both
+memory formats, and prints frames/s beside this machine's ceiling for the same work:
 
     ceiling frames/s = conv GFLOP/s / (3 x 2 x MACs per frame)
 
 where ``MACs per frame`` is :func:`densephys.models.flops_per_frame` (a MAC count; FLOPs = 2 x
 MACs), the factor 3 counts forward + the two backward convolutions (input and weight
-gradients), and ``conv GFLOP/s`` is what torch reaches here, measured in the same run, on one
-big 3x3 convolution (forward + backward: ``batch x 64 x 64 x 64 -> 64`` channels). The model-shaped
-convolution (the residual blocks' ``C -> C`` 3x3 at the feature resolution) is timed too, as the
-ceiling for the model's own layer sizes. Both memory formats (contiguous, channels_last) are
-timed; the report says which is faster here.
+gradients), and ``conv GFLOP/s`` is what torch reaches here in float32, measured in the same
+run, on one big 3x3 convolution (forward + backward: ``batch x 64 x 64 x 64 -> 64`` channels),
+in the row's memory format. A bfloat16 row's ratio is against that float32 ceiling (it may pass
+1 where the CPU has AMX).
 
 On a CPU the paper's model (160x160, 50 blocks, ~50 GMAC per frame) takes seconds per frame, so
-its batch is capped (``--max-batch-cpu``, default 2); on a GPU the config's batch is used.
+its batch is capped (``--max-batch-cpu``, default 2) and its sequences are 1 step; on a GPU the
+config's batch is used.
+
+The last line is the summary of the first scale in its configured memory format, float32::
+
+    training: <frames/s> frames/s, <GFLOP/s> GFLOP/s, <ratio> of the conv ceiling (cpu scale, <n> threads)
 
 Usage::
 
     python -m densephys.bench_model                       # cpu and paper scales
     python -m densephys.bench_model --scales cpu --iters 5
-    python -m densephys.bench_model --threads 1 2 --json out.json
+    python -m densephys.bench_model --threads 1 2 --amp off --json out.json
     python -m densephys.bench_model --profile --scales cpu   # where one training step's time goes
 """
 
@@ -88,24 +93,42 @@ def conv_gflops(batch: int, channels: int, height: int, width: int, device: torc
     return flops / t / 1e9
 
 
-def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.device,
-                    iters: int = 5, warmup: int = 2) -> float:
-    """Seconds of one training step (forward, MSE, backward, Adam) on ``batch`` frames."""
+def synthetic_sequences(batch: int, steps: int, res: int, device: torch.device | str = "cpu"):
+    """A ``[batch, steps]`` tensordict shaped like the training data (depth, action vector,
+    is_init, segmentation, next flow), random but plausible (a table at 0.7 m)."""
+    from tensordict import TensorDict
+
+    from densephys import keys
     from densephys.actions import ACTION_VECTOR_DIM
+
+    seg = torch.zeros(batch, steps, res, res, dtype=torch.uint8)
+    seg[..., res // 3: res // 2, res // 3: res // 2] = 1
+    is_init = torch.zeros(batch, steps, 1, dtype=torch.bool)
+    is_init[:, 0] = True
+    return TensorDict({keys.DEPTH: 0.7 - 0.03 * torch.rand(batch, steps, 1, res, res),
+                       keys.ACTION_VECTOR: torch.rand(batch, steps, ACTION_VECTOR_DIM), keys.IS_INIT: is_init,
+                       keys.SEGMENTATION: seg, keys.NEXT: {keys.FLOW: torch.randn(batch, steps, 2, res, res)}},
+                      [batch, steps], device=device)
+
+
+def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.device,
+                    iters: int = 5, warmup: int = 2, steps: int = 1, amp: bool = False) -> float:
+    """Seconds of one training step of the main job (``training_loss`` on ``batch`` sequences of
+    ``steps`` interactions, the memory carried between them, then backward and Adam), with the
+    forward under bfloat16 autocast if ``amp``. Frames per step: ``batch x steps``."""
     from densephys.models import DensePhysNet
 
+    if height != width:
+        raise ValueError(f"time_train_step: square images only, got {height}x{width}")
     torch.manual_seed(0)
     net = DensePhysNet(mcfg).to(device)
     net.train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3, betas=(0.9, 0.95))
-    depth = 0.7 - 0.03 * torch.rand(batch, 1, height, width, device=device)
-    action = torch.rand(batch, ACTION_VECTOR_DIM, device=device)
-    state = torch.randn(batch, *net.state_shape(height, width), device=device)
-    target = torch.randn(batch, 2, height, width, device=device)
+    td = synthetic_sequences(batch, steps, height, device)
 
     def step():
-        out = net.step(depth, action, state)
-        loss = F.mse_loss(out.flow, target)
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+            loss, _ = net.training_loss(td.clone())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -198,11 +221,8 @@ def profile_train_step(scale: str = "cpu", iters: int = 3, batch: int | None = N
     ``torch.profiler``. Returns (and prints) milliseconds per step by forward part (the model's
     sub-modules, the cross-convolution, the memory's forward splat, the loss), and self CPU time
     by op category over the whole step (forward + backward + optimizer)."""
-    from tensordict import TensorDict
     from torch.profiler import ProfilerActivity, profile, record_function
 
-    from densephys import keys
-    from densephys.actions import ACTION_VECTOR_DIM
     from densephys.config import model_config_from, train_config_from
     from densephys.data.splits import steps_per_sequence
     from densephys.models import DensePhysNet
@@ -216,11 +236,7 @@ def profile_train_step(scale: str = "cpu", iters: int = 3, batch: int | None = N
     net = DensePhysNet(mcfg)
     net.train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    seg = torch.zeros(b, t, res, res, dtype=torch.uint8)
-    seg[..., res // 3: res // 2, res // 3: res // 2] = 1
-    td = TensorDict({keys.DEPTH: 0.7 - 0.03 * torch.rand(b, t, 1, res, res), keys.ACTION_VECTOR: torch.rand(b, t, ACTION_VECTOR_DIM),
-                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
-                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, res, res)}}, [b, t])
+    td = synthetic_sequences(b, t, res)
     def step():
         with record_function("part::loss+forward"):
             loss, _ = net.training_loss(td.clone())
@@ -254,41 +270,56 @@ def profile_train_step(scale: str = "cpu", iters: int = 3, batch: int | None = N
 
 
 def bench_scale(scale: str, device: torch.device, iters: int, max_batch_cpu: int,
-                batch_override: int | None, conv_ref: dict[bool, float]) -> list[dict[str, Any]]:
-    from densephys.models import flops_per_frame
+                batch_override: int | None, conv_ref: dict[bool, float],
+                amps: tuple[bool, ...] = (False,)) -> list[dict[str, Any]]:
+    """Rows of figures of one scale's training step, for both memory formats and each of
+    ``amps`` (bfloat16 autocast off / on). The step is the main job's: whole sequences of the
+    scale's length, except where one frame costs over 2 GMAC on a CPU (the paper's model):
+    there the batch is capped at ``max_batch_cpu`` and sequences are 1 step long."""
     from densephys.config import model_config_from, train_config_from
+    from densephys.data.splits import steps_per_sequence
+    from densephys.models import flops_per_frame
 
     cfg = compose_scale(scale)
     mcfg = model_config_from(cfg.model)
     tcfg = train_config_from(cfg.train)
     res = int(cfg.env.task.resolution)
     batch = batch_override or tcfg.batch_size
-    note = ""
-    if device.type == "cpu" and batch > max_batch_cpu and flops_per_frame(mcfg, res, res) > 2e9:
-        note = f"batch capped {batch}->{max_batch_cpu} on CPU"
-        batch = max_batch_cpu
+    steps = steps_per_sequence(cfg)
     macs = flops_per_frame(mcfg, res, res)
+    note = ""
+    if device.type == "cpu" and macs > 2e9:
+        if batch > max_batch_cpu:
+            batch = max_batch_cpu
+        steps = 1
+        note = f"CPU: batch {batch}, 1-step sequences"
     hf, wf = mcfg.feature_size(res, res)
+    heavy = macs * batch * steps > 2e10 and device.type == "cpu"
     rows = []
-    for cl in (False, True):
-        m = dataclasses.replace(mcfg, channels_last=cl, image_size=(res, res))
-        heavy = macs * batch > 2e10
-        t = time_train_step(m, res, res, batch, device, iters=1 if heavy and device.type == "cpu" else iters,
-                            warmup=1)
-        fps = batch / t
-        shaped = conv_gflops(batch, mcfg.channels, hf, wf, device, cl, iters=2 if heavy else iters)
-        ceiling = conv_ref[cl] * 1e9 / (3 * 2 * macs)
-        ceiling_shaped = shaped * 1e9 / (3 * 2 * macs)
-        rows.append({
-            "scale": scale, "resolution": res, "features": f"{hf}x{wf}", "channels": mcfg.channels,
-            "res_blocks": mcfg.num_res_blocks, "batch": batch, "channels_last": cl,
-            "gmac_per_frame": macs / 1e9, "step_s": t, "frames_per_s": fps,
-            "achieved_gflops": fps * 3 * 2 * macs / 1e9,
-            "ceiling_frames_per_s": ceiling, "fraction_of_ceiling": fps / ceiling,
-            "model_shaped_conv_gflops": shaped, "ceiling_shaped_frames_per_s": ceiling_shaped,
-            "note": note,
-        })
+    for amp in amps:
+        for cl in (False, True):
+            m = dataclasses.replace(mcfg, channels_last=cl, image_size=(res, res))
+            t = time_train_step(m, res, res, batch, device, iters=1 if heavy else iters, warmup=1, steps=steps,
+                                amp=amp)
+            fps = batch * steps / t
+            ceiling = conv_ref[cl] * 1e9 / (3 * 2 * macs)
+            rows.append({
+                "scale": scale, "resolution": res, "features": f"{hf}x{wf}", "channels": mcfg.channels,
+                "res_blocks": mcfg.num_res_blocks, "batch": batch, "steps": steps, "channels_last": cl,
+                "amp": "bf16" if amp else "off", "default_format": cl == mcfg.channels_last,
+                "gmac_per_frame": macs / 1e9, "step_s": t, "frames_per_s": fps,
+                "achieved_gflops": fps * 3 * 2 * macs / 1e9,
+                "ceiling_frames_per_s": ceiling, "fraction_of_ceiling": fps / ceiling,
+                "note": note,
+            })
     return rows
+
+
+def summary_line(row: dict[str, Any], threads: int) -> str:
+    """``training: <frames/s> frames/s, <GFLOP/s> GFLOP/s, <ratio> of the conv ceiling (<scale> scale, <n> threads)``."""
+    amp = ", bf16 autocast" if row["amp"] == "bf16" else ""
+    return (f"training: {row['frames_per_s']:.1f} frames/s, {row['achieved_gflops']:.1f} GFLOP/s, "
+            f"{row['fraction_of_ceiling']:.2f} of the conv ceiling ({row['scale']} scale, {threads} threads{amp})")
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -302,6 +333,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--ref-batch", type=int, default=16, help="batch of the big reference conv")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    p.add_argument("--amp", nargs="+", default=["off", "bf16"], choices=["off", "bf16"],
+                   help="float32 (off) and/or bfloat16 autocast (bf16; skipped on a CPU without it)")
     p.add_argument("--profile", action="store_true",
                    help="profile one training step of the first scale's main job (torch.profiler) instead")
     args = p.parse_args(argv)
@@ -315,8 +348,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return res
     device = torch.device("cuda" if (args.device == "auto" and torch.cuda.is_available()) else
                           ("cpu" if args.device == "auto" else args.device))
+    amps = tuple(a == "bf16" for a in args.amp)
+    if True in amps and device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        print("note: this CPU has no bfloat16 in oneDNN; --amp bf16 skipped")
+        amps = tuple(a for a in amps if not a) or (False,)
     thread_counts = args.threads or [torch.get_num_threads()]
     results: dict[str, Any] = {"device": str(device), "torch": torch.__version__, "runs": []}
+    summaries = []
     for threads in thread_counts:
         torch.set_num_threads(threads)
         ref = {cl: conv_gflops(args.ref_batch, 64, 64, 64, device, cl, iters=args.iters) for cl in (False, True)}
@@ -324,20 +362,25 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
               f"{ref[False]:.1f} GFLOP/s contiguous, {ref[True]:.1f} GFLOP/s channels_last", flush=True)
         rows = []
         for scale in args.scales:
-            rows += bench_scale(scale, device, args.iters, args.max_batch_cpu, args.batch_size, ref)
-        hdr = (f"{'scale':6} {'res':>4} {'feat':>7} {'C':>3} {'blk':>3} {'batch':>5} {'fmt':>6} {'GMAC/fr':>8} "
-               f"{'frames/s':>9} {'GFLOP/s':>8} {'ceil fr/s':>9} {'of ceil':>7} {'conv@C':>7} {'ceil@C':>7}")
+            rows += bench_scale(scale, device, args.iters, args.max_batch_cpu, args.batch_size, ref, amps)
+        hdr = (f"{'scale':6} {'res':>4} {'feat':>7} {'C':>3} {'blk':>3} {'batch':>5} {'T':>2} {'fmt':>6} {'amp':>4} "
+               f"{'GMAC/fr':>8} {'frames/s':>9} {'GFLOP/s':>8} {'ceil fr/s':>9} {'of ceil':>7}")
         print(hdr)
         for r in rows:
             print(f"{r['scale']:6} {r['resolution']:>4} {r['features']:>7} {r['channels']:>3} {r['res_blocks']:>3} "
-                  f"{r['batch']:>5} {'cl' if r['channels_last'] else 'nchw':>6} {r['gmac_per_frame']:>8.3f} "
-                  f"{r['frames_per_s']:>9.2f} {r['achieved_gflops']:>8.1f} {r['ceiling_frames_per_s']:>9.2f} "
-                  f"{r['fraction_of_ceiling']:>7.2f} {r['model_shaped_conv_gflops']:>7.1f} "
-                  f"{r['ceiling_shaped_frames_per_s']:>7.2f} {r['note']}", flush=True)
+                  f"{r['batch']:>5} {r['steps']:>2} {'cl' if r['channels_last'] else 'nchw':>6} {r['amp']:>4} "
+                  f"{r['gmac_per_frame']:>8.3f} {r['frames_per_s']:>9.2f} {r['achieved_gflops']:>8.1f} "
+                  f"{r['ceiling_frames_per_s']:>9.2f} {r['fraction_of_ceiling']:>7.2f} {r['note']}", flush=True)
         results["runs"].append({"threads": threads, "conv_gflops": {"contiguous": ref[False], "channels_last": ref[True]},
                                 "rows": rows})
-    print("\nframes/s: one training step (forward + loss + backward + Adam) per frame; ceiling = big-conv "
-          "GFLOP/s / (6 x MACs/frame); conv@C / ceil@C: the same with a conv of the model's own shape.")
+        first = [r for r in rows if r["scale"] == args.scales[0] and r["default_format"]]
+        summaries += [summary_line(r, threads) for r in sorted(first, key=lambda r: r["amp"] == "off")]
+    print("\nframes/s: the main job's training step (whole sequences, the memory carried, loss, backward, Adam) "
+          "per frame; ceiling = the big conv's GFLOP/s (float32, same memory format) / (6 x MACs per frame)."
+          " The summary is of the first scale in its configured memory format; the last line is float32.")
+    for line in summaries:
+        print(line)
+    results["summary"] = summaries
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
