@@ -59,6 +59,12 @@ class BalancedRandomPolicy(TensorDictModuleBase):
         self.margin = margin
         self.collide_reach = collide_reach
         self.generator = torch.Generator().manual_seed(seed)
+        # constants of the workspace guard, built once (per call they cost ~0.2 ms of tiny tensors)
+        ang = [2 * math.pi * d / A.NUM_DIRECTIONS for d in range(A.NUM_DIRECTIONS)]
+        self._unit = torch.tensor([[math.cos(a), math.sin(a)] for a in ang], dtype=torch.float64)  # [16, 2]
+        self._reach = torch.tensor([self.reach(A.SLOW_PUSH, 0)] + [self.reach(A.SLIDE, s) for s in range(A.NUM_SPEEDS)],
+                                   dtype=torch.float64)  # [1 + S]
+        self._sides = torch.tensor([[1.0, 0.0], [-1.0, 0.0]], dtype=torch.float64)  # side 0 pushes +x
 
     def set_seed(self, seed: int) -> None:
         """Reseed the generator (the collector does this per sequence)."""
@@ -110,24 +116,21 @@ class BalancedRandomPolicy(TensorDictModuleBase):
         is the slow push, ``1 + s`` the slide at speed ``s``; True where the push keeps the
         object's centroid inside ``|x|, |y| <= workspace_half - margin``."""
         lim = self.config.workspace_half - self.margin
-        ang = [2 * math.pi * d / A.NUM_DIRECTIONS for d in range(A.NUM_DIRECTIONS)]
-        u = torch.tensor([[math.cos(a), math.sin(a)] for a in ang], dtype=torch.float64)  # [16, 2]
-        reach = torch.tensor([self.reach(A.SLOW_PUSH, 0)] + [self.reach(A.SLIDE, s) for s in range(A.NUM_SPEEDS)],
-                             dtype=torch.float64)  # [1 + S]
-        end = poses[:, :, None, None, :] + u[None, None, None] * reach[None, None, :, None, None]  # [n, no, 1+S, 16, 2]
-        dir_ok = (end.abs() <= lim).all(-1)
-        sides = torch.tensor([[1.0, 0.0], [-1.0, 0.0]], dtype=torch.float64)  # side 0 pushes +x
-        side_end = poses[:, :, None, :] + sides[None, None] * self.collide_reach  # [n, no, 2, 2]
+        end = poses[:, :, None, None, :] + self._unit[None, None, None] * self._reach[None, None, :, None, None]
+        dir_ok = (end.abs() <= lim).all(-1)  # [n, no, 1+S, 16]
+        side_end = poses[:, :, None, :] + self._sides[None, None] * self.collide_reach  # [n, no, 2, 2]
         return dir_ok, (side_end.abs() <= lim).all(-1)
 
     def _draw_parameters(self, t: int, p: torch.Tensor, dir_ok: torch.Tensor, side_ok: torch.Tensor) -> tuple[int, int, int]:
         if t == A.COLLIDE:
-            ok = [s for s in range(A.NUM_SIDES) if bool(side_ok[s])] or list(range(A.NUM_SIDES))
+            flags = side_ok.tolist()
+            ok = [s for s in range(A.NUM_SIDES) if flags[s]] or list(range(A.NUM_SIDES))
             return 0, 0, ok[self._rand(len(ok))]
         speed = self._rand(A.NUM_SPEEDS) if t == A.SLIDE else 0
+        rows = dir_ok.tolist()  # one conversion, not 16 bool() calls per speed
         for s in range(speed, -1, -1):
-            row = dir_ok[1 + s] if t == A.SLIDE else dir_ok[0]
-            dirs = [d for d in range(A.NUM_DIRECTIONS) if bool(row[d])]
+            row = rows[1 + s] if t == A.SLIDE else rows[0]
+            dirs = [d for d in range(A.NUM_DIRECTIONS) if row[d]]
             if dirs:
                 return dirs[self._rand(len(dirs))], s, 0
         # nothing fits even at the lowest speed: push towards the centre

@@ -164,3 +164,26 @@ def test_a_batch_draws_what_one_sample_at_a_time_draws():
     batched = BalancedRandomPolicy(cfg, seed=5)(torch.stack(obs))
     for name in A.FIELD_NAMES:
         assert batched["action", name].tolist() == [int(s["action", name]) for s in singles], name
+
+
+def test_draws_are_pinned():
+    """The policy's draws for fixed inputs and seed, pinned: datasets collected with a seed must
+    stay the same across refactors (a change here changes every collected dataset)."""
+    import hashlib
+
+    g = torch.Generator().manual_seed(0)
+    out = []
+    for interactions in (("slide", "collide"), ("slow_push", "collide"), ("slide",)):
+        cfg = TaskConfig(num_objects=3, interactions=interactions)
+        pol = BalancedRandomPolicy(cfg, seed=3)
+        for _ in range(100):
+            pose = torch.zeros(4, 7)
+            pose[:3, :2] = (torch.rand(3, 2, generator=g) * 2 - 1) * 0.15
+            pose[:, 3] = 1
+            counts = torch.randint(0, 3, (A.NUM_TYPES, 4), generator=g)
+            td = TensorDict({keys.OBJECT_POSE: pose, keys.SEGMENTATION: torch.zeros(16, 16, dtype=torch.uint8),
+                             keys.INTERACTION_COUNTS: counts}, [])
+            td = pol(td)
+            out.append(tuple(int(td["action", k]) for k in A.FIELD_NAMES))
+    digest = hashlib.sha256(repr(out).encode()).hexdigest()[:16]
+    assert digest == "bc32e0d7d75e6072", digest
