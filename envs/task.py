@@ -289,6 +289,7 @@ class DensePhysTask(BaseEnv):
         table_mat = sapien.physx.PhysxMaterial(c.table_friction, c.table_friction, 0.0)
         b.add_plane_collision(sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]), material=table_mat)
         b.add_plane_visual(sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]), scale=[4, 4, 4])
+        b.initial_pose = sapien.Pose()  # the default, set explicitly (else ManiSkill warns at every build)
         self.table = b.build_static("table")
         # objects: one actor per shape (its own material), parked off camera when unused
         self.shapes = [make_shape(k) for k in range(c.num_shapes)]
