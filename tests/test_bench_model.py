@@ -53,3 +53,28 @@ def test_profile_attributes_the_step_to_the_models_parts():
     # the parts are inside the forward, which is inside the step
     assert sum(parts[k] for k in ("image_encoder", "aggregator", "motion_predictor")) <= parts["loss+forward"]
     assert out["categories_ms"]["conv (incl. backward)"] > 0
+
+
+def test_layers_cover_every_conv_shape_of_the_model():
+    from densephys.bench_model import bench_layers, layer_shapes, compose_scale
+    from densephys.config import model_config_from
+    from densephys.models import flops_per_frame
+
+    torch.set_num_threads(1)
+    mcfg = model_config_from(compose_scale("smoke").model)
+    shapes = layer_shapes(mcfg, 32)
+    names = [s[0] for s in shapes]
+    assert names[0].startswith("encoder") and any(n.startswith("residual") for n in names)
+    assert names[-1].endswith("->2")
+    rows = bench_layers("smoke", torch.device("cpu"), iters=1)
+    assert [r["layer"] for r in rows] == names and all(r["gflops"] > 0 for r in rows)
+    # the layers' MACs, each times its count, are the model's but for the action MLP and the
+    # cross-convolution
+    c, k = mcfg.channels, mcfg.kernel_size
+    total = sum(r["count"] * r["mmac_per_frame"] * 1e6 for r in rows)
+    assert sum(r["count"] for r in rows) == len(mcfg.encoder_kernels) + 2 + 2 * mcfg.num_res_blocks + len(
+        mcfg.predictor_channels) + 1
+    dims = (mcfg.action_dim, *mcfg.action_hidden, c * k * k)
+    mlp = sum(a * b for a, b in zip(dims[:-1], dims[1:]))
+    hf = mcfg.feature_size(32, 32)[0]
+    assert total + mlp + c * k * k * hf * hf == pytest.approx(flops_per_frame(mcfg, 32, 32))

@@ -1,6 +1,6 @@
 # DensePhysNet at scale=cpu (2 CPU cores, 64x64 input); merged into `model` after
 # conf/model/densephysnet.yaml and conf/scale/cpu.yaml (see the defaults of conf/config.yaml).
-# 157 MMAC/frame, ~125 training frames/s on the 2-core Xeon (the time budget in conf/scale/cpu.yaml).
+# 157 MMAC/frame; ~168 training frames/s on the idle 2-core Xeon at 2 threads (conf/scale/cpu.yaml).
 channels: 32
 num_res_blocks: 4          # paper: 50 (at 160x160: ~50 GMAC/frame, seconds per frame here)
 downsample: 2              # features 32x32

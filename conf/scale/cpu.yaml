@@ -1,14 +1,11 @@
 # @package _global_
-# Laptop default (2 CPU cores). Aimed at the whole main job in <= 30 minutes, collection included;
-# NOT met today: on the physics of 2026-12-16 a run took 2384 s (collection 125 s, 7 epochs 1744 s at
-# 72 frames/s on one thread, probe 616 s) with another job beside it (README; the speed issue owns it).
-# The figures below are of an earlier configuration:
-# Chosen by measurement on a 2-core Xeon (see src/densephys/train.py and the run's report.md):
-# collection ~100 interactions/s with 2 workers (2000 + 400 sequences of 9: ~4 min); training
-# ~125 frames/s for this model (157 MMAC/frame, 64x64 input, 32x32 features), so one epoch of
-# 2000 x 9 frames is ~140 s; 7 epochs + validation + probe keep the job near 22-24 minutes on an
-# idle machine. A second CPU-heavy process on the same 2 cores slows training 2-5x (OpenMP
-# threads spin-waiting): then set train.num_threads=1.
+# Laptop default (2 CPU cores). The whole main job in <= 30 minutes (goal 20), collection included.
+# Measured 2026-12-16 from a fresh clone on the idle 2-core Xeon (`bash scripts/run.sh`, README):
+# 17.1 min in all -- set-up ~1 min, collection of 2000 + 400 sequences 106 s (2 workers), 7 epochs
+# of ~108 s (168 frames/s at 2 threads), probe 66 s. A second CPU-heavy process on the same 2 cores
+# slows training 2-5x (OpenMP threads spin-waiting): then set train.num_threads=1.
+# train.amp=bf16 trains ~1.3x faster on a CPU with AMX (python -m densephys.bench model); the
+# default stays float32, the precision every run of the suite was trained in.
 # The model sizes of this scale are per model: conf/model_scale/<model>_cpu.yaml.
 scale:
   name: cpu

@@ -30,6 +30,7 @@ Usage::
     python -m densephys.bench_model --scales cpu --iters 5
     python -m densephys.bench_model --threads 1 2 --amp off --json out.json
     python -m densephys.bench_model --profile --scales cpu   # where one training step's time goes
+    python -m densephys.bench_model --layers --scales cpu    # GFLOP/s of each conv layer alone
 """
 
 from __future__ import annotations
@@ -315,6 +316,61 @@ def bench_scale(scale: str, device: torch.device, iters: int, max_batch_cpu: int
     return rows
 
 
+def layer_shapes(mcfg, res: int) -> list[tuple[str, int, int, int, int, int, bool, int]]:
+    """``(name, c_in, c_out, kernel, stride, input size, input needs a gradient, count)`` of each
+    distinct convolution of DensePhysNet at ``res`` x ``res`` (the cross-convolution aside), with
+    how often the model applies it per frame."""
+    c, hf = mcfg.channels, mcfg.feature_size(res, res)[0]
+    layers = []
+    c_in, size = 1, res
+    for i, k in enumerate(mcfg.encoder_kernels):
+        stride = mcfg.downsample if i == 0 else 1
+        layers.append((f"encoder {k}x{k} {c_in}->{c}" + (f" /{stride}" if stride > 1 else ""), c_in, c, k, stride,
+                       size, i > 0))
+        c_in, size = c, hf
+    layers += [(f"gate 1x1 {c}->{c}", c, c, 1, 1, hf, True)] * 2
+    layers += [(f"residual 3x3 {c}->{c}", c, c, 3, 1, hf, True)] * (2 * mcfg.num_res_blocks)
+    c_in = c
+    for c_out in (*mcfg.predictor_channels, 2):
+        layers.append((f"predictor 3x3 {c_in}->{c_out}", c_in, c_out, 3, 1, hf, True))
+        c_in = c_out
+    counts: dict[tuple, int] = {}
+    for layer in layers:
+        counts[layer] = counts.get(layer, 0) + 1
+    return [(*layer, n) for layer, n in counts.items()]
+
+
+def bench_layers(scale: str, device: torch.device, iters: int = 10, batch: int | None = None,
+                 amp: bool = False) -> list[dict[str, Any]]:
+    """GFLOP/s of each of the scale's model's conv layers alone (forward + backward; the input
+    gradient where the model needs it), in its configured memory format, at its batch."""
+    from densephys.config import model_config_from, train_config_from
+
+    cfg = compose_scale(scale)
+    mcfg = model_config_from(cfg.model)
+    b = batch or train_config_from(cfg.train).batch_size
+    res = int(cfg.env.task.resolution)
+    fmt = torch.channels_last if mcfg.channels_last else torch.contiguous_format
+    out = []
+    for name, c_in, c_out, k, stride, size, grad_in, count in layer_shapes(mcfg, res):
+        conv = torch.nn.Conv2d(c_in, c_out, k, stride=stride, padding=k // 2, bias=False).to(device, memory_format=fmt)
+        x = torch.randn(b, c_in, size, size, device=device).contiguous(memory_format=fmt).requires_grad_(grad_in)
+
+        def step():
+            conv.weight.grad = None
+            x.grad = None
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+                y = conv(x)
+            y.float().sum().backward()
+
+        t = _timeit(step, iters, 2, device)
+        size_out = -(-size // stride)
+        macs = b * c_in * c_out * k * k * size_out * size_out
+        out.append({"layer": name, "ms": 1e3 * t, "gflops": (3 if grad_in else 2) * 2 * macs / t / 1e9,
+                    "mmac_per_frame": macs / b / 1e6, "count": count})
+    return out
+
+
 def summary_line(row: dict[str, Any], threads: int) -> str:
     """``training: <frames/s> frames/s, <GFLOP/s> GFLOP/s, <ratio> of the conv ceiling (<scale> scale, <n> threads)``."""
     amp = ", bf16 autocast" if row["amp"] == "bf16" else ""
@@ -335,6 +391,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     p.add_argument("--amp", nargs="+", default=["off", "bf16"], choices=["off", "bf16"],
                    help="float32 (off) and/or bfloat16 autocast (bf16; skipped on a CPU without it)")
+    p.add_argument("--layers", action="store_true",
+                   help="time each conv layer of the first scale's model alone instead (GFLOP/s per layer)")
     p.add_argument("--profile", action="store_true",
                    help="profile one training step of the first scale's main job (torch.profiler) instead")
     args = p.parse_args(argv)
@@ -348,6 +406,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return res
     device = torch.device("cuda" if (args.device == "auto" and torch.cuda.is_available()) else
                           ("cpu" if args.device == "auto" else args.device))
+    if args.layers:
+        if args.threads:
+            torch.set_num_threads(args.threads[0])
+        res = {}
+        for a in args.amp:
+            rows = bench_layers(args.scales[0], device, iters=args.iters, batch=args.batch_size, amp=a == "bf16")
+            print(f"\nconv layers of the {args.scales[0]} model alone, {torch.get_num_threads()} threads, {a}:")
+            for r in rows:
+                print(f"  {r['layer']:28} x{r['count']:<3} {r['ms']:7.2f} ms each  {r['gflops']:6.1f} GFLOP/s  "
+                      f"({r['mmac_per_frame']:.1f} MMAC/frame each)")
+            res[a] = rows
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(res, f, indent=2)
+        return res
     amps = tuple(a == "bf16" for a in args.amp)
     if True in amps and device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
         print("note: this CPU has no bfloat16 in oneDNN; --amp bf16 skipped")

@@ -43,8 +43,9 @@ class TrainConfig:
         num_threads: torch CPU threads (null: torch's default).
         device: ``auto`` (cuda if available), ``cpu`` or ``cuda``.
         amp: ``off`` or ``bf16``: the training step's forward under bfloat16 autocast (CUDA, or
-            a CPU with native bfloat16: measured 1.36x the frames/s of float32 on the 2-core
-            Xeon with AMX, ``python -m densephys.bench model --amp bf16``). Validation, the probe
+            a CPU with native bfloat16: on the 2-core Xeon with AMX, 1.24x the frames/s of
+            float32 in channels_last, 1.40x with ``model.channels_last=false``; ``python -m
+            densephys.bench model``). Validation, the probe
             and inference stay in float32.
         seed: seed of the model init and the batch order.
         max_train_sequences: use only the first this many train sequences (null: all).
