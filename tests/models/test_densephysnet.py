@@ -300,6 +300,16 @@ def test_cross_convolution_keeps_the_callers_dtype_and_format():
     cl = cross_convolution(x.contiguous(memory_format=torch.channels_last), k)
     assert cl.is_contiguous(memory_format=torch.channels_last)
     torch.testing.assert_close(cl, ref)
+    # with a gradient to take it runs channels_last inside (faster backward): the same values
+    xg = x.clone().requires_grad_(True)
+    out_g = cross_convolution(xg, k)
+    torch.testing.assert_close(out_g, ref)
+    out_g.square().sum().backward()
+    xr = x.clone().requires_grad_(True)
+    loop = torch.stack([torch.cat([F.conv2d(xr[i, c][None, None], k[i, c][None, None], padding=2) for c in range(4)], 1)[0]
+                        for i in range(2)])
+    loop.square().sum().backward()
+    torch.testing.assert_close(xg.grad, xr.grad)
     out = cross_convolution(x.bfloat16(), k.bfloat16())
     assert out.dtype == torch.bfloat16
     torch.testing.assert_close(out.float(), cross_convolution(x.bfloat16().float(), k.bfloat16().float()),

@@ -287,12 +287,16 @@ def cross_convolution(features: torch.Tensor, kernels: torch.Tensor) -> torch.Te
         )
     k = kernels.shape[-1]
     dtype = features.dtype
-    # float32 and channels_last whatever the caller's dtype and format: measured on a 2-core Xeon
-    # (16 x 32 x 32x32, k = 5, forward + backward), 12.8 ms against 18.2 ms contiguous and
-    # 20-45 ms in bfloat16 (oneDNN's depthwise weight gradient)
+    # float32 whatever the caller's dtype, and channels_last where a gradient will be taken.
+    # Measured on the 2-core Xeon (32 x 32x32 features, k = 5, one thread): forward + backward of
+    # 16 samples 12.8 ms channels_last, 18.2 ms contiguous, 20-45 ms in bfloat16 (oneDNN's
+    # depthwise weight gradient); forward alone of 64 samples (a planner's candidates) 57 ms
+    # channels_last, 12 ms contiguous.
+    grad = torch.is_grad_enabled() and (features.requires_grad or kernels.requires_grad)
+    fmt_in = torch.channels_last if grad else torch.contiguous_format
     with torch.autocast(features.device.type, enabled=False):
         out = F.conv2d(
-            features.float().reshape(1, n * c, h, w).contiguous(memory_format=torch.channels_last),
+            features.float().reshape(1, n * c, h, w).contiguous(memory_format=fmt_in),
             kernels.float().reshape(n * c, 1, k, k),  # [N*C, 1, k, k]
             padding=k // 2,
             groups=n * c,
