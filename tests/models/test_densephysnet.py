@@ -139,8 +139,9 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
 
 @pytest.mark.parametrize("memory", ["paper", "warp"])
 @pytest.mark.parametrize("train", [False, True])
-def test_step_mode_equals_sequence_mode(memory, train):
-    net = _make_net(dataclasses.replace(TINY, memory=memory))
+@pytest.mark.parametrize("previous_depth", [False, True])
+def test_step_mode_equals_sequence_mode(memory, train, previous_depth):
+    net = _make_net(dataclasses.replace(TINY, memory=memory, previous_depth=previous_depth, downsample=2))
     net.train(train)
     steps = 4
     td = _inputs((2, steps))
@@ -167,6 +168,37 @@ def test_step_mode_equals_sequence_mode(memory, train):
         seq2 = net_seq2(td2)
     torch.testing.assert_close(seq2[keys.PRED_FLOW][:, :2], seq[keys.PRED_FLOW][:, :2])
     assert not torch.allclose(seq2[keys.PRED_FLOW][0, 2], seq[keys.PRED_FLOW][0, 2])
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_previous_depth_travels_in_the_state_and_reaches_the_encoder(channels_last):
+    cfg = dataclasses.replace(TINY, previous_depth=True, downsample=2, norm="group", channels_last=channels_last)
+    net = DensePhysNet(cfg).eval()
+    c = cfg.channels
+    assert net.state_shape() == (c + 4, H // 2, W // 2)
+    assert net.image_encoder[0].in_channels == 2
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with net.set_recurrent_mode(True):
+        out = net(td.clone())
+    # the extra channels of each step's next state are that step's normalised depth, packed
+    for t in range(3):
+        unpacked = F.pixel_shuffle(out["next", keys.MODEL_STATE][:, t, c:], 2)
+        torch.testing.assert_close(unpacked, normalize_depth(td[:, t][keys.DEPTH], cfg.depth_scale))
+    # the previous frame changes the next step's output (the encoder reads it) ...
+    td2 = td.clone()
+    td2[keys.DEPTH][:, 0, :, 10:20, 10:20] -= 0.03  # an object at step 0 only
+    with net.set_recurrent_mode(True):
+        out2 = net(td2.clone())
+    assert not torch.allclose(out2[keys.R_V][:, 1], out[keys.R_V][:, 1])
+    torch.testing.assert_close(out2[keys.R_V][:, 2], out[keys.R_V][:, 2])  # ... and only the next one
+    # at a sequence start the previous frame is zeros, whatever the state holds
+    first = net(td[:, 0].clone().set(keys.MODEL_STATE, torch.randn(2, *net.state_shape())))
+    torch.testing.assert_close(first[keys.PRED_FLOW], out[keys.PRED_FLOW][:, 0])
+    with pytest.raises(ValueError, match="previous_depth needs image_size divisible by downsample"):
+        dataclasses.replace(cfg, image_size=(33, 32))
+    assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, previous_depth=False), H, W) == (
+        c * 11 * 11 * (H // 2) * (W // 2))
 
 
 def test_recurrent_mode_selection():

@@ -85,9 +85,11 @@ def test_planner_refuses_a_missing_target():
         planner(td)
 
 
-def test_step_candidates_equals_one_step_per_candidate():
+@pytest.mark.parametrize("previous_depth", [False, True])
+def test_step_candidates_equals_one_step_per_candidate(previous_depth):
     torch.manual_seed(0)
-    net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(H, H), norm="group").eval()
+    net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(H, H), norm="group", downsample=2,
+                       previous_depth=previous_depth).eval()
     depth = torch.rand(2, 1, H, H) * 0.05 + 0.65
     state = torch.randn(2, *net.state_shape())
     vecs = torch.rand(2, 5, A.ACTION_VECTOR_DIM)

@@ -133,6 +133,14 @@ class DensePhysNetConfig:
             time steps of a sequence, whose distributions differ, and eval mode then lags
             train mode; see ``densephys.train``).
         norm_groups: groups of GroupNorm (must divide every normalised width).
+        previous_depth: also feed the previous step's normalised depth image to the image
+            encoder (a second input channel; not in the paper). It travels in the recurrent state,
+            packed space-to-depth (:func:`torch.nn.functional.pixel_unshuffle`) into
+            ``downsample**2`` extra channels at the feature resolution, so the state is
+            ``[C + downsample**2, H', W']``; it is zeros at a sequence start (the memory's reset).
+            With it the encoder sees the before and after of the last interaction directly, where
+            the paper's model must compare its memory (where it predicted the object) with the
+            current image. Needs ``H`` and ``W`` divisible by ``downsample``.
         object_weight: weight of the object pixels (segmentation at t > 0) in the flow loss,
             the background's being 1; the loss is the weighted mean of the squared flow error.
             1.0 is the paper's plain MSE (the default). Larger values are a remedy for the
@@ -155,6 +163,7 @@ class DensePhysNetConfig:
     norm: Literal["batch", "group"] = "batch"
     norm_groups: int = 8
     object_weight: float = 1.0
+    previous_depth: bool = False
 
     def __post_init__(self) -> None:
         # hydra / yaml give lists: store tuples so the config stays hashable and frozen
@@ -202,6 +211,15 @@ class DensePhysNetConfig:
                 or not math.isfinite(self.object_weight) or self.object_weight <= 0):
             raise ValueError(
                 f"DensePhysNetConfig.object_weight must be a positive finite number, got {self.object_weight!r}"
+            )
+        if not isinstance(self.previous_depth, bool):
+            raise ValueError(
+                f"DensePhysNetConfig.previous_depth must be a bool, got {self.previous_depth!r}"
+            )
+        if self.previous_depth and any(v % self.downsample for v in self.image_size):
+            raise ValueError(
+                f"DensePhysNetConfig.previous_depth needs image_size divisible by downsample "
+                f"({self.downsample}), got {self.image_size!r}"
             )
         if not isinstance(self.channels_last, bool):
             raise ValueError(
@@ -377,7 +395,7 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
     hw = h * w
     c = cfg.channels
     macs = 0
-    c_in = 1
+    c_in = 2 if cfg.previous_depth else 1
     for k in cfg.encoder_kernels:  # image encoder
         macs += c_in * c * k * k * hw
         c_in = c
@@ -581,7 +599,7 @@ class DensePhysNet(TensorDictModuleBase):
         self._recurrent_override: bool | None = None
         c = cfg.channels
         self.image_encoder = _conv_stack(
-            (1,) + (c,) * len(cfg.encoder_kernels),
+            (2 if cfg.previous_depth else 1,) + (c,) * len(cfg.encoder_kernels),
             cfg.encoder_kernels,
             first_stride=cfg.downsample,
             norm=cfg.norm,
@@ -659,8 +677,10 @@ class DensePhysNet(TensorDictModuleBase):
     # ---- helpers --------------------------------------------------------------------------
 
     def state_shape(self, height: int | None = None, width: int | None = None) -> torch.Size:
-        """Shape ``[C, H', W']`` of the state for images of ``height x width`` (default: config)."""
-        return torch.Size((self.config.channels, *self.config.feature_size(height, width)))
+        """Shape ``[C, H', W']`` of the state for images of ``height x width`` (default: config);
+        ``[C + downsample**2, H', W']`` with ``previous_depth``."""
+        extra = self.config.downsample**2 if self.config.previous_depth else 0
+        return torch.Size((self.config.channels + extra, *self.config.feature_size(height, width)))
 
     def make_tensordict_primer(self, height: int | None = None, width: int | None = None):
         """A torchrl ``TensorDictPrimer`` for ``keys.MODEL_STATE`` (zeros, ``[C, H', W']``).
@@ -716,12 +736,17 @@ class DensePhysNet(TensorDictModuleBase):
         Returns:
             :class:`DensePhysNetOutput`.
         """
-        r_v, r_p = self._physical(depth, state, is_init)
+        r_v, r_p, x = self._physical(depth, state, is_init)
         r_a, flow_feat, flow = self._motion(r_p, action_vector, depth.shape[-2:])
         if self.config.memory == "warp":
             next_state = forward_splat(r_a, flow_feat)  # flow detached inside
         else:
             next_state = r_a
+        if self.config.previous_depth:  # this frame's depth, packed, for the next step's encoder
+            packed = F.pixel_unshuffle(x, self.config.downsample).to(next_state.dtype)
+            next_state = torch.cat([next_state, packed], 1)
+            if self.config.channels_last:
+                next_state = next_state.contiguous(memory_format=torch.channels_last)
         return DensePhysNetOutput(flow, r_v, r_p, r_a, next_state)
 
     @torch.no_grad()
@@ -748,13 +773,14 @@ class DensePhysNet(TensorDictModuleBase):
             ``[N, K, 2, H, W]`` flow in input pixels.
         """
         n, k = action_vectors.shape[:2]
-        _, r_p = self._physical(depth, state, is_init)
+        _, r_p, _ = self._physical(depth, state, is_init)
         r_p = r_p.unsqueeze(1).expand(n, k, *r_p.shape[1:]).reshape(n * k, *r_p.shape[1:])
         _, _, flow = self._motion(r_p, action_vectors.reshape(n * k, -1), depth.shape[-2:])
         return flow.reshape(n, k, *flow.shape[1:])
 
-    def _physical(self, depth, state, is_init) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(R_v, R_p)`` of a frame and the memory (the action-independent half of a step)."""
+    def _physical(self, depth, state, is_init) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(R_v, R_p, normalised depth)`` of a frame and the state (the action-independent half
+        of a step)."""
         cfg = self.config
         p = self._param()
         depth = self._prepare_image(depth)
@@ -767,14 +793,24 @@ class DensePhysNet(TensorDictModuleBase):
         if is_init is not None:
             reset = is_init.to(device=p.device, dtype=torch.bool).reshape(n, 1, 1, 1)
             state = torch.where(reset, torch.zeros_like(state), state)
-        x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
-        r_v = self.image_encoder(x)  # [N, C, H', W']
-        if r_v.shape[1:] != state.shape[1:]:
+        expected = self.state_shape(h, w)
+        if state.shape[1:] != expected:
             raise ValueError(
                 f"state has shape {tuple(state.shape[1:])} per sample, expected "
-                f"{tuple(r_v.shape[1:])} for {h}x{w} images"
+                f"{tuple(expected)} for {h}x{w} images"
             )
-        return r_v, self.aggregator(r_v, state)
+        x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
+        c = cfg.channels
+        if cfg.previous_depth:
+            previous = F.pixel_shuffle(state[:, c:], cfg.downsample).to(x.dtype)  # [N, 1, H, W]
+            encoder_in = torch.cat([x, previous], 1)
+            if cfg.channels_last:
+                encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
+            memory = state[:, :c]
+        else:
+            encoder_in, memory = x, state
+        r_v = self.image_encoder(encoder_in)  # [N, C, H', W']
+        return r_v, self.aggregator(r_v, memory), x
 
     def _motion(self, r_p, action_vector, size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(R_a, flow in feature pixels, flow in input pixels)`` of ``R_p`` under an action."""
