@@ -16,9 +16,9 @@ run, on one big 3x3 convolution (forward + backward: ``batch x 64 x 64 x 64 -> 6
 in the row's memory format. A bfloat16 row's ratio is against that float32 ceiling (it may pass
 1 where the CPU has AMX).
 
-On a CPU the paper's model (160x160, 50 blocks, ~50 GMAC per frame) takes seconds per frame, so
-its batch is capped (``--max-batch-cpu``, default 2) and its sequences are 1 step; on a GPU the
-config's batch is used.
+The paper's model (160x160, 50 blocks, ~50 GMAC per frame) is timed on 1-step sequences (its
+9-step activations would need ~190 GB at batch 32); on a CPU, where it takes seconds per frame,
+its batch is capped too (``--max-batch-cpu``, default 2); on a GPU the config's batch is used.
 
 The last line is the summary of the first scale in its configured memory format, float32::
 
@@ -275,8 +275,9 @@ def bench_scale(scale: str, device: torch.device, iters: int, max_batch_cpu: int
                 amps: tuple[bool, ...] = (False,)) -> list[dict[str, Any]]:
     """Rows of figures of one scale's training step, for both memory formats and each of
     ``amps`` (bfloat16 autocast off / on). The step is the main job's: whole sequences of the
-    scale's length, except where one frame costs over 2 GMAC on a CPU (the paper's model):
-    there the batch is capped at ``max_batch_cpu`` and sequences are 1 step long."""
+    scale's length, except where one frame costs over 2 GMAC (the paper's model): there
+    sequences are 1 step long (9 steps of its activations would not fit a GPU at batch 32) and,
+    on a CPU, the batch is capped at ``max_batch_cpu``."""
     from densephys.config import model_config_from, train_config_from
     from densephys.data.splits import steps_per_sequence
     from densephys.models import flops_per_frame
@@ -289,11 +290,12 @@ def bench_scale(scale: str, device: torch.device, iters: int, max_batch_cpu: int
     steps = steps_per_sequence(cfg)
     macs = flops_per_frame(mcfg, res, res)
     note = ""
-    if device.type == "cpu" and macs > 2e9:
-        if batch > max_batch_cpu:
-            batch = max_batch_cpu
+    if macs > 2e9:  # the paper's model: 9 steps of backpropagation through time need ~190 GB at batch 32
         steps = 1
-        note = f"CPU: batch {batch}, 1-step sequences"
+        note = "1-step sequences"
+        if device.type == "cpu" and batch > max_batch_cpu:
+            batch = max_batch_cpu
+            note = f"CPU: batch {batch}, 1-step sequences"
     hf, wf = mcfg.feature_size(res, res)
     heavy = macs * batch * steps > 2e10 and device.type == "cpu"
     rows = []
