@@ -7,6 +7,9 @@
 # train.amp=bf16 trains ~1.3x faster on a CPU with AMX (python -m densephys.bench model); the
 # default stays float32, the precision every run of the suite was trained in.
 # The model sizes of this scale are per model: conf/model_scale/<model>_cpu.yaml.
+# Resolution 64, chosen by measurement (2026-12-16, seed 0, bf16, 7 epochs; README): 96x96 costs
+# 2.25x per frame and gave R_p friction / mass D_err 9.30 / 8.68 against 9.55 / 9.22 at 64x64
+# (val EPE ratio 0.263 vs 0.289): no better at equal wall time, and both near chance.
 scale:
   name: cpu
   train_sequences: 2000
