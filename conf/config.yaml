@@ -38,7 +38,7 @@ train:
   grad_clip: null         # max gradient norm, null: off
   num_threads: null       # torch CPU threads, null: torch's default
   device: auto            # auto | cpu | cuda
-  amp: "off"              # off | bf16: bfloat16 autocast of the training forward (CUDA only)
+  amp: "off"              # off | bf16: bfloat16 autocast of the training forward (CUDA, or a CPU with AMX)
   seed: 0                 # model init and batch order
   max_train_sequences: null
   val_sequences: null     # test sequences validated after each epoch (null: all)

@@ -8,6 +8,7 @@ API, or as subprocesses where the exit status matters.
 from __future__ import annotations
 
 import hashlib
+import math
 import json
 import os
 import subprocess
@@ -353,3 +354,17 @@ def test_a_run_folder_in_use_is_refused(smoke_run):
         assert not (folder / "checkpoint.pt").exists()
     # released: the run goes ahead
     assert run(_compose(_overrides(smoke_run, "locked", "train.epochs=1")))["epochs"] == 1
+
+
+def test_bf16_on_the_cpu_trains_or_is_refused_naming_the_field(smoke_run, monkeypatch):
+    from densephys.training import check_amp
+
+    if torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        torch.set_num_threads(1)
+        m = run(_compose(_overrides(smoke_run, "bf16", "train.epochs=1", "train.amp=bf16")))
+        hist = load_checkpoint(smoke_run["run_dir"] / "bf16" / "checkpoint.pt")["history"]
+        assert all(math.isfinite(h["loss"]) for h in hist["train"]) and math.isfinite(m["val"]["epe"])
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    with pytest.raises(ConfigError, match=r"train\.amp=bf16: this CPU has no bfloat16"):
+        check_amp("bf16", torch.device("cpu"))
+    check_amp("off", torch.device("cpu"))  # float32 is always allowed
