@@ -147,14 +147,19 @@ class FlowPlanner(SlidePlanner):
         self.model = model
         self.camera = camera
         self.in_keys = [*self.in_keys, keys.IS_INIT, keys.MODEL_STATE]
+        if keys.FLOW in getattr(model, "in_keys", ()):
+            self.in_keys.append(keys.FLOW)
         self.out_keys = [*self.out_keys, (keys.NEXT, keys.MODEL_STATE)]
 
     def predicted_flows(self, td: TensorDictBase, vectors: torch.Tensor) -> torch.Tensor:
         """``[N, 64, 2, H, W]`` predicted flow of each candidate."""
         depth = td.get(keys.DEPTH)
         state, is_init = td.get(keys.MODEL_STATE, None), td.get(keys.IS_INIT, None)
+        # the observed motion of the last interaction, for models that read it (root keys.FLOW)
+        observed = td.get(keys.FLOW, None) if keys.FLOW in getattr(self.model, "in_keys", ()) else None
         if hasattr(self.model, "step_candidates"):
-            return self.model.step_candidates(depth, vectors, state, is_init).float()
+            extra = {} if observed is None else {"observed_flow": observed}
+            return self.model.step_candidates(depth, vectors, state, is_init, **extra).float()
         n, k = vectors.shape[:2]
         rep = lambda x: x.unsqueeze(1).expand(n, k, *x.shape[1:]).reshape(n * k, *x.shape[1:])  # noqa: E731
         step = TensorDict({keys.DEPTH: rep(depth), keys.ACTION_VECTOR: vectors.reshape(n * k, -1)}, batch_size=[n * k])
@@ -162,6 +167,8 @@ class FlowPlanner(SlidePlanner):
             step.set(keys.MODEL_STATE, rep(state))
         if is_init is not None:
             step.set(keys.IS_INIT, rep(is_init))
+        if observed is not None:
+            step.set(keys.FLOW, rep(observed))
         with _step_mode(self.model):
             out = self.model(step)
         flow = out.get(keys.PRED_FLOW).float()

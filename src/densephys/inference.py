@@ -5,7 +5,7 @@ and the representations its probe reads.
   at t), beside the zero-flow baseline's, per step.
 - :func:`evaluate_loss`: a model's mean training loss on sequences (eval mode, no gradients).
 - :func:`extract_representations`: roll a model over sequences in eval mode
-  (:meth:`~densephys.data.sequences.Sequences.model_input` has no flow) and return features of
+  (:meth:`~densephys.data.sequences.Sequences.model_input` has no flow to predict) and return features of
   whichever of ``R_p`` and ``R_v`` it writes at every step (bounding-box features,
   :func:`densephys.probes.bbox_features`, of feature maps; vectors as they are), with the labels
   and, for models that predict flow, the flow metrics of the same pass. The decoders on them are
@@ -130,7 +130,7 @@ def extract_representations(
 ) -> dict[str, Any]:
     """Roll ``model`` over whole sequences in eval mode and take its representations.
 
-    The model gets :meth:`Sequences.model_input` (no flow supervision); the ground-truth flow
+    The model gets :meth:`Sequences.model_input` (no flow supervision: only the observed motion of past interactions); the ground-truth flow
     is used only to score the predicted flow of models that write one.
 
     Args:

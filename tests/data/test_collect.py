@@ -53,6 +53,18 @@ def test_dataset_loads_with_load_memmap(reference):
     assert len(finished(reference)) == N
 
 
+def test_model_input_observes_the_previous_interactions_flow_as_the_env_does(reference):
+    from densephys.data.sequences import Sequences
+
+    td = TensorDict.load_memmap(reference)
+    inp = Sequences.from_tensordict(td).model_input(slice(None))
+    # the root flow the env observed (zeros at reset, then the last interaction's) ...
+    torch.testing.assert_close(inp[keys.FLOW], td[keys.FLOW].float(), rtol=0, atol=0)
+    assert inp[keys.FLOW][:, 0].abs().max() == 0 and inp[keys.FLOW][:, 1:].abs().max() > 0
+    # ... which is never the flow the model is to predict
+    assert not torch.equal(inp[keys.FLOW], td[keys.NEXT, keys.FLOW].float())
+
+
 def test_rerun_is_a_no_op(reference):
     before = load_dataset(reference).clone()
     t0 = time.perf_counter()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import re
 import dataclasses
 
@@ -69,6 +70,7 @@ def _inputs(batch: tuple[int, ...], h: int = H, w: int = W, seed: int = 0) -> Te
             keys.DEPTH: depth,
             keys.ACTION_VECTOR: torch.rand(*batch, ACTION_VECTOR_DIM, generator=g),
             keys.IS_INIT: torch.zeros(*batch, 1, dtype=torch.bool),
+            keys.FLOW: 3.0 * torch.randn(*batch, 2, h, w, generator=g),  # read with observed_flow only
         },
         batch_size=list(batch),
     )
@@ -127,7 +129,7 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
     outs = {k: [] for k in OUT_FIELDS}
     state = td[keys.MODEL_STATE][:, 0] if keys.MODEL_STATE in td.keys() else None
     for t in range(td.batch_size[1]):
-        step_td = td[:, t].select(keys.DEPTH, keys.ACTION_VECTOR, keys.IS_INIT).clone()
+        step_td = td[:, t].select(keys.DEPTH, keys.ACTION_VECTOR, keys.IS_INIT, keys.FLOW).clone()
         if state is not None:
             step_td[keys.MODEL_STATE] = state
         step_td = net(step_td)
@@ -139,9 +141,10 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
 
 @pytest.mark.parametrize("memory", ["paper", "warp"])
 @pytest.mark.parametrize("train", [False, True])
-@pytest.mark.parametrize("previous_depth", [False, True])
-def test_step_mode_equals_sequence_mode(memory, train, previous_depth):
-    net = _make_net(dataclasses.replace(TINY, memory=memory, previous_depth=previous_depth, downsample=2))
+@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow"])
+def test_step_mode_equals_sequence_mode(memory, train, extra):
+    net = _make_net(dataclasses.replace(TINY, memory=memory, downsample=2, previous_depth=extra == "previous_depth",
+                                        observed_flow=extra == "observed_flow"))
     net.train(train)
     steps = 4
     td = _inputs((2, steps))
@@ -199,6 +202,44 @@ def test_previous_depth_travels_in_the_state_and_reaches_the_encoder(channels_la
         dataclasses.replace(cfg, image_size=(33, 32))
     assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, previous_depth=False), H, W) == (
         c * 11 * 11 * (H // 2) * (W // 2))
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_observed_flow_reaches_the_encoder_on_the_moved_object(channels_last):
+    cfg = dataclasses.replace(TINY, observed_flow=True, downsample=2, norm="group", channels_last=channels_last)
+    net = DensePhysNet(cfg).eval()
+    assert net.image_encoder[0].in_channels == 3 and keys.FLOW in net.in_keys
+    assert net.state_shape() == (cfg.channels, H // 2, W // 2)  # nothing extra in the state
+    depth = torch.ones(1, 1, H, W)
+    flow = torch.zeros(1, 2, H, W)
+    flow[:, 0, 10:14, 8:12] = 5.0  # a 4x4 patch moved 5 px along x
+    seen = {}
+    hook = net.image_encoder[0].register_forward_hook(lambda m, i, o: seen.update(x=i[0].detach().clone()))
+    net.step(depth, torch.rand(1, ACTION_VECTOR_DIM), observed_flow=flow)
+    channels = seen["x"][:, 1:]  # after the depth channel
+    expected = torch.zeros(1, 2, H, W)
+    # where the patch went, scaled; 0 where it was. The table pixels it lands on stay in the
+    # splat's mean with importance exp(0) against the patch's exp(5)
+    landed = math.exp(5.0) / (math.exp(5.0) + 1.0)
+    expected[:, 0, 10:14, 13:17] = 5.0 * landed / (0.1 * W)
+    torch.testing.assert_close(channels, expected)
+    # a sequence start ignores the flow; an absent flow is zeros
+    net.step(depth, torch.rand(1, ACTION_VECTOR_DIM), observed_flow=flow, is_init=torch.ones(1, dtype=torch.bool))
+    assert seen["x"][:, 1:].abs().max() == 0
+    hook.remove()
+    # the flow changes only that step's representation (it is not carried in the state)
+    td = _inputs((2, 3))
+    td2 = td.clone()
+    td2[keys.FLOW][:, 1] += 2.0
+    with net.set_recurrent_mode(True):
+        a, b = net(td.clone()), net(td2.clone())
+    torch.testing.assert_close(a[keys.R_V][:, [0, 2]], b[keys.R_V][:, [0, 2]])
+    assert not torch.allclose(a[keys.R_V][:, 1], b[keys.R_V][:, 1])
+    assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, observed_flow=False), H, W) == (
+        2 * cfg.channels * 11 * 11 * (H // 2) * (W // 2))
+    # a model without the option ignores the key
+    plain = DensePhysNet(dataclasses.replace(cfg, observed_flow=False)).eval()
+    torch.testing.assert_close(plain(td.clone()[:, 1])[keys.PRED_FLOW], plain(td2.clone()[:, 1])[keys.PRED_FLOW])
 
 
 def test_recurrent_mode_selection():

@@ -85,23 +85,25 @@ def test_planner_refuses_a_missing_target():
         planner(td)
 
 
-@pytest.mark.parametrize("previous_depth", [False, True])
-def test_step_candidates_equals_one_step_per_candidate(previous_depth):
+@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow"])
+def test_step_candidates_equals_one_step_per_candidate(extra):
     torch.manual_seed(0)
     net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(H, H), norm="group", downsample=2,
-                       previous_depth=previous_depth).eval()
+                       previous_depth=extra == "previous_depth", observed_flow=extra == "observed_flow").eval()
     depth = torch.rand(2, 1, H, H) * 0.05 + 0.65
     state = torch.randn(2, *net.state_shape())
+    observed = 3 * torch.randn(2, 2, H, H)
     vecs = torch.rand(2, 5, A.ACTION_VECTOR_DIM)
-    flows = net.step_candidates(depth, vecs, state)
+    flows = net.step_candidates(depth, vecs, state, observed_flow=observed)
     with torch.no_grad():
         for k in range(5):
-            torch.testing.assert_close(flows[:, k], net.step(depth, vecs[:, k], state).flow, rtol=1e-4, atol=1e-5)
+            one = net.step(depth, vecs[:, k], state, observed_flow=observed).flow
+            torch.testing.assert_close(flows[:, k], one, rtol=1e-4, atol=1e-5)
 
 
 def test_flow_planner_fast_path_equals_the_generic_step():
     torch.manual_seed(1)
-    net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(H, H), norm="group").eval()
+    net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(H, H), norm="group", observed_flow=True).eval()
 
     class Hidden(TensorDictModuleBase):  # the same model without step_candidates
         in_keys, out_keys = net.in_keys, net.out_keys
@@ -112,9 +114,14 @@ def test_flow_planner_fast_path_equals_the_generic_step():
     td = object_td()
     td.set(keys.MODEL_STATE, torch.randn(1, *net.state_shape()))
     td.set(keys.IS_INIT, torch.zeros(1, 1, dtype=torch.bool))
-    fast = FlowPlanner(net, CAMERA, 4).predicted_ends(td)
+    td.set(keys.FLOW, 3 * torch.randn(1, 2, H, H))  # the observed motion, passed on by both paths
+    planner = FlowPlanner(net, CAMERA, 4)
+    assert keys.FLOW in planner.in_keys
+    fast = planner.predicted_ends(td)
     slow = FlowPlanner(Hidden(), CAMERA, 4).predicted_ends(td)
     torch.testing.assert_close(fast, slow, rtol=1e-4, atol=1e-6)
+    without = planner.predicted_ends(td.clone().set(keys.FLOW, torch.zeros(1, 2, H, H)))
+    assert not torch.allclose(fast, without)
 
 
 class FixedInverse(torch.nn.Module):

@@ -19,7 +19,7 @@ from tensordict import TensorDict
 
 from densephys import keys
 
-__all__ = ["Sequences", "StreamedField", "load_sequences", "iterate_batches"]
+__all__ = ["Sequences", "StreamedField", "iterate_batches", "load_sequences", "observed_flow"]
 
 
 class StreamedField:
@@ -120,31 +120,37 @@ class Sequences:
         return Sequences(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
 
     def model_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
-        """The ``[B, T]`` tensordict any model reads for sequences ``idx``, never the flow.
+        """The ``[B, T]`` tensordict any model reads for sequences ``idx``, never the flow to predict.
 
         Keys: ``keys.DEPTH``, ``keys.ACTION_VECTOR``, ``keys.IS_INIT``, ``keys.SEGMENTATION``,
-        ``("next", keys.DEPTH)`` and ``("next", keys.SEGMENTATION)``.
+        ``keys.FLOW`` (the observed motion of the *previous* interaction, as the env's root
+        observation holds it: :func:`observed_flow`), ``("next", keys.DEPTH)`` and
+        ``("next", keys.SEGMENTATION)``.
         """
-        return _to_device(self._cpu_input(idx), device)
+        return _to_device(self._cpu_input(idx)[0], device)
 
     def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
         """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``)."""
-        td = self._cpu_input(idx)
-        td.set(keys.NEXT_FLOW, self.flow[idx])
+        td, flow = self._cpu_input(idx)
+        td.set(keys.NEXT_FLOW, flow)
         return _to_device(td, device)
 
-    def _cpu_input(self, idx) -> TensorDict:
+    def _cpu_input(self, idx) -> tuple[TensorDict, torch.Tensor]:
         d = self.depth[idx]
-        return TensorDict(
+        is_init = self.is_init[idx]
+        flow = self.flow[idx]
+        td = TensorDict(
             {
                 keys.DEPTH: d,
                 keys.ACTION_VECTOR: self.action[idx],
-                keys.IS_INIT: self.is_init[idx],
+                keys.IS_INIT: is_init,
                 keys.SEGMENTATION: self.segmentation[idx],
+                keys.FLOW: observed_flow(flow, is_init),
                 keys.NEXT: {keys.DEPTH: self.next_depth[idx], keys.SEGMENTATION: self.next_segmentation[idx]},
             },
             batch_size=d.shape[:2],
         )
+        return td, flow
 
     @classmethod
     def from_tensordict(cls, td: TensorDict, start: int = 0, stream: bool = False) -> "Sequences":
@@ -169,6 +175,22 @@ class Sequences:
 
     def nbytes(self) -> int:
         return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self))
+
+
+def observed_flow(next_flow: torch.Tensor, is_init: torch.Tensor) -> torch.Tensor:
+    """The root ``keys.FLOW`` of each step, as the env observes it: the flow of the previous
+    interaction (``next_flow[:, t - 1]``), zeros at a sequence start.
+
+    Args:
+        next_flow: ``[N, T, 2, H, W]`` the flow caused by each step's interaction.
+        is_init: ``[N, T, 1]`` bool, True on a sequence's first observation.
+
+    Returns:
+        ``[N, T, 2, H, W]``.
+    """
+    out = torch.zeros_like(next_flow)
+    out[:, 1:] = next_flow[:, :-1]
+    return out.masked_fill(is_init.reshape(*is_init.shape[:2], 1, 1, 1).bool(), 0.0)
 
 
 def _to_device(td: TensorDict, device: torch.device | str) -> TensorDict:

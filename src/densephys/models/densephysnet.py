@@ -96,6 +96,8 @@ NORMS = ("batch", "group")
 _SPLAT_MAX_IMPORTANCE = 20.0
 """Cap of the splatting importance ``|flow|`` (feature pixels); ``exp(20)`` is safe in fp32."""
 _SPLAT_EPS = 1e-6
+OBSERVED_FLOW_SCALE = 0.1
+"""The observed-flow channels are the flow in pixels over ``OBSERVED_FLOW_SCALE * width``."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -141,6 +143,15 @@ class DensePhysNetConfig:
             With it the encoder sees the before and after of the last interaction directly, where
             the paper's model must compare its memory (where it predicted the object) with the
             current image. Needs ``H`` and ``W`` divisible by ``downsample``.
+        observed_flow: also feed the observed motion of the last interaction to the image
+            encoder (two more input channels; not in the paper): the root ``keys.FLOW`` the env
+            observes after each step (its exact flow in simulation; on real data an image-based
+            flow such as OpenCV's), forward-splatted by itself so that each value lies where its
+            pixel went, i.e. on the object in the current image, and divided by
+            ``OBSERVED_FLOW_SCALE`` times the image width. Zeros at a sequence start and where the
+            key is absent. The paper's model must recover the motion by comparing its memory with
+            the current image; this gives it directly (the motion is an observation, not the flow
+            the model is trained to predict, which is that of the coming interaction).
         object_weight: weight of the object pixels (segmentation at t > 0) in the flow loss,
             the background's being 1; the loss is the weighted mean of the squared flow error.
             1.0 is the paper's plain MSE (the default). Larger values are a remedy for the
@@ -164,6 +175,13 @@ class DensePhysNetConfig:
     norm_groups: int = 8
     object_weight: float = 1.0
     previous_depth: bool = False
+    observed_flow: bool = False
+
+    @property
+    def encoder_in_channels(self) -> int:
+        """Input channels of the image encoder: the depth, plus the previous depth and the two
+        observed-flow channels where enabled."""
+        return 1 + int(self.previous_depth) + 2 * int(self.observed_flow)
 
     def __post_init__(self) -> None:
         # hydra / yaml give lists: store tuples so the config stays hashable and frozen
@@ -212,10 +230,9 @@ class DensePhysNetConfig:
             raise ValueError(
                 f"DensePhysNetConfig.object_weight must be a positive finite number, got {self.object_weight!r}"
             )
-        if not isinstance(self.previous_depth, bool):
-            raise ValueError(
-                f"DensePhysNetConfig.previous_depth must be a bool, got {self.previous_depth!r}"
-            )
+        for name in ("previous_depth", "observed_flow"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.previous_depth and any(v % self.downsample for v in self.image_size):
             raise ValueError(
                 f"DensePhysNetConfig.previous_depth needs image_size divisible by downsample "
@@ -395,7 +412,7 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
     hw = h * w
     c = cfg.channels
     macs = 0
-    c_in = 2 if cfg.previous_depth else 1
+    c_in = cfg.encoder_in_channels
     for k in cfg.encoder_kernels:  # image encoder
         macs += c_in * c * k * k * hw
         c_in = c
@@ -544,6 +561,10 @@ class DensePhysNet(TensorDictModuleBase):
     - ``keys.IS_INIT`` ``[1]`` bool, optional (False if absent): True zeroes the memory.
     - ``keys.MODEL_STATE`` ``[C, H', W']`` float, optional (zeros if absent): the memory written
       by the previous step. In sequence mode only time index 0 is read.
+    - ``keys.FLOW`` ``[2, H, W]`` float, optional, read only with ``config.observed_flow``: the
+      observed motion of the last interaction in pixels (what the env observes after a step; zeros
+      at a sequence start). A dataset's :meth:`~densephys.data.sequences.Sequences.model_input`
+      gives it.
 
     Keys written: ``keys.PRED_FLOW`` ``[2, H, W]`` (pixels), ``keys.R_V``, ``keys.R_P``,
     ``keys.R_A`` ``[C, H', W']`` and ``("next", keys.MODEL_STATE)`` ``[C, H', W']``.
@@ -595,11 +616,13 @@ class DensePhysNet(TensorDictModuleBase):
                 )
             cfg = dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
         self.config = cfg
+        if cfg.observed_flow:
+            self.in_keys = [*self.in_keys, keys.FLOW]
         self._default_recurrent_mode = bool(default_recurrent_mode)
         self._recurrent_override: bool | None = None
         c = cfg.channels
         self.image_encoder = _conv_stack(
-            (2 if cfg.previous_depth else 1,) + (c,) * len(cfg.encoder_kernels),
+            (cfg.encoder_in_channels,) + (c,) * len(cfg.encoder_kernels),
             cfg.encoder_kernels,
             first_stride=cfg.downsample,
             norm=cfg.norm,
@@ -724,6 +747,7 @@ class DensePhysNet(TensorDictModuleBase):
         action_vector: torch.Tensor,
         state: torch.Tensor | None = None,
         is_init: torch.Tensor | None = None,
+        observed_flow: torch.Tensor | None = None,
     ) -> DensePhysNetOutput:
         """One interaction for ``N`` frames, on plain tensors.
 
@@ -732,11 +756,13 @@ class DensePhysNet(TensorDictModuleBase):
             action_vector: ``[N, action_dim]``.
             state: ``[N, C, H', W']`` memory of the previous step, or None for zeros.
             is_init: ``[N]`` or ``[N, 1]`` bool, or None; True zeroes that sample's memory.
+            observed_flow: ``[N, 2, H, W]`` pixels, the observed motion of the last interaction
+                (read only with ``config.observed_flow``; None for zeros).
 
         Returns:
             :class:`DensePhysNetOutput`.
         """
-        r_v, r_p, x = self._physical(depth, state, is_init)
+        r_v, r_p, x = self._physical(depth, state, is_init, observed_flow)
         r_a, flow_feat, flow = self._motion(r_p, action_vector, depth.shape[-2:])
         if self.config.memory == "warp":
             next_state = forward_splat(r_a, flow_feat)  # flow detached inside
@@ -756,6 +782,7 @@ class DensePhysNet(TensorDictModuleBase):
         action_vectors: torch.Tensor,
         state: torch.Tensor | None = None,
         is_init: torch.Tensor | None = None,
+        observed_flow: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Predicted flow of ``K`` candidate actions per frame, in one batched step.
 
@@ -767,18 +794,18 @@ class DensePhysNet(TensorDictModuleBase):
         Args:
             depth: ``[N, 1, H, W]`` metres.
             action_vectors: ``[N, K, action_dim]``.
-            state, is_init: as in :meth:`step`.
+            state, is_init, observed_flow: as in :meth:`step`.
 
         Returns:
             ``[N, K, 2, H, W]`` flow in input pixels.
         """
         n, k = action_vectors.shape[:2]
-        _, r_p, _ = self._physical(depth, state, is_init)
+        _, r_p, _ = self._physical(depth, state, is_init, observed_flow)
         r_p = r_p.unsqueeze(1).expand(n, k, *r_p.shape[1:]).reshape(n * k, *r_p.shape[1:])
         _, _, flow = self._motion(r_p, action_vectors.reshape(n * k, -1), depth.shape[-2:])
         return flow.reshape(n, k, *flow.shape[1:])
 
-    def _physical(self, depth, state, is_init) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _physical(self, depth, state, is_init, observed_flow=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(R_v, R_p, normalised depth)`` of a frame and the state (the action-independent half
         of a step)."""
         cfg = self.config
@@ -790,6 +817,7 @@ class DensePhysNet(TensorDictModuleBase):
         # the memory in the convs' dtype under autocast: a float32 memory would promote the gate
         # and every residual add to float32, and each conv would cast its input back
         state = self._prepare_image(state, autocast_dtype=True)
+        reset = None
         if is_init is not None:
             reset = is_init.to(device=p.device, dtype=torch.bool).reshape(n, 1, 1, 1)
             state = torch.where(reset, torch.zeros_like(state), state)
@@ -809,8 +837,24 @@ class DensePhysNet(TensorDictModuleBase):
             memory = state[:, :c]
         else:
             encoder_in, memory = x, state
+        if cfg.observed_flow:
+            encoder_in = torch.cat([encoder_in, self._observed_motion(observed_flow, reset, x)], 1)
+            if cfg.channels_last:
+                encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
         r_v = self.image_encoder(encoder_in)  # [N, C, H', W']
         return r_v, self.aggregator(r_v, memory), x
+
+    def _observed_motion(self, flow, reset, x) -> torch.Tensor:
+        """The encoder's observed-flow channels ``[N, 2, H, W]`` in ``x``'s dtype (see
+        ``DensePhysNetConfig.observed_flow``)."""
+        n, _, h, w = x.shape
+        if flow is None:
+            return x.new_zeros(n, 2, h, w)
+        flow = flow.to(device=x.device, dtype=torch.float32).reshape(n, 2, h, w)
+        if reset is not None:
+            flow = torch.where(reset, torch.zeros_like(flow), flow)
+        moved = forward_splat(flow, flow) / (OBSERVED_FLOW_SCALE * w)
+        return moved.to(x.dtype)
 
     def _motion(self, r_p, action_vector, size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(R_a, flow in feature pixels, flow in input pixels)`` of ``R_p`` under an action."""
@@ -852,11 +896,12 @@ class DensePhysNet(TensorDictModuleBase):
         action = td.get(keys.ACTION_VECTOR)
         is_init = td.get(keys.IS_INIT, None)
         state = td.get(keys.MODEL_STATE, None)
+        observed = td.get(keys.FLOW, None) if self.config.observed_flow else None
 
         def flat(x: torch.Tensor | None) -> torch.Tensor | None:
             return None if x is None else x.reshape(-1, *x.shape[lead:])
 
-        return flat(depth), flat(action), flat(is_init), flat(state)
+        return flat(depth), flat(action), flat(is_init), flat(state), flat(observed)
 
     _OUT_KEYS = {"flow": keys.PRED_FLOW, "r_v": keys.R_V, "r_p": keys.R_P, "r_a": keys.R_A,
                  "next_state": (keys.NEXT, keys.MODEL_STATE)}
@@ -868,8 +913,8 @@ class DensePhysNet(TensorDictModuleBase):
 
     def _forward_step(self, td: TensorDictBase) -> TensorDictBase:
         batch = td.batch_size
-        depth, action, is_init, state = self._read(td, len(batch))
-        self._write(td, self.step(depth, action, state, is_init), batch)
+        depth, action, is_init, state, observed = self._read(td, len(batch))
+        self._write(td, self.step(depth, action, state, is_init, observed), batch)
         return td
 
     def _forward_sequence(self, td: TensorDictBase, keep: tuple[str, ...] | None = None) -> TensorDictBase:
@@ -890,10 +935,17 @@ class DensePhysNet(TensorDictModuleBase):
         state = td.get(keys.MODEL_STATE, None)
         if state is not None:
             state = state.reshape(-1, steps, *state.shape[len(batch) :])[:, 0]  # [N, C, H', W']
+        observed = td.get(keys.FLOW, None) if self.config.observed_flow else None
+        if observed is not None:
+            observed = observed.reshape(-1, steps, *observed.shape[len(batch) :])  # [N, T, 2, H, W]
         outputs = []
         for t in range(steps):
+            # contiguous slices: the same memory layout as a step-mode call, hence the same kernels
+            # and the same numbers (a strided input takes other BLAS paths on some CPUs)
             out = self.step(
-                depth[:, t], action[:, t], state, None if is_init is None else is_init[:, t]
+                depth[:, t].contiguous(), action[:, t].contiguous(), state,
+                None if is_init is None else is_init[:, t],
+                None if observed is None else observed[:, t].contiguous(),
             )
             outputs.append(out if keep is None else {f: getattr(out, f) for f in keep})
             state = out.next_state
