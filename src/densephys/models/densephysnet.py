@@ -145,8 +145,8 @@ class DensePhysNetConfig:
             current image. Needs ``H`` and ``W`` divisible by ``downsample``.
         observed_flow: also feed the observed motion of the last interaction to the image
             encoder (two more input channels; not in the paper): the root ``keys.FLOW`` the env
-            observes after each step (its exact flow in simulation; on real data an image-based
-            flow such as OpenCV's), forward-splatted by itself so that each value lies where its
+            observes after each step (its exact flow in simulation; on real data an estimate from
+            the images would be needed), forward-splatted by itself so that each value lies where its
             pixel went, i.e. on the object in the current image, and divided by
             ``OBSERVED_FLOW_SCALE`` times the image width. Zeros at a sequence start and where the
             key is absent. The paper's model must recover the motion by comparing its memory with
