@@ -6,7 +6,7 @@ from tensordict import TensorDict
 
 from densephys import keys
 from densephys.envs import actions as A
-from densephys.motion import motion_features, oracle_probe
+from densephys.motion import motion_features, oracle_probe, property_value
 
 
 def _fake(n, rng, informative=True):
@@ -49,6 +49,19 @@ def test_oracle_probe_reads_exact_motions_and_not_noise():
         assert good[prop]["trees_abs_bin_error"] < 1.0, good
         assert good[prop]["linear_d_err"] < bad[prop]["linear_d_err"] - 2, (good, bad)
         assert bad[prop]["linear_d_err"] > 9.0
+
+
+def test_property_value_is_the_motion_the_properties_explain():
+    rng = np.random.default_rng(3)
+    good = property_value(_fake(600, rng), _fake(200, rng), num_train=None)
+    # the displacement is a function of the action and the bins: known bins leave ~no error
+    assert good["all"]["with_mm"] < 0.2 * good["all"]["without_mm"], good
+    assert good["slide"]["steps"] == 200 * 4 and good["collide"]["steps"] == 200 * 2
+    # collisions here depend on the mass alone: without it the error is about its spread
+    assert good["collide"]["without_mm"] > 10 and good["collide"]["with_mm"] < 3, good
+    # noise: the properties explain nothing
+    bad = property_value(_fake(600, rng, informative=False), _fake(200, rng, informative=False), num_train=None)
+    assert bad["all"]["with_mm"] > 0.9 * bad["all"]["without_mm"], bad
 
 
 def _with_material(td, rng):

@@ -31,10 +31,11 @@ import warnings
 from typing import Any
 
 import numpy as np
+import torch
 
 from densephys import keys
 
-__all__ = ["motion_features", "rich_motion_features", "oracle_probe", "redrawn_fraction"]
+__all__ = ["motion_features", "rich_motion_features", "oracle_probe", "property_value", "redrawn_fraction"]
 
 
 def motion_features(td) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -92,6 +93,69 @@ def rich_motion_features(td) -> np.ndarray:
         for k in _kinds(td):
             cols += [np.nanmean(np.where(k, f, np.nan), 1) for f in per_step]
     return np.stack(cols, 1)
+
+
+def _step_inputs(td) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per step (flattened ``[N * T]``): what a motion predictor sees without the properties
+    (action type, direction as cos / sin, speed, side, start xy and yaw, and the footprint in
+    pixels where the segmentation is given), the true friction and mass bins, the centroid
+    displacement (m) and the interaction type."""
+    from densephys import actions as A
+
+    n, t = td.shape[:2]
+    zeros = np.zeros((n, t), np.int64)
+    get = lambda key: td.get(key).numpy() if key in td.keys(True) else zeros  # noqa: E731
+    typ, direction, speed, side = (get(k) for k in (keys.ACTION_TYPE, keys.ACTION_DIRECTION,
+                                                    keys.ACTION_SPEED, keys.ACTION_SIDE))
+    ang = A.direction_angle(torch.as_tensor(direction)).numpy()
+    pose0 = td.get(keys.OBJECT_POSE)[:, :, 0].double().numpy()
+    pose1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0].double().numpy()
+    cols = [typ, np.cos(ang), np.sin(ang), speed, side, pose0[..., 0], pose0[..., 1], _yaw(pose0[..., 3:])]
+    if keys.SEGMENTATION in td.keys():
+        cols.append((td.get(keys.SEGMENTATION) == 1).sum((-1, -2)).numpy())
+    phys = td.get(keys.PHYSICS)
+    props = np.stack([phys.get(keys.FRICTION_BIN)[:, :, 0].numpy(), phys.get(keys.MASS_BIN)[:, :, 0].numpy()], -1)
+    flat = lambda x: x.reshape(n * t, *x.shape[2:])  # noqa: E731
+    return (flat(np.stack(cols, -1).astype(np.float64)), flat(props).astype(np.float64),
+            flat(pose1[..., :2] - pose0[..., :2]), flat(typ))
+
+
+def property_value(train_td, test_td, num_train: int | None = 1000) -> dict[str, Any]:
+    """What knowing the properties is worth to a predictor of each interaction's motion.
+
+    Boosted trees predict every step's centroid displacement (x and y) from what a flow model
+    sees without the properties (:func:`_step_inputs`: the action, the object's start pose and
+    footprint), and again with the true friction and mass bins added; the test split's mean error
+    of the predicted displacement, in mm, per interaction type and over all steps. The gap is how
+    much of the motion the properties explain beyond the action and the object's look: the most a
+    flow predictor's centroid error can fall by inferring them, hence how strongly a flow loss
+    asks for them. (Test shapes are novel, so the object's look enters only through its pose and
+    footprint; a learned model sees its shape too, which can explain more of the rest.)
+
+    Returns:
+        ``{"all": {...}, "<type name>": {...}}``, each ``{"without_mm", "with_mm",
+        "mean_displacement_mm", "steps"}``, plus ``"num_train"`` (sequences).
+    """
+    from sklearn.ensemble import HistGradientBoostingRegressor
+    from threadpoolctl import threadpool_limits
+
+    from densephys import actions as A
+
+    train_td = train_td if num_train is None else train_td[:num_train]
+    xtr, ptr, dtr, _ = _step_inputs(train_td)
+    xte, pte, dte, typ = _step_inputs(test_td)
+    err = {}
+    with threadpool_limits(limits=1):
+        for name, (a, b) in {"without": (xtr, xte), "with": (np.c_[xtr, ptr], np.c_[xte, pte])}.items():
+            pred = np.stack([HistGradientBoostingRegressor(max_iter=300, learning_rate=0.1, random_state=0)
+                             .fit(a, dtr[:, j]).predict(b) for j in range(2)], 1)
+            err[name] = np.linalg.norm(pred - dte, axis=1) * 1e3
+    size = np.linalg.norm(dte, axis=1) * 1e3
+    out: dict[str, Any] = {"num_train": int(train_td.shape[0])}
+    for name, sel in [("all", np.ones_like(typ, bool))] + [(A.INTERACTIONS[k], typ == k) for k in np.unique(typ)]:
+        out[name] = {"without_mm": float(err["without"][sel].mean()), "with_mm": float(err["with"][sel].mean()),
+                     "mean_displacement_mm": float(size[sel].mean()), "steps": int(sel.sum())}
+    return out
 
 
 def redrawn_fraction(td) -> float | None:

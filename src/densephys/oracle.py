@@ -18,6 +18,11 @@ A learned representation decoded linearly can hardly beat the first number, sinc
 features hold everything the motion of the object's centroid shows; the second shows how much
 more a non-linear read-out of the same motions gets.
 
+It also reports what the properties are worth to a predictor of the motions
+(:func:`densephys.motion.property_value`): the error of each step's predicted centroid
+displacement from the action and the object's start pose and footprint, without and with the
+true friction and mass. The gap is what a flow loss can gain by inferring them.
+
 It also reports the fraction of sequences the collector re-drew because an object left the
 workspace (``keys.REDRAWS``), a check that the kept data is not censored.
 
@@ -30,7 +35,7 @@ from __future__ import annotations
 
 import sys
 
-from densephys.motion import oracle_probe, redrawn_fraction
+from densephys.motion import oracle_probe, property_value, redrawn_fraction
 
 __all__ = ["main"]
 
@@ -67,6 +72,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {prop}: linear 30-way D_err {r['linear_d_err']:.2f}; boosted trees mean |bin error| "
                   f"{r['trees_abs_bin_error']:.2f}")
     print(f"  (random D_err {res['random']:.2f}, predict-the-middle {res['middle']:.2f})")
+    value = property_value(train_td, test_td, num_train=cfg.probe.train_sequences)
+    print(f"what the properties are worth to a motion predictor (boosted trees on {value['num_train']} train "
+          f"sequences' steps; test-split mean error of each step's centroid displacement, without -> with the "
+          f"true friction and mass):")
+    for kind, r in value.items():
+        if isinstance(r, dict):
+            print(f"  {kind}: {r['without_mm']:.1f} -> {r['with_mm']:.1f} mm of {r['mean_displacement_mm']:.1f} mm "
+                  f"moved ({r['steps']} steps)")
     fr = {s: redrawn_fraction(td) for s, td in (("train", train_td), ("test", test_td))}
     if None in fr.values():
         print("  re-drawn sequences: not recorded in this dataset")
