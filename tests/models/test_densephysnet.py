@@ -139,7 +139,7 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
     return {k: torch.stack(v, 1) for k, v in outs.items()}
 
 
-@pytest.mark.parametrize("memory", ["paper", "warp"])
+@pytest.mark.parametrize("memory", ["paper", "warp", "warp_both"])
 @pytest.mark.parametrize("train", [False, True])
 @pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow"])
 def test_step_mode_equals_sequence_mode(memory, train, extra):
@@ -240,6 +240,24 @@ def test_observed_flow_reaches_the_encoder_on_the_moved_object(channels_last):
     # a model without the option ignores the key
     plain = DensePhysNet(dataclasses.replace(cfg, observed_flow=False)).eval()
     torch.testing.assert_close(plain(td.clone()[:, 1])[keys.PRED_FLOW], plain(td2.clone()[:, 1])[keys.PRED_FLOW])
+
+
+def test_warp_both_memory_keeps_r_p_beside_r_a():
+    cfg = dataclasses.replace(TINY, memory="warp_both", downsample=2, norm="group", previous_depth=True)
+    net = DensePhysNet(cfg).eval()
+    c = cfg.channels
+    assert net.state_shape() == (2 * c + 4, H // 2, W // 2)
+    assert net.aggregator.m.in_channels == 2 * c and net.aggregator.m.out_channels == c
+    one = _inputs((2,))
+    with torch.no_grad():
+        out = net.step(one[keys.DEPTH], one[keys.ACTION_VECTOR])
+        flow_feat = net.motion_predictor(out.r_a)
+    expected = forward_splat(torch.cat([out.r_p, out.r_a], 1), flow_feat)
+    torch.testing.assert_close(out.next_state[:, : 2 * c], expected)
+    assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, memory="warp"), H, W) == (
+        2 * c * c * (H // 2) * (W // 2))
+    with pytest.raises(ValueError, match="memory must be one of"):
+        dataclasses.replace(cfg, memory="both")
 
 
 def test_recurrent_mode_selection():

@@ -26,6 +26,11 @@ Memory (``DensePhysNetConfig.memory``). The recurrent state ``keys.MODEL_STATE``
   that at step t+1 the memory lies where the objects are in image t+1. Warping is done at the end
   of step t rather than at the start of step t+1, so the state needs no extra flow channels;
   the two are the same computation. See :func:`forward_splat` for the warp itself.
+- ``"warp_both"`` (not in the paper): ``R_p`` and ``R_a`` of the step, stacked (``[2C, H', W']``)
+  and forward-warped as in ``"warp"``; the aggregator maps them to ``C`` channels with a 1x1 conv
+  before the gate. ``R_a`` has passed through the step's action kernels, so what the memory keeps
+  must survive every action's cross-convolution; ``R_p`` carries it unchanged, beside ``R_a``'s
+  record of the action taken.
 
 At the start of a sequence (``is_init`` True) the memory is zeros, whatever the state key holds.
 
@@ -90,7 +95,7 @@ __all__ = [
     "normalize_depth",
 ]
 
-MEMORY_MODES = ("paper", "warp")
+MEMORY_MODES = ("paper", "warp", "warp_both")
 NORMS = ("batch", "group")
 
 _SPLAT_MAX_IMPORTANCE = 20.0
@@ -122,8 +127,9 @@ class DensePhysNetConfig:
         kernel_size: size of the action kernels of the cross-convolution (paper: 5); odd.
         predictor_channels: widths of the motion predictor's hidden convs (paper: 32, 32, 32);
             a final 3x3 conv to 2 channels follows.
-        memory: ``"paper"`` (R_a of the previous step as is) or ``"warp"`` (R_a forward-warped
-            by the previous step's predicted flow, detached).
+        memory: ``"paper"`` (R_a of the previous step as is), ``"warp"`` (R_a forward-warped
+            by the previous step's predicted flow, detached) or ``"warp_both"`` (R_p and R_a,
+            warped; module docs).
         depth_scale: metres per unit of the normalised depth (see :func:`normalize_depth`).
         image_size: ``(H, W)`` of the depth images, in pixels; used for the state's shape in
             :meth:`DensePhysNet.make_tensordict_primer` (the network itself is fully
@@ -167,7 +173,7 @@ class DensePhysNetConfig:
     action_hidden: tuple[int, ...] = (64, 128, 256, 256, 256, 512)
     kernel_size: int = 5
     predictor_channels: tuple[int, ...] = (32, 32, 32)
-    memory: Literal["paper", "warp"] = "paper"
+    memory: Literal["paper", "warp", "warp_both"] = "paper"
     depth_scale: float = 0.05
     image_size: tuple[int, int] = (160, 160)
     channels_last: bool = False
@@ -417,6 +423,8 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
         macs += c_in * c * k * k * hw
         c_in = c
     macs += 2 * c * c * hw  # gate: f and g, 1x1
+    if cfg.memory == "warp_both":
+        macs += 2 * c * c * hw  # the memory's 1x1 map from 2C to C
     macs += cfg.num_res_blocks * 2 * c * c * 9 * hw  # residual blocks
     dims = (cfg.action_dim, *cfg.action_hidden, c * cfg.kernel_size**2)
     macs += sum(a * b for a, b in zip(dims[:-1], dims[1:]))  # action encoder
@@ -491,16 +499,23 @@ class ResidualBlock(nn.Module):
 class Aggregator(nn.Module):
     """Gate ``C = S(g(R_v)) f(R_v) + (1 - S(g(R_v))) M`` then residual blocks -> R_p."""
 
-    def __init__(self, channels: int, num_res_blocks: int, norm: str = "batch", groups: int = 8) -> None:
+    def __init__(self, channels: int, num_res_blocks: int, norm: str = "batch", groups: int = 8,
+                 memory_channels: int | None = None) -> None:
         super().__init__()
         self.f = nn.Conv2d(channels, channels, 1)
         self.g = nn.Conv2d(channels, channels, 1)
+        # a memory of other width is mapped to ``channels`` first (memory="warp_both")
+        mc = channels if memory_channels is None else memory_channels
+        self.m = nn.Conv2d(mc, channels, 1) if mc != channels else None
         self.blocks = nn.Sequential(
             *(ResidualBlock(channels, norm, groups) for _ in range(num_res_blocks))
         )
 
     def forward(self, r_v: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-        """``R_v`` and memory ``[N, C, H', W']`` -> ``R_p`` ``[N, C, H', W']``."""
+        """``R_v`` ``[N, C, H', W']`` and memory ``[N, C or memory_channels, H', W']`` -> ``R_p``
+        ``[N, C, H', W']``."""
+        if self.m is not None:
+            memory = self.m(memory)
         gate = torch.sigmoid(self.g(r_v))
         combined = gate * self.f(r_v) + (1 - gate) * memory
         return self.blocks(combined)
@@ -540,7 +555,8 @@ class DensePhysNetOutput(NamedTuple):
         r_v: ``[N, C, H', W']`` visual representation.
         r_p: ``[N, C, H', W']`` physical representation.
         r_a: ``[N, C, H', W']`` action-state representation.
-        next_state: ``[N, C, H', W']`` memory for the next step (R_a, warped in "warp" mode).
+        next_state: ``[N, C, H', W']`` memory for the next step (R_a, warped in "warp" mode;
+            ``[N, 2C, H', W']`` R_p and R_a, warped, in "warp_both" mode).
     """
 
     flow: torch.Tensor
@@ -628,7 +644,7 @@ class DensePhysNet(TensorDictModuleBase):
             norm=cfg.norm,
             groups=cfg.norm_groups,
         )
-        self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups)
+        self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels)
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
         widths = (c, *cfg.predictor_channels, 2)
         self.motion_predictor = _conv_stack(
@@ -703,7 +719,12 @@ class DensePhysNet(TensorDictModuleBase):
         """Shape ``[C, H', W']`` of the state for images of ``height x width`` (default: config);
         ``[C + downsample**2, H', W']`` with ``previous_depth``."""
         extra = self.config.downsample**2 if self.config.previous_depth else 0
-        return torch.Size((self.config.channels + extra, *self.config.feature_size(height, width)))
+        return torch.Size((self.memory_channels + extra, *self.config.feature_size(height, width)))
+
+    @property
+    def memory_channels(self) -> int:
+        """Channels of the memory part of the state: ``2C`` with ``memory="warp_both"``, else ``C``."""
+        return self.config.channels * (2 if self.config.memory == "warp_both" else 1)
 
     def make_tensordict_primer(self, height: int | None = None, width: int | None = None):
         """A torchrl ``TensorDictPrimer`` for ``keys.MODEL_STATE`` (zeros, ``[C, H', W']``).
@@ -766,6 +787,8 @@ class DensePhysNet(TensorDictModuleBase):
         r_a, flow_feat, flow = self._motion(r_p, action_vector, depth.shape[-2:])
         if self.config.memory == "warp":
             next_state = forward_splat(r_a, flow_feat)  # flow detached inside
+        elif self.config.memory == "warp_both":
+            next_state = forward_splat(torch.cat([r_p, r_a.to(r_p.dtype)], 1), flow_feat)
         else:
             next_state = r_a
         if self.config.previous_depth:  # this frame's depth, packed, for the next step's encoder
@@ -828,7 +851,7 @@ class DensePhysNet(TensorDictModuleBase):
                 f"{tuple(expected)} for {h}x{w} images"
             )
         x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
-        c = cfg.channels
+        c = self.memory_channels
         if cfg.previous_depth:
             previous = F.pixel_shuffle(state[:, c:], cfg.downsample).to(x.dtype)  # [N, 1, H, W]
             encoder_in = torch.cat([x, previous], 1)
