@@ -62,6 +62,15 @@ def test_property_value_is_the_motion_the_properties_explain():
     # noise: the properties explain nothing
     bad = property_value(_fake(600, rng, informative=False), _fake(200, rng, informative=False), num_train=None)
     assert bad["all"]["with_mm"] > 0.9 * bad["all"]["without_mm"], bad
+    # with the shape known (cross-validated on the train split): a shape-dependent part is explained
+    td = _fake(600, rng)
+    shape = torch.as_tensor(rng.integers(0, 3, 600)).view(-1, 1, 1).expand(600, 6, 4).clone()
+    td.get(keys.PHYSICS).set(keys.SHAPE_ID, shape)
+    td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, 1] = 0.02 * shape[:, :, 0]  # y moves by shape alone
+    novel = property_value(td, td[:200], num_train=None)
+    known = property_value(td, None, num_train=None, known_shapes=True)
+    assert known["known_shapes"] and known["all"]["steps"] == 600 * 6
+    assert known["all"]["with_mm"] < 2 and novel["all"]["with_mm"] > 5 * known["all"]["with_mm"], (known, novel)
 
 
 def _with_material(td, rng):

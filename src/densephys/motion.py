@@ -120,7 +120,8 @@ def _step_inputs(td) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
             flat(pose1[..., :2] - pose0[..., :2]), flat(typ))
 
 
-def property_value(train_td, test_td, num_train: int | None = 1000) -> dict[str, Any]:
+def property_value(train_td, test_td, num_train: int | None = 1000, known_shapes: bool = False,
+                   folds: int = 4) -> dict[str, Any]:
     """What knowing the properties is worth to a predictor of each interaction's motion.
 
     Boosted trees predict every step's centroid displacement (x and y) from what a flow model
@@ -129,8 +130,10 @@ def property_value(train_td, test_td, num_train: int | None = 1000) -> dict[str,
     of the predicted displacement, in mm, per interaction type and over all steps. The gap is how
     much of the motion the properties explain beyond the action and the object's look: the most a
     flow predictor's centroid error can fall by inferring them, hence how strongly a flow loss
-    asks for them. (Test shapes are novel, so the object's look enters only through its pose and
-    footprint; a learned model sees its shape too, which can explain more of the rest.)
+    asks for them. Test shapes are novel, so the object's look enters only through its pose and
+    footprint; a learned model sees its shape too, which can explain more of the rest. With
+    ``known_shapes`` the shape id is a categorical input too, and the errors come from ``folds``-fold
+    cross-validation over the train split's sequences (``test_td`` is not used).
 
     Returns:
         ``{"all": {...}, "<type name>": {...}}``, each ``{"without_mm", "with_mm",
@@ -142,16 +145,33 @@ def property_value(train_td, test_td, num_train: int | None = 1000) -> dict[str,
     from densephys import actions as A
 
     train_td = train_td if num_train is None else train_td[:num_train]
-    xtr, ptr, dtr, _ = _step_inputs(train_td)
-    xte, pte, dte, typ = _step_inputs(test_td)
+    xtr, ptr, dtr, ttr = _step_inputs(train_td)
+    if known_shapes:  # cross-validation over the train split's sequences, the shape as a category
+        n, t = train_td.shape[:2]
+        shape = train_td.get(keys.PHYSICS).get(keys.SHAPE_ID)[:, :, 0].numpy().reshape(-1, 1).astype(np.float64)
+        fold = np.repeat(np.random.default_rng(0).permutation(n) % folds, t)
+        splits = [(fold != k, fold == k) for k in range(folds)]
+        inputs = {"without": np.c_[shape, xtr], "with": np.c_[shape, xtr, ptr]}
+        disp, typ, scored = dtr, ttr, np.ones(len(dtr), bool)
+    else:  # fit on the train split, score on the test split
+        xte, pte, dte, typ = _step_inputs(test_td)
+        scored = np.r_[np.zeros(len(xtr), bool), np.ones(len(xte), bool)]
+        splits = [(~scored, scored)]
+        inputs = {"without": np.r_[xtr, xte], "with": np.r_[np.c_[xtr, ptr], np.c_[xte, pte]]}
+        disp = np.r_[dtr, dte]
     err = {}
     with threadpool_limits(limits=1):
-        for name, (a, b) in {"without": (xtr, xte), "with": (np.c_[xtr, ptr], np.c_[xte, pte])}.items():
-            pred = np.stack([HistGradientBoostingRegressor(max_iter=300, learning_rate=0.1, random_state=0)
-                             .fit(a, dtr[:, j]).predict(b) for j in range(2)], 1)
-            err[name] = np.linalg.norm(pred - dte, axis=1) * 1e3
+        for name, x in inputs.items():
+            pred = np.zeros_like(disp)
+            for fit, score in splits:
+                for j in range(2):
+                    gbr = HistGradientBoostingRegressor(max_iter=300, learning_rate=0.1, random_state=0,
+                                                        categorical_features=[0] if known_shapes else None)
+                    pred[score, j] = gbr.fit(x[fit], disp[fit, j]).predict(x[score])
+            err[name] = np.linalg.norm(pred - disp, axis=1)[scored] * 1e3
+    dte = disp[scored]
     size = np.linalg.norm(dte, axis=1) * 1e3
-    out: dict[str, Any] = {"num_train": int(train_td.shape[0])}
+    out: dict[str, Any] = {"num_train": int(train_td.shape[0]), "known_shapes": bool(known_shapes)}
     for name, sel in [("all", np.ones_like(typ, bool))] + [(A.INTERACTIONS[k], typ == k) for k in np.unique(typ)]:
         out[name] = {"without_mm": float(err["without"][sel].mean()), "with_mm": float(err["with"][sel].mean()),
                      "mean_displacement_mm": float(size[sel].mean()), "steps": int(sel.sum())}

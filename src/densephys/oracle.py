@@ -72,14 +72,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {prop}: linear 30-way D_err {r['linear_d_err']:.2f}; boosted trees mean |bin error| "
                   f"{r['trees_abs_bin_error']:.2f}")
     print(f"  (random D_err {res['random']:.2f}, predict-the-middle {res['middle']:.2f})")
-    value = property_value(train_td, test_td, num_train=cfg.probe.train_sequences)
-    print(f"what the properties are worth to a motion predictor (boosted trees on {value['num_train']} train "
-          f"sequences' steps; test-split mean error of each step's centroid displacement, without -> with the "
-          f"true friction and mass):")
-    for kind, r in value.items():
-        if isinstance(r, dict):
-            print(f"  {kind}: {r['without_mm']:.1f} -> {r['with_mm']:.1f} mm of {r['mean_displacement_mm']:.1f} mm "
-                  f"moved ({r['steps']} steps)")
+    for known in (False, True):
+        value = property_value(train_td, test_td, num_train=cfg.probe.train_sequences, known_shapes=known)
+        where = (f"{value['num_train']} train sequences, 4-fold cross-validated, the shape known" if known else
+                 f"fit on {value['num_train']} train sequences' steps, scored on the test split's novel shapes")
+        print(f"what the properties are worth to a motion predictor (boosted trees; {where}; mean error of each "
+              f"step's predicted centroid displacement, without -> with the true friction and mass):")
+        for kind, r in value.items():
+            if isinstance(r, dict):
+                print(f"  {kind}: {r['without_mm']:.1f} -> {r['with_mm']:.1f} mm of {r['mean_displacement_mm']:.1f} "
+                      f"mm moved ({r['steps']} steps)")
     fr = {s: redrawn_fraction(td) for s, td in (("train", train_td), ("test", test_td))}
     if None in fr.values():
         print("  re-drawn sequences: not recorded in this dataset")
