@@ -29,18 +29,27 @@ __all__ = ["FlowStats", "evaluate_loss", "REPS", "extract_representations"]
 
 @dataclasses.dataclass
 class FlowStats:
-    """Sums of flow endpoint errors on object pixels, per step (``[T]`` float64 tensors)."""
+    """Sums of flow endpoint errors on object pixels, per step (``[T]`` float64 tensors).
+
+    Besides the per-pixel EPE it sums the *object motion* error: per object (segmentation label)
+    and step, the distance between the mean predicted and the mean true flow over the object's
+    pixels (how far off the predicted centroid motion is, in pixels), and the same for zero flow.
+    """
 
     epe_sum: torch.Tensor
     zero_sum: torch.Tensor
     count: torch.Tensor
     sq_err_sum: float = 0.0
     num_values: int = 0
+    motion_sum: torch.Tensor | None = None
+    motion_zero_sum: torch.Tensor | None = None
+    motion_count: torch.Tensor | None = None
 
     @classmethod
     def zeros(cls, steps: int) -> "FlowStats":
         z = torch.zeros(steps, dtype=torch.float64)
-        return cls(z.clone(), z.clone(), z.clone())
+        return cls(z.clone(), z.clone(), z.clone(), motion_sum=z.clone(), motion_zero_sum=z.clone(),
+                   motion_count=z.clone())
 
     def add(self, pred: torch.Tensor, gt: torch.Tensor, seg: torch.Tensor) -> None:
         """``pred``/``gt`` ``[B, T, 2, H, W]``, ``seg`` ``[B, T, H, W]``."""
@@ -54,6 +63,16 @@ class FlowStats:
         self.count += mask.sum((0, 2, 3))
         self.sq_err_sum += float((pred - gt).double().square().sum())
         self.num_values += pred.numel()
+        labels = int(seg.max()) if seg.numel() else 0
+        if labels > 0:
+            onehot = (seg.long().unsqueeze(2) == torch.arange(1, labels + 1).view(1, 1, -1, 1, 1)).double()  # [B, T, K, H, W]
+            pixels = onehot.sum((-1, -2))  # [B, T, K]
+            mean = lambda f: torch.einsum("btchw,btkhw->btkc", f.double(), onehot) / pixels.clamp_min(1).unsqueeze(-1)  # noqa: E731
+            mp, mg = mean(pred), mean(gt)  # [B, T, K, 2]
+            present = (pixels > 0).double()
+            self.motion_sum += ((mp - mg).norm(dim=-1) * present).sum((0, 2))
+            self.motion_zero_sum += (mg.norm(dim=-1) * present).sum((0, 2))
+            self.motion_count += present.sum((0, 2))
 
     def result(self) -> dict[str, Any]:
         c = self.count.clamp_min(1)
@@ -68,6 +87,10 @@ class FlowStats:
             "epe_per_step": (self.epe_sum / c).tolist(),
             "zero_flow_epe_per_step": (self.zero_sum / c).tolist(),
             "object_pixels": int(self.count.sum()),
+            # per object and step: |mean predicted - mean true flow| over the object's pixels
+            "object_motion_error": float(self.motion_sum.sum()) / float(self.motion_count.sum().clamp_min(1)),
+            "object_motion_zero_flow": float(self.motion_zero_sum.sum()) / float(self.motion_count.sum().clamp_min(1)),
+            "object_motion_error_per_step": (self.motion_sum / self.motion_count.clamp_min(1)).tolist(),
         }
 
 

@@ -244,6 +244,9 @@ def _validation_section(flow: dict, history: dict, name: str, has_flow: bool) ->
             f"| zero flow | {flow['zero_flow_epe']:.3f} |",
             f"| ratio | {flow['epe_ratio']:.3f} |",
             "",
+            *([f"Object motion error (per object and step, |mean predicted - mean true flow| over its pixels): "
+               f"{flow['object_motion_error']:.3f} px, zero flow {flow['object_motion_zero_flow']:.3f} px.", ""]
+              if "object_motion_error" in flow else []),
             "Per step: " + ", ".join(f"t{t}: {e:.2f} / {z:.2f}" for t, (e, z) in
                                      enumerate(zip(flow["epe_per_step"], flow["zero_flow_epe_per_step"])))
             + " (model / zero flow).",

@@ -494,7 +494,8 @@ def stage_validate(job: Job) -> tuple[dict, dict, list[dict]]:
     examples = []
     if flow is not None:
         _log(f"final val EPE {flow['epe']:.3f} px on object pixels vs zero flow {flow['zero_flow_epe']:.3f} "
-             f"(ratio {flow['epe_ratio']:.3f})")
+             f"(ratio {flow['epe_ratio']:.3f}); object motion error {flow['object_motion_error']:.3f} px vs zero "
+             f"flow {flow['object_motion_zero_flow']:.3f}")
         examples = _flow_images(test_data, final["pred_flow"], tcfg.flow_examples) if tcfg.flow_examples else []
     else:
         flow = {"epe": None, "loss": evaluate_loss(job.model, test_data, batch_size=tcfg.eval_batch_size,

@@ -57,6 +57,10 @@ def test_forward_model_has_no_memory():
     with dpn.set_recurrent_mode(True):
         mem = dpn(td.clone())
     assert not torch.allclose(mem[:, 2][keys.R_P], out[:, 2][keys.R_P])
+    # nor may it be given the last interaction through an input
+    for name in ("observed_flow", "previous_depth"):
+        with pytest.raises(ValueError, match=f"single-step: model.{name}=true"):
+            ForwardModel(channels=8, num_res_blocks=1, image_size=(H, H), **{name: True})
 
 
 def _fits(model, td, steps=60):

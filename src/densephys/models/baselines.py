@@ -40,11 +40,18 @@ from densephys.models.densephysnet import DensePhysNet, normalize_depth
 class ForwardModel(DensePhysNet):
     """DensePhysNet without memory: the single-step forward model (module docs)."""
 
-    def step(self, depth, action_vector, state=None, is_init=None):
+    def __init__(self, config=None, **kwargs):
+        super().__init__(config, **kwargs)
+        for name in ("observed_flow", "previous_depth"):
+            if getattr(self.config, name):
+                raise ValueError(f"ForwardModel is single-step: model.{name}=true would give it the last "
+                                 f"interaction; use model=densephysnet for that")
+
+    def step(self, depth, action_vector, state=None, is_init=None, observed_flow=None):
         """One step from a zero memory, whatever ``state`` and ``is_init`` say."""
         return super().step(depth, action_vector, None, None)
 
-    def step_candidates(self, depth, action_vectors, state=None, is_init=None):
+    def step_candidates(self, depth, action_vectors, state=None, is_init=None, observed_flow=None):
         """Candidate flows from a zero memory, whatever ``state`` and ``is_init`` say."""
         return super().step_candidates(depth, action_vectors, None, None)
 
