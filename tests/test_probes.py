@@ -310,3 +310,24 @@ def test_probe_driver_reads_an_exact_representation_and_not_noise():
         assert res["last_step"]["R_p"][prop]["d_err"] < 0.3, res["last_step"]
         assert abs(res["last_step"]["R_v"][prop]["d_err"] - 9.99) < 1.0, res["last_step"]
         assert abs(res["per_step"]["R_p"][prop][0] - 9.99) < 1.0, res["per_step"]
+
+
+def test_ridge_bin_error_sees_a_weak_signal_that_the_argmax_d_err_hides():
+    from densephys.probes import decode_properties, ridge_bin_error
+
+    rng = np.random.default_rng(0)
+    ytr, yte = rng.integers(0, 30, 1000), rng.integers(0, 30, 400)
+    exact = lambda y: np.c_[y, rng.normal(size=(len(y), 20))]  # noqa: E731
+    assert ridge_bin_error(exact(ytr), ytr, exact(yte), yte) == 0.0
+    noise = lambda y: rng.normal(size=(len(y), 50))  # noqa: E731
+    middle = np.abs(14.5 - yte).mean()
+    assert abs(ridge_bin_error(noise(ytr), ytr, noise(yte), yte) - middle) < 0.6
+    # a weak signal: the bin plus noise of twice its spread, among 50 noise features
+    weak = lambda y: np.c_[y + rng.normal(0, 17, len(y)), rng.normal(size=(len(y), 50))]  # noqa: E731
+    xtr, xte = weak(ytr), weak(yte)
+    ridge = ridge_bin_error(xtr, ytr, xte, yte)
+    clf = decode_properties(xtr, ytr, ytr, xte, yte, yte)["friction"]["d_err"]
+    assert ridge < middle - 0.5 and clf > middle, (ridge, clf, middle)  # measured 6.51, 8.84, 7.30
+    with pytest.raises(ValueError, match="train_bins"):
+        ridge_bin_error(xtr, ytr[:10], xte, yte)
+

@@ -557,6 +557,31 @@ def decode_properties(
     return out
 
 
+def ridge_bin_error(train_feats, train_bins, test_feats, test_bins, num_bins: int = 30) -> float:
+    """Mean absolute bin error of a ridge regression of the bin index (standardised features, the
+    penalty chosen by leave-one-out over 1..1e5, predictions rounded and clipped to the bins).
+
+    A check beside D_err, not the paper's metric: the 30-way classifier's argmax spreads its
+    guesses when the features carry little, so its D_err sits near random (~10) even where a
+    read-out of the same features does better than predict-the-middle (7.5 for uniform bins);
+    this regression falls to predict-the-middle's error when the features carry nothing, and
+    below it as soon as they carry some of the property.
+    """
+    from sklearn.linear_model import RidgeCV
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    k = _check_num_classes(num_bins, "num_bins")
+    xtr, xte = _check_features(train_feats, "train_feats"), _check_features(test_feats, "test_feats")
+    ytr = _check_labels(train_bins, "train_bins", num_classes=k)
+    yte = _check_labels(test_bins, "test_bins", num_classes=k)
+    _check_same_length(xtr, ytr, "train_feats", "train_bins")
+    _check_same_length(xte, yte, "test_feats", "test_bins")
+    model = make_pipeline(StandardScaler(), RidgeCV(alphas=np.logspace(0, 5, 11))).fit(xtr, ytr)
+    pred = np.clip(np.round(model.predict(xte)), 0, k - 1)
+    return float(np.abs(pred - yte).mean())
+
+
 # ----------------------------------------------------------------------------- the main job's probe
 
 REP_NAMES = ("R_p", "R_v")
@@ -585,7 +610,8 @@ def probe_properties(
         per_step_reps: which representations to decode per step (those not present are skipped).
 
     Returns:
-        ``{"last_step": {"R_p": {"friction": {"d_err", "accuracy", "middle"}, "mass": {...}},
+        ``{"last_step": {"R_p": {"friction": {"d_err", "accuracy", "middle", "ridge_abs_bin_error"
+        (:func:`ridge_bin_error`)}, "mass": {...}},
         "R_v": {...} (if present)}, "per_step": {"R_p": {"friction": [T], "mass": [T]}, ...},
         "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}``.
     """
@@ -612,6 +638,10 @@ def probe_properties(
         res = decode(rep, steps - 1)
         base = base or res
         out["last_step"][rep] = {"friction": res["friction"], "mass": res["mass"]}
+        for prop in ("friction", "mass"):
+            out["last_step"][rep][prop]["ridge_abs_bin_error"] = ridge_bin_error(
+                train_reps[rep][:, steps - 1], train_reps[f"{prop}_bin"],
+                test_reps[rep][:, steps - 1], test_reps[f"{prop}_bin"], num_bins)
     out["random"] = base["random"]
     out["middle"] = base["middle"]
     if per_step:

@@ -301,6 +301,11 @@ def _probe_section(probe: dict, figures: dict[str, Path]) -> list[str]:
                     for r in reps_ls) + " (chance 0.033).",
         "",
     ]
+    if all("ridge_abs_bin_error" in ls[r][p] for r in reps_ls for p in ("friction", "mass")):
+        lines += ["A check beside D_err (not the paper's): ridge regression of the bin, mean |bin error| "
+                  "(predict-the-middle on these labels above; lower means the features carry some of the property): "
+                  + "; ".join(f"{r} friction {ls[r]['friction']['ridge_abs_bin_error']:.2f}, mass "
+                              f"{ls[r]['mass']['ridge_abs_bin_error']:.2f}" for r in reps_ls) + ".", ""]
     if "d_err" in figures:
         lines += ["![d_err](d_err.png)", ""]
     per = probe.get("per_step") or {}

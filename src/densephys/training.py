@@ -521,6 +521,11 @@ def stage_probe(job: Job, final: dict) -> dict | None:
          + "; ".join(f"{rep} friction {v['friction']['d_err']:.2f} mass {v['mass']['d_err']:.2f}"
                      for rep, v in probe["last_step"].items())
          + f"; random {probe['random']:.2f}, middle {probe['middle']:.2f} ({job.timings['probe']:.0f} s)")
+    if all("ridge_abs_bin_error" in v[p] for v in probe["last_step"].values() for p in ("friction", "mass")):
+        first = next(iter(probe["last_step"].values()))
+        _log(f"probe ridge |bin error| (last step; predict-the-middle on these labels friction "
+             f"{first['friction']['middle']:.2f}, mass {first['mass']['middle']:.2f}): " + "; ".join(f"{rep} friction {v['friction']['ridge_abs_bin_error']:.2f} mass "
+                                 f"{v['mass']['ridge_abs_bin_error']:.2f}" for rep, v in probe["last_step"].items()))
     return probe
 
 
