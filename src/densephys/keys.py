@@ -8,9 +8,11 @@ Observations (written by :class:`densephys.envs.DensePhysEnv` at reset and in ``
 
 - ``DEPTH``          ``[1, H, W]`` float32, metres along the camera axis, 0 where nothing is hit.
 - ``SEGMENTATION``   ``[H, W]`` uint8, 0 background, ``k`` for object slot ``k - 1``.
-- ``FLOW``           ``[2, H, W]`` float32, only in ``"next"``: displacement in pixels of each
+- ``FLOW``           ``[2, H, W]`` float32. In ``"next"``: displacement in pixels of each
                      object pixel visible at t to where its material point is at t+1
-                     (channel 0 along columns / x, channel 1 along rows / y); 0 elsewhere.
+                     (channel 0 along columns / x, channel 1 along rows / y); 0 elsewhere. At the
+                     root (after ``step_mdp``) it is therefore the observed motion of the
+                     *previous* interaction, zeros at reset: what ``model.observed_flow`` reads.
 - ``OBJECT_POSE``    ``[max_objects, 7]`` float32, world position (m) + quaternion (wxyz) per slot.
 - ``PHYSICS``        nested ground truth (never read by models): ``MASS`` and ``FRICTION``
                      ``[max_objects]`` float32 (kg, nominal coefficient against the table),
