@@ -17,6 +17,9 @@ A learned representation decoded linearly can hardly beat the first number, sinc
 features hold everything the motion of the object's centroid shows; the second shows how much
 more a non-linear read-out of the same motions gets.
 
+:func:`property_value` measures what the true properties are worth to a predictor of each
+step's centroid displacement (boosted trees, without and with them).
+
 It also reports the fraction of sequences the collector re-drew because an object left the
 workspace (``keys.REDRAWS``), a check that the kept data is not censored.
 

@@ -1,34 +1,20 @@
 """How much do a dataset's motions say about mass and friction? A probe on ground truth.
 
 ``python -m densephys.oracle env=slide_collide [scale=cpu] [data_dir=data]`` reads the collected
-train and test splits of an env (collect them first, e.g. with the main job) and decodes the
-friction and mass bins of object 0 from *exact* motion features instead of a learned
-representation: per sequence, the mean log displacement of the object's centroid in each kind
-of interaction (slides at each of the 4 speeds, slow pushes, collisions; the missing kinds get
-the training mean), with their squares and pairwise products. The *rich* feature set adds, per
-kind, the mean displacement along and across the push (the slide direction, or +-x for a
-collision) and the mean absolute yaw change. Two decoders on each:
+train and test splits of an env (collect them first, e.g. with the main job) and prints what
+:mod:`densephys.motion` computes from them (its docstring says how):
 
-- the paper's 30-way linear classifier (:func:`densephys.probes.decode_properties`, D_err), fit on
-  the same number of train-split sequences as the main job's probe (``probe.train_sequences``);
-- gradient-boosted regression trees, scored as the mean absolute bin error of the rounded
-  prediction (a non-linear reference).
-
-A learned representation decoded linearly can hardly beat the first number, since these
-features hold everything the motion of the object's centroid shows; the second shows how much
-more a non-linear read-out of the same motions gets.
-
-It also reports what the properties are worth to a predictor of the motions
-(:func:`densephys.motion.property_value`): the error of each step's predicted centroid
-displacement from the action and the object's start pose and footprint, without and with the
-true friction and mass. The gap is what a flow loss can gain by inferring them.
-
-It also reports the fraction of sequences the collector re-drew because an object left the
-workspace (``keys.REDRAWS``), a check that the kept data is not censored.
-
-On a dataset with material labels (``env=materials``) it also classifies the material of each
-sequence from the same features (linear SVM and boosted trees): a reference for the pixel SVM
-of the materials experiment.
+- the friction and mass bins of object 0 decoded from *exact* motion features instead of a
+  learned representation, by the paper's linear classifier (D_err) and by boosted trees, on the
+  basic and the rich feature sets (:func:`densephys.motion.oracle_probe`);
+- what the properties are worth to a predictor of the motions
+  (:func:`densephys.motion.property_value`): the error of each step's predicted centroid
+  displacement from the action and the object's start pose and footprint, without and with the
+  true friction and mass. The gap is what a flow loss can gain by inferring them;
+- the fraction of sequences the collector re-drew because an object left the workspace
+  (:func:`densephys.motion.redrawn_fraction`), a check that the kept data is not censored;
+- on a dataset with material labels (``env=materials``), the material of each sequence
+  classified from the same features: a reference for the materials experiment's pixel SVM.
 """
 
 from __future__ import annotations

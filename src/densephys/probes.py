@@ -77,6 +77,15 @@ def _check_num_classes(num_classes: Any, name: str = "num_classes") -> int:
     return int(num_classes)
 
 
+def _check_solver(C: Any, max_iter: Any) -> tuple[float, int]:
+    """A linear model's regularisation ``C`` (positive) and ``max_iter`` (positive int)."""
+    if isinstance(C, bool) or not (isinstance(C, (int, float, np.floating)) and C > 0):
+        raise ValueError(f"C must be a positive number, got {C!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter must be a positive int, got {max_iter!r}")
+    return float(C), int(max_iter)
+
+
 def _check_labels(labels: Any, name: str, num_classes: int | None = None) -> np.ndarray:
     """1-D integer labels (integral floats accepted), optionally in ``[0, num_classes)``."""
     arr = _to_numpy(labels)
@@ -391,12 +400,7 @@ class PropertyDecoder:
 
     def __init__(self, num_classes: int = 30, C: float = 1.0, max_iter: int = 2000):
         self.num_classes = _check_num_classes(num_classes)
-        if not (isinstance(C, (int, float, np.floating)) and C > 0):
-            raise ValueError(f"C must be a positive number, got {C!r}")
-        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-            raise ValueError(f"max_iter must be a positive int, got {max_iter!r}")
-        self.C = float(C)
-        self.max_iter = int(max_iter)
+        self.C, self.max_iter = _check_solver(C, max_iter)
         self._model = None
         self._classes: np.ndarray | None = None
         self._num_features: int | None = None
@@ -461,12 +465,7 @@ class MaterialClassifier:
     """Linear SVM (StandardScaler + LinearSVC) on pixel features; labels are material ids."""
 
     def __init__(self, C: float = 1.0, max_iter: int = 10000):
-        if not (isinstance(C, (int, float, np.floating)) and C > 0):
-            raise ValueError(f"C must be a positive number, got {C!r}")
-        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-            raise ValueError(f"max_iter must be a positive int, got {max_iter!r}")
-        self.C = float(C)
-        self.max_iter = int(max_iter)
+        self.C, self.max_iter = _check_solver(C, max_iter)
         self._model = None
         self._single: int | None = None
         self._num_features: int | None = None
