@@ -19,7 +19,7 @@ import pytest
 import torch
 
 from densephys.runs import ConfigError, load_checkpoint, save_checkpoint
-from densephys.training import run
+from densephys.training import left_zero_flow_at, run
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ["scale=smoke", "logger.mode=disabled", "train.progress=false"]
@@ -81,6 +81,10 @@ def test_smoke_run_leaves_checkpoint_metrics_report(smoke_run):
     assert m["probe"]["middle"] == pytest.approx(7.5)
     for stage in ("collect", "load", "train", "probe"):
         assert stage in m["timings_s"]
+    history = json.loads((folder / "history.json").read_text())
+    assert [e["step"] for e in history["train"]] == [1, 2]  # log_every 1
+    assert all(0 < e["flow_ratio"] < 10 for e in history["train"])
+    assert m["zero_flow_plateau"] == {"ratio": 0.9, "left_at_step": left_zero_flow_at(history["train"])}
     report = (folder / "report.md").read_text()
     assert "D_err" in report and "zero flow" in report and "![loss](loss.png)" in report
     ckpt = load_checkpoint(folder / "checkpoint.pt")
@@ -148,6 +152,15 @@ def test_streamed_data_trains_and_probes_exactly_as_in_ram(smoke_run):
     assert [h["loss"] for h in a["train"]] == [h["loss"] for h in b["train"]]
     assert ram["val"]["epe"] == streamed["val"]["epe"]
     assert ram["probe"]["last_step"] == streamed["probe"]["last_step"]
+
+
+def test_left_zero_flow_at_is_the_first_step_below_the_ratio():
+    h = [{"step": 10, "flow_ratio": 1.2}, {"step": 20, "flow_ratio": 0.95}, {"step": 30, "flow_ratio": 0.89},
+         {"step": 40, "flow_ratio": 0.5}]
+    assert left_zero_flow_at(h) == 30
+    assert left_zero_flow_at(h, ratio=0.6) == 40
+    assert left_zero_flow_at(h, ratio=0.4) is None
+    assert left_zero_flow_at([{"step": 10, "loss": 0.1}]) is None  # no flow MSE recorded
 
 
 def test_config_differences_skip_non_semantic_and_unshared_keys():

@@ -200,6 +200,15 @@ def _figures(folder: Path, history: dict, examples: list[dict], probe: dict | No
     return figures
 
 
+def _plateau_line(plateau: dict | None) -> str:
+    """Where training left the zero-flow plateau (``metrics.json["zero_flow_plateau"]``), as a sentence."""
+    if not plateau:
+        return ""
+    if plateau.get("left_at_step") is None:
+        return f" The training flow MSE never fell below {plateau['ratio']} of zero flow's."
+    return f" The training flow MSE fell below {plateau['ratio']} of zero flow's at step {plateau['left_at_step']}."
+
+
 def _header_section(m: dict, name: str) -> list[str]:
     mc = m["model"]["config"]
     if m["model"].get("macs_per_frame") is not None:  # a DensePhysNet config
@@ -217,7 +226,8 @@ def _header_section(m: dict, name: str) -> list[str]:
         "",
         f"Model: `{name}` ({m['model'].get('class', 'DensePhysNet')}), {model_line} Trained {m['epochs']} epochs "
         f"({m['global_step']} steps) on {m['device']} with {m['threads']} threads"
-        + (f", {m['train_frames_per_s']:.0f} frames/s." if m.get("train_frames_per_s") else "."),
+        + (f", {m['train_frames_per_s']:.0f} frames/s." if m.get("train_frames_per_s") else ".")
+        + _plateau_line(m.get("zero_flow_plateau")),
         "",
         "## Timings (this invocation)",
         "",

@@ -16,6 +16,10 @@ Stages, each timed (``metrics.json["timings_s"]``):
    (DensePhysNet: sequence mode, every step of a sequence, the memory reset where ``is_init``,
    MSE on the flow of each step), Adam (``train.betas``), lr ``train.lr`` x ``train.lr_decay``
    per epoch; after each epoch a validation on the test split (novel shapes) and a checkpoint.
+   Every ``train.log_every`` steps ``history.json`` records the mean loss and, for a model with a
+   flow MSE, ``flow_ratio``: that MSE over zero flow's on the same batches;
+   ``metrics.json["zero_flow_plateau"]["left_at_step"]`` is the first step where it fell below
+   ``PLATEAU_RATIO`` (0.9; runs can sit at zero flow for a while: :func:`left_zero_flow_at`).
    The validation of a model that predicts flow (``predicts_flow``: densephysnet, forward) is
    the flow endpoint error (EPE) on object pixels (segmentation > 0 at t) beside the zero-flow
    baseline's; of the others (inverse, pushnet) the mean training loss on those sequences in
@@ -80,6 +84,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from densephys import keys
 from densephys.config import (ConfigError, ProbeConfig, TrainConfig, model_config_from, model_name_from,
                               probe_config_from, resolve_device, train_config_from)
 from densephys.models import DensePhysNetConfig, build_model, flops_per_frame
@@ -87,6 +92,8 @@ from densephys.runs import (CHECKPOINT, HISTORY, LOCK, METRICS, RunInUseError, c
                             format_differences, load_checkpoint, run_folder, save_checkpoint, write_json)
 
 __all__ = [
+    "PLATEAU_RATIO",
+    "left_zero_flow_at",
     "TrainConfig",
     "ProbeConfig",
     "ConfigError",
@@ -384,6 +391,22 @@ def stage_fit(job: Job) -> None:
     job.timings["train"] = time.perf_counter() - t0
 
 
+PLATEAU_RATIO = 0.9
+
+
+def left_zero_flow_at(train_history: list[dict], ratio: float = PLATEAU_RATIO) -> int | None:
+    """The first logged step whose training flow MSE is below ``ratio`` of zero flow's on the same
+    batches (``flow_ratio`` of ``history.json``): where a run left the zero-flow plateau.
+
+    ``None`` when no entry gets there, or the history has no ``flow_ratio`` (a model without
+    flow, or a run logged before it was recorded).
+    """
+    for entry in train_history:
+        if entry.get("flow_ratio") is not None and entry["flow_ratio"] < ratio:
+            return int(entry["step"])
+    return None
+
+
 def _train_epoch(job: Job) -> None:
     """One pass over the train split in the batch order of ``(train.seed, epoch)``."""
     from tqdm.auto import tqdm
@@ -398,11 +421,16 @@ def _train_epoch(job: Job) -> None:
                disable=not tcfg.progress, dynamic_ncols=True)
     lr = job.optimizer.param_groups[0]["lr"]
     run_loss, run_n, run_frames = 0.0, 0, 0
+    run_mse, run_zero = 0.0, 0.0  # plain flow MSE and the zero-flow MSE of the same batches
     t_log = time.perf_counter()
     amp = tcfg.amp == "bf16"
     for idx in iterate_batches(len(data), tcfg.batch_size, generator=gen):
+        batch = data.training_input(idx, job.device)
         with torch.autocast(device_type=job.device.type, dtype=torch.bfloat16, enabled=amp):
-            loss, _ = model.training_loss(data.training_input(idx, job.device))
+            loss, stats = model.training_loss(batch)
+        if model.predicts_flow and "mse" in stats:
+            run_mse += float(stats["mse"])
+            run_zero += float(batch.get(keys.NEXT_FLOW).float().square().mean())
         loss = loss.float()
         if tcfg.debug_nan_at_step is not None and job.global_step + 1 == tcfg.debug_nan_at_step:
             loss = loss * float("nan")  # test hook (see TrainConfig)
@@ -428,13 +456,16 @@ def _train_epoch(job: Job) -> None:
             mean = run_loss / run_n
             now = time.perf_counter()
             fps = run_frames / max(now - t_log, 1e-9)
-            job.history["train"].append({"step": job.global_step, "epoch": job.epoch + 1, "loss": mean, "lr": lr,
-                                         "frames_per_s": fps})
-            job.logger.log({"train/loss": mean, "train/lr": lr, "train/epoch": job.epoch + 1,
-                            "train/frames_per_s": fps}, step=job.global_step)
+            entry = {"step": job.global_step, "epoch": job.epoch + 1, "loss": mean, "lr": lr, "frames_per_s": fps}
+            if run_zero > 0:
+                entry["flow_ratio"] = run_mse / run_zero
+            job.history["train"].append(entry)
+            job.logger.log({f"train/{k}": v for k, v in entry.items() if k != "step"}, step=job.global_step)
             if not tcfg.progress:
-                _log(f"step {job.global_step}: loss {mean:.4f}, {fps:.0f} frames/s")
+                ratio = f" ({entry['flow_ratio']:.3f} of zero flow's MSE)" if "flow_ratio" in entry else ""
+                _log(f"step {job.global_step}: loss {mean:.4f}{ratio}, {fps:.0f} frames/s")
             run_loss, run_n, run_frames, t_log = 0.0, 0, 0, now
+            run_mse, run_zero = 0.0, 0.0
         bar.update(1)
         bar.set_postfix(loss=f"{value:.4f}")
     bar.close()
@@ -547,6 +578,7 @@ def stage_report(job: Job, flow: dict, probe: dict | None, examples: list[dict])
         "device": str(job.device), "threads": torch.get_num_threads(),
         "timings_s": timings, "train_seconds_all_invocations": job.train_seconds,
         "train_frames_per_s": train_fps,
+        "zero_flow_plateau": {"ratio": PLATEAU_RATIO, "left_at_step": left_zero_flow_at(job.history["train"])},
         "val": flow, "val_history": job.history["val"], "probe": probe,
         "config": job.resolved,
     }
