@@ -560,8 +560,9 @@ def ridge_bin_error(train_feats, train_bins, test_feats, test_bins, num_bins: in
     """Mean absolute bin error of a ridge regression of the bin index (standardised features, the
     penalty chosen by leave-one-out over 1..1e5, predictions rounded and clipped to the bins).
 
-    A check beside D_err, not the paper's metric: the 30-way classifier's argmax spreads its
-    guesses when the features carry little, so its D_err sits near random (~10) even where a
+    A check beside D_err, not the paper's metric: the 30-way classifier spreads its probability
+    (and its guesses) when the features carry little, and D_err weighs every bin's distance by
+    its probability, so it sits near random (~10) even where a
     read-out of the same features does better than predict-the-middle (7.5 for uniform bins);
     this regression falls to predict-the-middle's error when the features carry nothing, and
     below it as soon as they carry some of the property.
