@@ -310,6 +310,12 @@ def test_probe_driver_reads_an_exact_representation_and_not_noise():
         assert res["last_step"]["R_p"][prop]["d_err"] < 0.3, res["last_step"]
         assert abs(res["last_step"]["R_v"][prop]["d_err"] - 9.99) < 1.0, res["last_step"]
         assert abs(res["per_step"]["R_p"][prop][0] - 9.99) < 1.0, res["per_step"]
+        ridge = res["per_step_ridge"]["R_p"][prop]
+        assert len(ridge) == 3 and ridge[-1] == res["last_step"]["R_p"][prop]["ridge_abs_bin_error"]
+        # the bin is linear in the one-hot features (their 0.05 noise, summed with weights up to
+        # 29, leaves ~2 bins); the noise steps are at predict-the-middle's error
+        assert ridge[-1] < 2.5 and abs(ridge[0] - res["last_step"]["R_p"][prop]["middle"]) < 1.0, ridge
+    assert "R_v" not in res["per_step_ridge"]
 
 
 def test_ridge_bin_error_sees_a_weak_signal_that_the_argmax_d_err_hides():

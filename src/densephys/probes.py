@@ -613,7 +613,9 @@ def probe_properties(
         ``{"last_step": {"R_p": {"friction": {"d_err", "accuracy", "middle", "ridge_abs_bin_error"
         (:func:`ridge_bin_error`)}, "mass": {...}},
         "R_v": {...} (if present)}, "per_step": {"R_p": {"friction": [T], "mass": [T]}, ...},
-        "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}``.
+        "per_step_ridge": the same for the ridge read-out's mean |bin error|,
+        "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}`` (no ``per_step*``
+        keys' entries without ``per_step``).
     """
     for name, reps in (("train_reps", train_reps), ("test_reps", test_reps)):
         if "R_p" not in reps:
@@ -645,13 +647,19 @@ def probe_properties(
     out["random"] = base["random"]
     out["middle"] = base["middle"]
     if per_step:
+        out["per_step_ridge"] = {}
         for rep in (r for r in per_step_reps if r in present):
             curves: dict[str, list[float]] = {"friction": [], "mass": []}
+            ridge: dict[str, list[float]] = {"friction": [], "mass": []}
             for t in range(steps):
                 res = out["last_step"][rep] if t == steps - 1 else decode(rep, t)
                 for prop in curves:
                     curves[prop].append(float(res[prop]["d_err"]))
+                    ridge[prop].append(float(res[prop]["ridge_abs_bin_error"]) if t == steps - 1 else ridge_bin_error(
+                        train_reps[rep][:, t], train_reps[f"{prop}_bin"], test_reps[rep][:, t],
+                        test_reps[f"{prop}_bin"], num_bins))
             out["per_step"][rep] = curves
+            out["per_step_ridge"][rep] = ridge
     out["num_train"] = int(train_reps["R_p"].shape[0])
     out["num_test"] = int(test_reps["R_p"].shape[0])
     return out

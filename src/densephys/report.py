@@ -320,14 +320,17 @@ def _probe_section(probe: dict, figures: dict[str, Path]) -> list[str]:
         lines += ["![d_err](d_err.png)", ""]
     per = probe.get("per_step") or {}
     reps = [r for r in ("R_p", "R_v") if r in per]
+    ridge = probe.get("per_step_ridge") or {}
     if reps:
         steps = len(per[reps[0]]["friction"])
-        lines += ["D_err after each step (one decoder per step):", "",
-                  "| step | " + " | ".join(f"{r} {p}" for r in reps for p in ("friction", "mass")) + " |",
-                  "|---|" + "---|" * (2 * len(reps))]
+        cols = [(r, p, per) for r in reps for p in ("friction", "mass")]
+        cols += [(r, p, ridge) for r in reps if r in ridge for p in ("friction", "mass")]
+        lines += ["D_err after each step (one decoder per step)"
+                  + (", and the ridge read-out's mean |bin error|" if ridge else "") + ":", "",
+                  "| step | " + " | ".join(f"{r} {p}" + (" ridge" if src is ridge else "") for r, p, src in cols) + " |",
+                  "|---|" + "---|" * len(cols)]
         for t in range(steps):
-            lines.append(f"| {t} | " + " | ".join(f"{per[r][p][t]:.2f}" for r in reps
-                                                  for p in ("friction", "mass")) + " |")
+            lines.append(f"| {t} | " + " | ".join(f"{src[r][p][t]:.2f}" for r, p, src in cols) + " |")
         lines.append("")
         if "d_err_per_step" in figures:
             lines += ["![d_err per step](d_err_per_step.png)", ""]

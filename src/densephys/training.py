@@ -557,6 +557,9 @@ def stage_probe(job: Job, final: dict) -> dict | None:
         _log(f"probe ridge |bin error| (last step; predict-the-middle on these labels friction "
              f"{first['friction']['middle']:.2f}, mass {first['mass']['middle']:.2f}): " + "; ".join(f"{rep} friction {v['friction']['ridge_abs_bin_error']:.2f} mass "
                                  f"{v['mass']['ridge_abs_bin_error']:.2f}" for rep, v in probe["last_step"].items()))
+    for rep, v in (probe.get("per_step_ridge") or {}).items():
+        _log(f"probe ridge |bin error| of {rep} per step: " + "; ".join(
+            f"{prop} " + " ".join(f"{x:.2f}" for x in v[prop]) for prop in ("friction", "mass")))
     return probe
 
 
