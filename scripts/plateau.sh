@@ -20,7 +20,7 @@ done
 import json
 from pathlib import Path
 
-print("| object_weight | seed | left zero flow at step | flow ratio at step 125 | val EPE ratio |")
+print("| object_weight | seed | left zero flow at step | flow ratio at the last logged step | val EPE ratio |")
 print("|---|---|---|---|---|")
 for w in (1, 5):
     for s in (0, 1, 2):
@@ -29,5 +29,5 @@ for w in (1, 5):
         h = json.loads((folder / "history.json").read_text())["train"]
         step = m["zero_flow_plateau"]["left_at_step"]
         print(f"| {w} | {s} | {step if step is not None else '> ' + str(m['global_step'])} | "
-              f"{h[-1]['flow_ratio']:.3f} | {m['val']['epe_ratio']:.3f} |")
+              f"{h[-1]['flow_ratio']:.3f} (step {h[-1]['step']}) | {m['val']['epe_ratio']:.3f} |")
 EOF
