@@ -8,6 +8,7 @@ API, or as subprocesses where the exit status matters.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import math
 import json
 import os
@@ -381,3 +382,17 @@ def test_bf16_on_the_cpu_trains_or_is_refused_naming_the_field(smoke_run, monkey
     with pytest.raises(ConfigError, match=r"train\.amp=bf16: this CPU has no bfloat16"):
         check_amp("bf16", torch.device("cpu"))
     check_amp("off", torch.device("cpu"))  # float32 is always allowed
+
+
+def test_probe_c_sweep_reproduces_the_runs_probe(smoke_run):
+    """scripts/probe_c_sweep.py at the run's own C gives the run's D_err: the same protocol."""
+    spec = importlib.util.spec_from_file_location("probe_c_sweep", ROOT / "scripts" / "probe_c_sweep.py")
+    sweep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweep)
+    table = sweep.main([str(smoke_run["folder"]), "--C", "1.0", "0.01", "--threads", "1"])
+    m = json.loads((smoke_run["folder"] / "metrics.json").read_text())
+    for rep in ("R_p", "R_v"):
+        for prop in ("friction", "mass"):
+            assert table[(rep, prop)][1.0] == pytest.approx(m["probe"]["last_step"][rep][prop]["d_err"], abs=1e-3)  # lbfgs stops at max_iter: not bit-exact
+    assert (smoke_run["folder"] / "probe_features.npz").is_file()
+    assert sweep.main([str(smoke_run["folder"]), "--C", "1.0"]) == {k: {1.0: v[1.0]} for k, v in table.items()}

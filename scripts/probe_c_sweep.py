@@ -1,0 +1,85 @@
+"""The probe's 30-way decoders at several regularisation strengths, on one trained run.
+
+    .venv/bin/python scripts/probe_c_sweep.py runs/slide_collide-cpu/densephysnet-e7-s0 [--C 1e-3 1e-2 0.1 1 10]
+
+Extracts the run's representations (the probe's protocol: fit on the first ``probe.train_sequences``
+train-split sequences, scored on the test split, last step) once, then prints D_err of the
+friction and mass decoders for every ``C`` (``probe.C``, the inverse L2 strength of the
+logistic regressions), beside the ridge read-out and predict-the-middle. The run's metrics are
+not touched. The extracted features are cached in ``<run>/probe_features.npz``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from densephys.data.sequences import load_sequences
+from densephys.data.splits import dataset_path
+from densephys.inference import extract_representations
+from densephys.probes import PropertyDecoder, d_err_middle, ridge_bin_error
+from densephys.runs import load_trained_model
+
+KEEP = ("R_p", "R_v", "mass_bin", "friction_bin")
+
+
+def features(run: Path, cfg, threads: int) -> tuple[dict, dict]:
+    cache = run / "probe_features.npz"
+    if cache.exists():
+        z = np.load(cache)
+        split = {s: {k[len(s) + 1:]: z[k] for k in z.files if k.startswith(s + "/")} for s in ("train", "test")}
+        return split["train"], split["test"]
+    torch.set_num_threads(threads)
+    model = load_trained_model(run)
+    n_fit = cfg.probe.train_sequences
+    out = {}
+    for split, n in (("train", n_fit), ("test", cfg.probe.test_sequences)):
+        data = load_sequences(dataset_path(cfg, split), n)
+        reps = extract_representations(model, data, batch_size=int(cfg.train.eval_batch_size), pool=int(cfg.probe.pool),
+                                       progress=True, desc=f"{split} split")
+        out[split] = {k: np.asarray(v) for k, v in reps.items() if k in KEEP}
+    np.savez(cache, **{f"{s}/{k}": v for s, d in out.items() for k, v in d.items()})
+    return out["train"], out["test"]
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", type=Path, help="a finished run folder (with checkpoint.pt and metrics.json)")
+    ap.add_argument("--C", type=float, nargs="+", default=[1e-4, 1e-3, 1e-2, 0.1, 1.0, 10.0, 100.0])
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    for name in ("checkpoint.pt", "metrics.json"):
+        if not (args.run / name).exists():
+            raise SystemExit(f"{args.run} has no {name}: give a finished run folder")
+    if any(c <= 0 for c in args.C):
+        raise SystemExit(f"--C must be positive, got {args.C}")
+    cfg = OmegaConf.create(json.loads((args.run / "metrics.json").read_text())["config"])
+    if cfg.probe.train_split != "train":
+        raise SystemExit(f"{args.run} was probed with probe.train_split={cfg.probe.train_split!r}; this sweep "
+                         "follows the train-split protocol only (probe.train_split=train)")
+    train, test = features(args.run, cfg, args.threads)
+    print(f"{args.run}: fit on {len(train['R_p'])} train-split sequences, scored on {len(test['R_p'])} test-split "
+          "sequences, last step; D_err per C")
+    table: dict = {}
+    print("| representation | property | " + " | ".join(f"C={c:g}" for c in args.C) + " | ridge | middle |")
+    print("|---|---|" + "---|" * (len(args.C) + 2))
+    for rep in ("R_p", "R_v"):
+        if rep not in train:
+            continue
+        xtr, xte = train[rep][:, -1], test[rep][:, -1]
+        for prop in ("friction", "mass"):
+            ytr, yte = train[f"{prop}_bin"], test[f"{prop}_bin"]
+            errs = [PropertyDecoder(C=c, max_iter=int(cfg.probe.max_iter)).fit(xtr, ytr).score_d_err(xte, yte) for c in args.C]
+            table[(rep, prop)] = dict(zip(args.C, errs))
+            print(f"| {rep} | {prop} | " + " | ".join(f"{e:.2f}" for e in errs)
+                  + f" | {ridge_bin_error(xtr, ytr, xte, yte):.2f} | {d_err_middle(yte):.2f} |", flush=True)
+    return table
+
+
+if __name__ == "__main__":
+    main()
