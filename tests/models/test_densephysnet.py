@@ -22,6 +22,7 @@ from densephys.models import (
     forward_splat,
     normalize_depth,
 )
+from densephys.models.densephysnet import Aggregator
 
 H = W = 32
 TINY = DensePhysNetConfig(
@@ -141,10 +142,11 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
 
 @pytest.mark.parametrize("memory", ["paper", "warp", "warp_both"])
 @pytest.mark.parametrize("train", [False, True])
-@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow"])
+@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "gate_reads_memory"])
 def test_step_mode_equals_sequence_mode(memory, train, extra):
     net = _make_net(dataclasses.replace(TINY, memory=memory, downsample=2, previous_depth=extra == "previous_depth",
-                                        observed_flow=extra == "observed_flow"))
+                                        observed_flow=extra == "observed_flow",
+                                        gate_reads_memory=extra == "gate_reads_memory"))
     net.train(train)
     steps = 4
     td = _inputs((2, steps))
@@ -258,6 +260,37 @@ def test_warp_both_memory_keeps_r_p_beside_r_a():
         2 * c * c * (H // 2) * (W // 2))
     with pytest.raises(ValueError, match="memory must be one of"):
         dataclasses.replace(cfg, memory="both")
+
+
+def test_gate_reads_memory():
+    """With gate_reads_memory the gate's logits are g(R_v) + h(M): a memory that drives h's
+    logits up opens the gate towards f(R_v), one that drives them down keeps the memory."""
+    cfg = dataclasses.replace(TINY, memory="warp", downsample=2, norm="group", gate_reads_memory=True)
+    net = DensePhysNet(cfg).eval()
+    agg = net.aggregator
+    c = cfg.channels
+    assert agg.h.in_channels == agg.h.out_channels == c and agg.h.bias is None
+    assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, gate_reads_memory=False), H, W) == (
+        c * c * (H // 2) * (W // 2))
+    g = torch.Generator().manual_seed(0)
+    r_v = torch.randn(2, c, H // 2, W // 2, generator=g)
+    memory = torch.randn(2, c, H // 2, W // 2, generator=g)
+    with torch.no_grad():
+        agg.blocks = torch.nn.Identity()  # look at the gated mix itself
+        torch.nn.init.zeros_(agg.g.weight), torch.nn.init.zeros_(agg.g.bias)
+        agg.h.weight.copy_(50.0 * torch.eye(c).view(c, c, 1, 1))
+        mixed = agg(r_v, memory)
+        f = agg.f(r_v)
+    # the gate is ~1 where the memory is clearly positive (f(R_v) taken), ~0 where clearly negative
+    torch.testing.assert_close(mixed[memory > 0.5], f[memory > 0.5], atol=1e-6, rtol=0)
+    torch.testing.assert_close(mixed[memory < -0.5], memory[memory < -0.5], atol=1e-6, rtol=0)
+    # the paper's gate ignores the memory: with g = 0 it is one half everywhere
+    paper = Aggregator(c, 0, "group", cfg.norm_groups)
+    with torch.no_grad():
+        torch.nn.init.zeros_(paper.g.weight), torch.nn.init.zeros_(paper.g.bias)
+        torch.testing.assert_close(paper(r_v, memory), 0.5 * paper.f(r_v) + 0.5 * memory)
+    with pytest.raises(ValueError, match="gate_reads_memory must be a bool"):
+        dataclasses.replace(cfg, gate_reads_memory=1)
 
 
 def test_recurrent_mode_selection():

@@ -7,7 +7,9 @@ encoded action and a recurrent memory of the previous interaction. Five parts, a
    ``norm="group"``) -> ``R_v`` ``[C, H', W']``;
 2. multi-step aggregator: ``C = S(g(R_v)) f(R_v) + (1 - S(g(R_v))) M`` (``f``, ``g`` 1x1 convs,
    ``S`` the sigmoid, ``M`` the memory of the previous step), then ``num_res_blocks`` residual
-   blocks -> ``R_p`` ``[C, H', W']``;
+   blocks -> ``R_p`` ``[C, H', W']``; with ``gate_reads_memory`` (not in the paper) the gate is
+   ``S(g(R_v) + h(M))``, as a GRU's update gate, so it can keep the memory where it holds
+   something;
 3. action encoder: an MLP mapping the action vector to ``C`` kernels of ``k x k``;
 4. cross-convolution: each channel of ``R_p`` convolved with its own per-sample kernel
    (depthwise) -> ``R_a`` ``[C, H', W']``;
@@ -158,6 +160,10 @@ class DensePhysNetConfig:
             key is absent. The paper's model must recover the motion by comparing its memory with
             the current image; this gives it directly (the motion is an observation, not the flow
             the model is trained to predict, which is that of the coming interaction).
+        gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
+            with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
+            update gate, it can then keep the memory where the memory holds something, instead
+            of deciding from the current image alone where to overwrite it.
         object_weight: weight of the object pixels (segmentation at t > 0) in the flow loss,
             the background's being 1; the loss is the weighted mean of the squared flow error.
             1.0 is the paper's plain MSE (the default). Larger values are a remedy for the
@@ -182,6 +188,7 @@ class DensePhysNetConfig:
     object_weight: float = 1.0
     previous_depth: bool = False
     observed_flow: bool = False
+    gate_reads_memory: bool = False
 
     @property
     def encoder_in_channels(self) -> int:
@@ -236,7 +243,7 @@ class DensePhysNetConfig:
             raise ValueError(
                 f"DensePhysNetConfig.object_weight must be a positive finite number, got {self.object_weight!r}"
             )
-        for name in ("previous_depth", "observed_flow"):
+        for name in ("previous_depth", "observed_flow", "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.previous_depth and any(v % self.downsample for v in self.image_size):
@@ -425,6 +432,8 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
     macs += 2 * c * c * hw  # gate: f and g, 1x1
     if cfg.memory == "warp_both":
         macs += 2 * c * c * hw  # the memory's 1x1 map from 2C to C
+    if cfg.gate_reads_memory:
+        macs += c * c * hw  # the gate's 1x1 on the memory
     macs += cfg.num_res_blocks * 2 * c * c * 9 * hw  # residual blocks
     dims = (cfg.action_dim, *cfg.action_hidden, c * cfg.kernel_size**2)
     macs += sum(a * b for a, b in zip(dims[:-1], dims[1:]))  # action encoder
@@ -497,13 +506,15 @@ class ResidualBlock(nn.Module):
 
 
 class Aggregator(nn.Module):
-    """Gate ``C = S(g(R_v)) f(R_v) + (1 - S(g(R_v))) M`` then residual blocks -> R_p."""
+    """Gate ``C = S(g(R_v)) f(R_v) + (1 - S(g(R_v))) M`` then residual blocks -> R_p; with
+    ``gate_reads_memory`` the gate is ``S(g(R_v) + h(M))``."""
 
     def __init__(self, channels: int, num_res_blocks: int, norm: str = "batch", groups: int = 8,
-                 memory_channels: int | None = None) -> None:
+                 memory_channels: int | None = None, gate_reads_memory: bool = False) -> None:
         super().__init__()
         self.f = nn.Conv2d(channels, channels, 1)
         self.g = nn.Conv2d(channels, channels, 1)
+        self.h = nn.Conv2d(channels, channels, 1, bias=False) if gate_reads_memory else None
         # a memory of other width is mapped to ``channels`` first (memory="warp_both")
         mc = channels if memory_channels is None else memory_channels
         self.m = nn.Conv2d(mc, channels, 1) if mc != channels else None
@@ -516,7 +527,10 @@ class Aggregator(nn.Module):
         ``[N, C, H', W']``."""
         if self.m is not None:
             memory = self.m(memory)
-        gate = torch.sigmoid(self.g(r_v))
+        logits = self.g(r_v)
+        if self.h is not None:
+            logits = logits + self.h(memory)
+        gate = torch.sigmoid(logits)
         combined = gate * self.f(r_v) + (1 - gate) * memory
         return self.blocks(combined)
 
@@ -644,7 +658,8 @@ class DensePhysNet(TensorDictModuleBase):
             norm=cfg.norm,
             groups=cfg.norm_groups,
         )
-        self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels)
+        self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels,
+                                     cfg.gate_reads_memory)
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
         widths = (c, *cfg.predictor_channels, 2)
         self.motion_predictor = _conv_stack(
