@@ -318,6 +318,30 @@ def test_probe_driver_reads_an_exact_representation_and_not_noise():
     assert "R_v" not in res["per_step_ridge"]
 
 
+def test_steps_mean_ridge_sees_what_the_last_step_lost():
+    """Every step carries the bin with independent noise: averaging the steps' features reads it
+    better than the last step alone (the memory check); with the last step exact, no better."""
+    from densephys.probes import probe_properties
+
+    rng = np.random.default_rng(1)
+
+    def reps(n, exact_last):
+        mass, fric = rng.integers(0, 30, n), rng.integers(0, 30, n)
+        clean = np.stack([mass, fric], 1).astype(np.float32)  # [n, 2]
+        rp = clean[:, None, :] + 8.0 * rng.normal(size=(n, 6, 2)).astype(np.float32)
+        if exact_last:
+            rp[:, -1] = clean
+        return {"R_p": rp, "mass_bin": mass, "friction_bin": fric}
+
+    res = probe_properties(reps(1500, False), reps(400, False), per_step=False)["last_step"]["R_p"]
+    for prop in ("friction", "mass"):
+        last, mean = res[prop]["ridge_abs_bin_error"], res[prop]["ridge_steps_mean_abs_bin_error"]
+        assert mean < last - 1.5, (last, mean)  # noise sd 8 bins per step, 8 / sqrt(6) averaged
+    res = probe_properties(reps(1500, True), reps(400, True), per_step=False)["last_step"]["R_p"]
+    for prop in ("friction", "mass"):
+        assert res[prop]["ridge_abs_bin_error"] < 0.5 < res[prop]["ridge_steps_mean_abs_bin_error"], res[prop]
+
+
 def test_ridge_bin_error_sees_a_weak_signal_that_the_argmax_d_err_hides():
     from densephys.probes import decode_properties, ridge_bin_error
 

@@ -611,7 +611,9 @@ def probe_properties(
 
     Returns:
         ``{"last_step": {"R_p": {"friction": {"d_err", "accuracy", "middle", "ridge_abs_bin_error"
-        (:func:`ridge_bin_error`)}, "mass": {...}},
+        (:func:`ridge_bin_error`), "ridge_steps_mean_abs_bin_error" (the same read-out of the
+        features averaged over all steps: below the last step's where the steps carry the property
+        but the memory does not gather it into the last one)}, "mass": {...}},
         "R_v": {...} (if present)}, "per_step": {"R_p": {"friction": [T], "mass": [T]}, ...},
         "per_step_ridge": the same for the ridge read-out's mean |bin error|,
         "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}`` (no ``per_step*``
@@ -644,6 +646,10 @@ def probe_properties(
             out["last_step"][rep][prop]["ridge_abs_bin_error"] = ridge_bin_error(
                 train_reps[rep][:, steps - 1], train_reps[f"{prop}_bin"],
                 test_reps[rep][:, steps - 1], test_reps[f"{prop}_bin"], num_bins)
+            # a memory check: the same read-out of the features averaged over every step
+            out["last_step"][rep][prop]["ridge_steps_mean_abs_bin_error"] = ridge_bin_error(
+                train_reps[rep].mean(1), train_reps[f"{prop}_bin"],
+                test_reps[rep].mean(1), test_reps[f"{prop}_bin"], num_bins)
     out["random"] = base["random"]
     out["middle"] = base["middle"]
     if per_step:

@@ -316,6 +316,11 @@ def _probe_section(probe: dict, figures: dict[str, Path]) -> list[str]:
                   "(predict-the-middle on these labels above; lower means the features carry some of the property): "
                   + "; ".join(f"{r} friction {ls[r]['friction']['ridge_abs_bin_error']:.2f}, mass "
                               f"{ls[r]['mass']['ridge_abs_bin_error']:.2f}" for r in reps_ls) + ".", ""]
+    if all("ridge_steps_mean_abs_bin_error" in ls[r][p] for r in reps_ls for p in ("friction", "mass")):
+        lines += ["The same read-out of the features averaged over all steps (a memory check: below the "
+                  "last step's where the steps carry the property but the memory does not gather it): "
+                  + "; ".join(f"{r} friction {ls[r]['friction']['ridge_steps_mean_abs_bin_error']:.2f}, mass "
+                              f"{ls[r]['mass']['ridge_steps_mean_abs_bin_error']:.2f}" for r in reps_ls) + ".", ""]
     if "d_err" in figures:
         lines += ["![d_err](d_err.png)", ""]
     per = probe.get("per_step") or {}

@@ -557,6 +557,10 @@ def stage_probe(job: Job, final: dict) -> dict | None:
         _log(f"probe ridge |bin error| (last step; predict-the-middle on these labels friction "
              f"{first['friction']['middle']:.2f}, mass {first['mass']['middle']:.2f}): " + "; ".join(f"{rep} friction {v['friction']['ridge_abs_bin_error']:.2f} mass "
                                  f"{v['mass']['ridge_abs_bin_error']:.2f}" for rep, v in probe["last_step"].items()))
+    if all("ridge_steps_mean_abs_bin_error" in v[p] for v in probe["last_step"].values() for p in ("friction", "mass")):
+        _log("probe ridge |bin error| of the features averaged over all steps (a memory check): " + "; ".join(
+            f"{rep} friction {v['friction']['ridge_steps_mean_abs_bin_error']:.2f} mass "
+            f"{v['mass']['ridge_steps_mean_abs_bin_error']:.2f}" for rep, v in probe["last_step"].items()))
     for rep, v in (probe.get("per_step_ridge") or {}).items():
         _log(f"probe ridge |bin error| of {rep} per step: " + "; ".join(
             f"{prop} " + " ".join(f"{x:.2f}" for x in v[prop]) for prop in ("friction", "mass")))
