@@ -5,7 +5,8 @@
 Extracts the run's representations (the probe's protocol: fit on the first ``probe.train_sequences``
 train-split sequences, scored on the test split, last step) once, then prints D_err of the
 friction and mass decoders for every ``C`` (``probe.C``, the inverse L2 strength of the
-logistic regressions), beside the ridge read-out and predict-the-middle. The run's metrics are
+logistic regressions), beside the ridge read-out of the last step, that of the features averaged over
+all steps (the probe's memory check) and predict-the-middle. The run's metrics are
 not touched. The extracted features are cached in ``<run>/probe_features.npz``.
 """
 
@@ -66,8 +67,8 @@ def main(argv=None) -> dict:
     print(f"{args.run}: fit on {len(train['R_p'])} train-split sequences, scored on {len(test['R_p'])} test-split "
           "sequences, last step; D_err per C")
     table: dict = {}
-    print("| representation | property | " + " | ".join(f"C={c:g}" for c in args.C) + " | ridge | middle |")
-    print("|---|---|" + "---|" * (len(args.C) + 2))
+    print("| representation | property | " + " | ".join(f"C={c:g}" for c in args.C) + " | ridge | ridge, steps averaged | middle |")
+    print("|---|---|" + "---|" * (len(args.C) + 3))
     for rep in ("R_p", "R_v"):
         if rep not in train:
             continue
@@ -77,7 +78,9 @@ def main(argv=None) -> dict:
             errs = [PropertyDecoder(C=c, max_iter=int(cfg.probe.max_iter)).fit(xtr, ytr).score_d_err(xte, yte) for c in args.C]
             table[(rep, prop)] = dict(zip(args.C, errs))
             print(f"| {rep} | {prop} | " + " | ".join(f"{e:.2f}" for e in errs)
-                  + f" | {ridge_bin_error(xtr, ytr, xte, yte):.2f} | {d_err_middle(yte):.2f} |", flush=True)
+                  + f" | {ridge_bin_error(xtr, ytr, xte, yte):.2f}"
+                  + f" | {ridge_bin_error(train[rep].mean(1), ytr, test[rep].mean(1), yte):.2f} | {d_err_middle(yte):.2f} |",
+                  flush=True)
     return table
 
 
