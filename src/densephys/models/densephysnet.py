@@ -385,7 +385,8 @@ def forward_splat(features: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     cols = torch.arange(w, device=features.device, dtype=torch.float32).view(1, 1, w)
     tx = cols + flow[:, 0]  # [N, H, W] target column
     ty = rows + flow[:, 1]  # [N, H, W] target row
-    importance = torch.exp(flow.norm(dim=1).clamp(max=_SPLAT_MAX_IMPORTANCE))  # [N, H, W]
+    # hypot, not flow.norm(dim=1): the reduction over a 2-long strided dim took ~100x longer on CPU
+    importance = torch.exp(torch.hypot(flow[:, 0], flow[:, 1]).clamp(max=_SPLAT_MAX_IMPORTANCE))  # [N, H, W]
     x0 = torch.floor(tx)
     y0 = torch.floor(ty)
     fx = tx - x0
