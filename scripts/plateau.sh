@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# How long training sits at zero flow, with and without a remedy (issue 11): the cpu default
-# model trained for one epoch (125 steps of 16 sequences) at seeds 0-2, plain MSE and with the
+# How long training sits at zero flow, with and without a remedy (issue 11): the cpu model of
+# 2026-12-16 (memory=warp, no observed flow: the default the README's plateau table was measured on) trained for one epoch (125 steps of 16 sequences) at seeds 0-2, plain MSE and with the
 # object pixels weighted (model.object_weight=5), no probe; then a table of the step where the
 # training flow MSE first fell below 0.9 of zero flow's (metrics.json "zero_flow_plateau").
 # Runs go to runs/plateau/ and are reused (resumable); arguments go to every run, e.g.
@@ -13,6 +13,7 @@ for w in 1 5; do
   for s in 0 1 2; do
     "$PY" -m densephys.train env=slide_collide train.epochs=1 train.seed=$s \
       probe.enabled=false train.progress=false model.object_weight=$w \
+      model.memory=warp model.observed_flow=false \
       run_dir=runs run_name=plateau/object_weight$w-s$s "$@"
   done
 done
