@@ -324,13 +324,15 @@ def layer_shapes(mcfg, res: int) -> list[tuple[str, int, int, int, int, int, boo
     how often the model applies it per frame."""
     c, hf = mcfg.channels, mcfg.feature_size(res, res)[0]
     layers = []
-    c_in, size = 1, res
+    c_in, size = mcfg.encoder_in_channels, res  # the depth, and the previous depth / observed flow where enabled
     for i, k in enumerate(mcfg.encoder_kernels):
         stride = mcfg.downsample if i == 0 else 1
         layers.append((f"encoder {k}x{k} {c_in}->{c}" + (f" /{stride}" if stride > 1 else ""), c_in, c, k, stride,
                        size, i > 0))
         c_in, size = c, hf
-    layers += [(f"gate 1x1 {c}->{c}", c, c, 1, 1, hf, True)] * 2
+    if mcfg.memory == "warp_both":  # the memory's map from R_p and R_a to C channels
+        layers.append((f"memory 1x1 {2 * c}->{c}", 2 * c, c, 1, 1, hf, True))
+    layers += [(f"gate 1x1 {c}->{c}", c, c, 1, 1, hf, True)] * (3 if mcfg.gate_reads_memory else 2)
     layers += [(f"residual 3x3 {c}->{c}", c, c, 3, 1, hf, True)] * (2 * mcfg.num_res_blocks)
     c_in = c
     for c_out in (*mcfg.predictor_channels, 2):
