@@ -140,7 +140,7 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
     return {k: torch.stack(v, 1) for k, v in outs.items()}
 
 
-@pytest.mark.parametrize("memory", ["paper", "warp", "warp_both"])
+@pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean"])
 @pytest.mark.parametrize("train", [False, True])
 @pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "gate_reads_memory"])
 def test_step_mode_equals_sequence_mode(memory, train, extra):
@@ -260,6 +260,30 @@ def test_warp_both_memory_keeps_r_p_beside_r_a():
         2 * c * c * (H // 2) * (W // 2))
     with pytest.raises(ValueError, match="memory must be one of"):
         dataclasses.replace(cfg, memory="both")
+
+
+def test_warp_mean_memory_accumulates_r_p():
+    """The warp_mean state is the running mean of R_p (warped with the objects), R_a (warped) and
+    the step count: after a reset the mean is R_p itself and the count 1; a second step averages
+    the warped mean with the new R_p."""
+    cfg = dataclasses.replace(TINY, memory="warp_mean", downsample=2, norm="group", previous_depth=True)
+    net = DensePhysNet(cfg).eval()
+    c = cfg.channels
+    assert net.state_shape() == (2 * c + 1 + 4, H // 2, W // 2)
+    assert net.aggregator.m.in_channels == 2 * c + 1 and net.aggregator.m.out_channels == c
+    one = _inputs((2,))
+    with torch.no_grad():
+        first = net.step(one[keys.DEPTH], one[keys.ACTION_VECTOR], is_init=torch.ones(2, dtype=torch.bool))
+        flow1 = net.motion_predictor(first.r_a)
+        second = net.step(one[keys.DEPTH], one[keys.ACTION_VECTOR], first.next_state)
+        flow2 = net.motion_predictor(second.r_a)
+    torch.testing.assert_close(first.next_state[:, : 2 * c], forward_splat(torch.cat([first.r_p, first.r_a], 1), flow1))
+    torch.testing.assert_close(first.next_state[:, 2 * c], torch.ones(2, H // 2, W // 2))
+    mean = (first.next_state[:, :c] + second.r_p) / 2
+    torch.testing.assert_close(second.next_state[:, : 2 * c], forward_splat(torch.cat([mean, second.r_a], 1), flow2))
+    torch.testing.assert_close(second.next_state[:, 2 * c], torch.full((2, H // 2, W // 2), 2.0))
+    assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, memory="warp"), H, W) == (
+        (2 * c + 1) * c * (H // 2) * (W // 2))
 
 
 def test_gate_reads_memory():

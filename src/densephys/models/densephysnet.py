@@ -33,6 +33,13 @@ Memory (``DensePhysNetConfig.memory``). The recurrent state ``keys.MODEL_STATE``
   before the gate. ``R_a`` has passed through the step's action kernels, so what the memory keeps
   must survive every action's cross-convolution; ``R_p`` carries it unchanged, beside ``R_a``'s
   record of the action taken.
+- ``"warp_mean"`` (not in the paper): as ``"warp_both"``, but the ``R_p`` half is the running
+  mean of ``R_p`` over the steps since the sequence start, ``A_t = A_{t-1} + (R_p,t - A_{t-1}) / t``
+  (``A_{t-1}`` warped with the objects), and a last channel holds the step count ``t``
+  (``[2C + 1, H', W']``; the count is not warped). The memory then accumulates the evidence of
+  every interaction, where the gate of the other modes can only keep or overwrite it: measured
+  on ``"warp_both"``, a ridge read-out of R_p averaged over a sequence's steps decodes friction
+  and mass better than R_p of its last step (README, "More attempts").
 
 At the start of a sequence (``is_init`` True) the memory is zeros, whatever the state key holds.
 
@@ -97,7 +104,7 @@ __all__ = [
     "normalize_depth",
 ]
 
-MEMORY_MODES = ("paper", "warp", "warp_both")
+MEMORY_MODES = ("paper", "warp", "warp_both", "warp_mean")
 NORMS = ("batch", "group")
 
 _SPLAT_MAX_IMPORTANCE = 20.0
@@ -130,8 +137,9 @@ class DensePhysNetConfig:
         predictor_channels: widths of the motion predictor's hidden convs (paper: 32, 32, 32);
             a final 3x3 conv to 2 channels follows.
         memory: ``"paper"`` (R_a of the previous step as is), ``"warp"`` (R_a forward-warped
-            by the previous step's predicted flow, detached) or ``"warp_both"`` (R_p and R_a,
-            warped; module docs).
+            by the previous step's predicted flow, detached), ``"warp_both"`` (R_p and R_a,
+            warped) or ``"warp_mean"`` (the running mean of R_p, R_a and the step count; module
+            docs).
         depth_scale: metres per unit of the normalised depth (see :func:`normalize_depth`).
         image_size: ``(H, W)`` of the depth images, in pixels; used for the state's shape in
             :meth:`DensePhysNet.make_tensordict_primer` (the network itself is fully
@@ -179,7 +187,7 @@ class DensePhysNetConfig:
     action_hidden: tuple[int, ...] = (64, 128, 256, 256, 256, 512)
     kernel_size: int = 5
     predictor_channels: tuple[int, ...] = (32, 32, 32)
-    memory: Literal["paper", "warp", "warp_both"] = "paper"
+    memory: Literal["paper", "warp", "warp_both", "warp_mean"] = "paper"
     depth_scale: float = 0.05
     image_size: tuple[int, int] = (160, 160)
     channels_last: bool = False
@@ -431,8 +439,8 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
         macs += c_in * c * k * k * hw
         c_in = c
     macs += 2 * c * c * hw  # gate: f and g, 1x1
-    if cfg.memory == "warp_both":
-        macs += 2 * c * c * hw  # the memory's 1x1 map from 2C to C
+    if cfg.memory in ("warp_both", "warp_mean"):
+        macs += (2 * c + (cfg.memory == "warp_mean")) * c * hw  # the memory's 1x1 map from 2C (+ 1) to C
     if cfg.gate_reads_memory:
         macs += c * c * hw  # the gate's 1x1 on the memory
     macs += cfg.num_res_blocks * 2 * c * c * 9 * hw  # residual blocks
@@ -516,7 +524,7 @@ class Aggregator(nn.Module):
         self.f = nn.Conv2d(channels, channels, 1)
         self.g = nn.Conv2d(channels, channels, 1)
         self.h = nn.Conv2d(channels, channels, 1, bias=False) if gate_reads_memory else None
-        # a memory of other width is mapped to ``channels`` first (memory="warp_both")
+        # a memory of other width is mapped to ``channels`` first (memory="warp_both", "warp_mean")
         mc = channels if memory_channels is None else memory_channels
         self.m = nn.Conv2d(mc, channels, 1) if mc != channels else None
         self.blocks = nn.Sequential(
@@ -571,7 +579,8 @@ class DensePhysNetOutput(NamedTuple):
         r_p: ``[N, C, H', W']`` physical representation.
         r_a: ``[N, C, H', W']`` action-state representation.
         next_state: ``[N, C, H', W']`` memory for the next step (R_a, warped in "warp" mode;
-            ``[N, 2C, H', W']`` R_p and R_a, warped, in "warp_both" mode).
+            ``[N, 2C, H', W']`` R_p and R_a, warped, in "warp_both" mode; ``[N, 2C + 1, H', W']``
+            the running mean of R_p and R_a, warped, and the step count in "warp_mean" mode).
     """
 
     flow: torch.Tensor
@@ -739,8 +748,10 @@ class DensePhysNet(TensorDictModuleBase):
 
     @property
     def memory_channels(self) -> int:
-        """Channels of the memory part of the state: ``2C`` with ``memory="warp_both"``, else ``C``."""
-        return self.config.channels * (2 if self.config.memory == "warp_both" else 1)
+        """Channels of the memory part of the state: ``2C`` with ``memory="warp_both"``, ``2C + 1``
+        with ``"warp_mean"`` (the step count last), else ``C``."""
+        memory = self.config.memory
+        return self.config.channels * (1 if memory in ("paper", "warp") else 2) + (memory == "warp_mean")
 
     def make_tensordict_primer(self, height: int | None = None, width: int | None = None):
         """A torchrl ``TensorDictPrimer`` for ``keys.MODEL_STATE`` (zeros, ``[C, H', W']``).
@@ -799,12 +810,19 @@ class DensePhysNet(TensorDictModuleBase):
         Returns:
             :class:`DensePhysNetOutput`.
         """
-        r_v, r_p, x = self._physical(depth, state, is_init, observed_flow)
+        r_v, r_p, x, memory = self._physical(depth, state, is_init, observed_flow)
         r_a, flow_feat, flow = self._motion(r_p, action_vector, depth.shape[-2:])
         if self.config.memory == "warp":
             next_state = forward_splat(r_a, flow_feat)  # flow detached inside
         elif self.config.memory == "warp_both":
             next_state = forward_splat(torch.cat([r_p, r_a.to(r_p.dtype)], 1), flow_feat)
+        elif self.config.memory == "warp_mean":
+            c = self.config.channels
+            # the count of steps before this one (0 after a reset; clamped so that any state is safe)
+            count = memory[:, 2 * c:].to(r_p.dtype).clamp_min(0) + 1  # [N, 1, H', W']
+            mean = memory[:, :c].to(r_p.dtype)
+            mean = mean + (r_p - mean) / count
+            next_state = torch.cat([forward_splat(torch.cat([mean, r_a.to(r_p.dtype)], 1), flow_feat), count], 1)
         else:
             next_state = r_a
         if self.config.previous_depth:  # this frame's depth, packed, for the next step's encoder
@@ -839,14 +857,15 @@ class DensePhysNet(TensorDictModuleBase):
             ``[N, K, 2, H, W]`` flow in input pixels.
         """
         n, k = action_vectors.shape[:2]
-        _, r_p, _ = self._physical(depth, state, is_init, observed_flow)
+        _, r_p, _, _ = self._physical(depth, state, is_init, observed_flow)
         r_p = r_p.unsqueeze(1).expand(n, k, *r_p.shape[1:]).reshape(n * k, *r_p.shape[1:])
         _, _, flow = self._motion(r_p, action_vectors.reshape(n * k, -1), depth.shape[-2:])
         return flow.reshape(n, k, *flow.shape[1:])
 
-    def _physical(self, depth, state, is_init, observed_flow=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(R_v, R_p, normalised depth)`` of a frame and the state (the action-independent half
-        of a step)."""
+    def _physical(self, depth, state, is_init, observed_flow=None) -> tuple[torch.Tensor, ...]:
+        """``(R_v, R_p, normalised depth, memory)`` of a frame and the state (the
+        action-independent half of a step; the memory is the state's memory part, reset where
+        ``is_init``)."""
         cfg = self.config
         p = self._param()
         depth = self._prepare_image(depth)
@@ -881,7 +900,7 @@ class DensePhysNet(TensorDictModuleBase):
             if cfg.channels_last:
                 encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
         r_v = self.image_encoder(encoder_in)  # [N, C, H', W']
-        return r_v, self.aggregator(r_v, memory), x
+        return r_v, self.aggregator(r_v, memory), x, memory
 
     def _observed_motion(self, flow, reset, x) -> torch.Tensor:
         """The encoder's observed-flow channels ``[N, 2, H, W]`` in ``x``'s dtype (see
