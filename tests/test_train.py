@@ -270,7 +270,9 @@ def test_scales_compose_to_valid_configs(scale):
     assert mcfg.image_size == (res, res)
     assert tcfg.betas == (0.9, 0.95) and tcfg.lr == 1e-3 and tcfg.lr_decay == 0.9
     if scale in ("cpu", "smoke"):  # the cpu default's memory and input, which the smoke model shares
-        assert (mcfg.memory, mcfg.observed_flow) == ("warp_both", True)
+        assert (mcfg.memory, mcfg.observed_flow) == ("warp_mean", True)
+    if scale == "cpu":
+        assert tcfg.batch_size == 8
     if scale == "paper":  # the paper's model and schedule
         paper = DensePhysNetConfig()
         assert (mcfg.num_res_blocks, mcfg.channels, mcfg.downsample, mcfg.norm) == (50, 32, 1, "batch")

@@ -18,7 +18,7 @@ run_overrides:
   # (with 16, 224 optimizer steps in all left the flow error at the zero-flow baseline's after 2
   # of 7 epochs). 14 epochs, not the scale's 7: measured 2026-12-15 (seed 0), R_p slide + collide
   # went from 42% at 7 epochs to 60% at 14 (flow EPE ratio 0.56 -> 0.42); ~36 min a run on 1 of 2 cores
-  cpu: [scale.train_sequences=500, scale.test_sequences=200, train.batch_size=8, probe.per_step=false, train.epochs=14]
+  cpu: [scale.train_sequences=500, scale.test_sequences=200, probe.per_step=false, train.epochs=14]
   smoke: [probe.per_step=false]
 runs:
   - {env: materials, model: densephysnet}

@@ -11,7 +11,7 @@ run_overrides:
   # the paper: 5000 train and 500 test sequences per count. At the cpu scale, sized as the
   # materials experiment (also 19 steps): 500 train sequences (9500 frames an epoch), 200 test
   # sequences per count, batches of 8 sequences, 14 epochs: ~40 min a run on 1 of 2 cores
-  cpu: [scale.train_sequences=500, scale.test_sequences=200, train.batch_size=8, probe.per_step=false, train.epochs=14]
+  cpu: [scale.train_sequences=500, scale.test_sequences=200, probe.per_step=false, train.epochs=14]
   smoke: [probe.per_step=false]
 runs:
   - {env: two_objects, model: densephysnet}
