@@ -72,7 +72,7 @@ def _fits(model, td, steps=60):
         loss.backward()
         opt.step()
         first = first if first is not None else float(loss.detach())
-    return first, float(loss)
+    return first, float(loss.detach())
 
 
 def test_inverse_model_outputs_and_fits():
