@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# The evaluation suite (decoding, ablation, materials) at one scale, resumable: rerun it after an
-# interruption and it trains only what is missing, then re-tabulates results/<scale>/.
-# Arguments go to every `python -m densephys.evaluate` call, e.g.
+# The whole evaluation suite at one scale, resumable: rerun it after an interruption and it trains
+# only what is missing, then re-tabulates results/<scale>/. In order: decoding, ablation and
+# materials (paper 4.1-4.2), then planning and the novel task (which reuse the decoding and
+# ablation runs) and more objects (paper 4.3-4.4). DENSEPHYS_EXPERIMENTS="decoding planning" runs a
+# subset. Arguments go to every `python -m densephys.evaluate` call, e.g.
 #   nohup bash scripts/suite.sh experiment.jobs=2 train.progress=false > logs/suite.log 2>&1 &
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 PY=${DENSEPHYS_PYTHON:-.venv/bin/python}
-for exp in decoding ablation materials; do
+for exp in ${DENSEPHYS_EXPERIMENTS:-decoding ablation materials planning novel_task objects}; do
   "$PY" -m densephys.evaluate experiment=$exp "$@"
 done
