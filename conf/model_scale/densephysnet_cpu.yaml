@@ -6,7 +6,8 @@ downsample: 2              # features 32x32
 # The memory and the input below are not the paper's; chosen by measurement on 2026-12-17 (README, "More
 # attempts"), 7 epochs at batch 8 (conf/scale/cpu.yaml), seeds 0-1: warp_mean R_p D_err 8.01 / 7.92 and
 # 8.50 / 7.77, ridge read-out 5.88 / 6.17 and 6.00 / 6.24 (predict-the-middle 7.29 / 7.56), against warp_both
-# 8.71 / 8.29 and 8.63 / 8.23, ridge 6.28 / 6.55 and 6.40 / 6.25. The paper's inputs with the paper's memory,
+# 8.71 / 8.29 and 8.63 / 8.23, ridge 6.28 / 6.55 and 6.40 / 6.25. Seeds 0-2 of this default: 8.34 +- 0.29 /
+# 7.79 +- 0.12, ridge 5.98 / 6.17. The paper's inputs with the paper's memory,
 # the default until 2026-12-17 morning, are `model.memory=warp model.observed_flow=false` (its R_p carried
 # neither property: 9.46 +- 0.04 / 8.99 +- 0.28 at batch 16, ridge at the middle). ~167 MMAC/frame, ~20%
 # slower per frame than that one (the observed motion's splat and the 2C+1-channel memory).
