@@ -690,7 +690,7 @@ def test_training_loss_is_the_plain_mse_or_the_object_weighted_mean():
         err = (pred - td[keys.NEXT, keys.FLOW].numpy()) ** 2  # [b, t, 2, h, h]
         wpx = np.where(seg.numpy()[:, :, None] > 0, w, 1.0) * np.ones_like(err)
         expected = (err * wpx).sum() / wpx.sum()
-        assert float(loss) == pytest.approx(expected, rel=1e-5)
+        assert float(loss.detach()) == pytest.approx(expected, rel=1e-5)
         assert float(stats["mse"]) == pytest.approx(err.mean(), rel=1e-5)
     with pytest.raises(ValueError, match="object_weight"):
         DensePhysNet(object_weight=0.0)
