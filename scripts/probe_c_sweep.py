@@ -1,12 +1,15 @@
 """The probe's 30-way decoders at several regularisation strengths, on one trained run.
 
-    .venv/bin/python scripts/probe_c_sweep.py runs/slide_collide-cpu/densephysnet-e7-s0 [--C 1e-3 1e-2 0.1 1 10]
+    .venv/bin/python scripts/probe_c_sweep.py runs/slide_collide-cpu/densephysnet-e7-s0 [--C 1e-3 1e-2 0.1 1 10] [--cv 5] [--trees]
 
 Extracts the run's representations (the probe's protocol: fit on the first ``probe.train_sequences``
 train-split sequences, scored on the test split, last step) once, then prints D_err of the
 friction and mass decoders for every ``C`` (``probe.C``, the inverse L2 strength of the
 logistic regressions), beside the ridge read-out of the last step, that of the features averaged over
-all steps (the probe's memory check) and predict-the-middle. The run's metrics are
+all steps (the probe's memory check) and predict-the-middle. ``--cv K`` also prints the D_err of
+each ``C`` by K-fold cross-validation on the train split and the test D_err of the ``C`` it picks
+(a choice made without the test split); ``--trees`` the mean |bin error| of boosted trees on the
+same features (is there more than a linear read-out finds?). The run's metrics are
 not touched. The extracted features are cached in ``<run>/probe_features.npz``.
 """
 
@@ -53,12 +56,16 @@ def main(argv=None) -> dict:
     ap.add_argument("run", type=Path, help="a finished run folder (with checkpoint.pt and metrics.json)")
     ap.add_argument("--C", type=float, nargs="+", default=[1e-4, 1e-3, 1e-2, 0.1, 1.0, 10.0, 100.0])
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--cv", type=int, default=0, help="K-fold cross-validation of C on the train split (0: off)")
+    ap.add_argument("--trees", action="store_true", help="also boosted trees on the last step and the steps averaged")
     args = ap.parse_args(argv)
     for name in ("checkpoint.pt", "metrics.json"):
         if not (args.run / name).exists():
             raise SystemExit(f"{args.run} has no {name}: give a finished run folder")
     if any(c <= 0 for c in args.C):
         raise SystemExit(f"--C must be positive, got {args.C}")
+    if args.cv == 1 or args.cv < 0:
+        raise SystemExit(f"--cv must be 0 (off) or at least 2 folds, got {args.cv}")
     cfg = OmegaConf.create(json.loads((args.run / "metrics.json").read_text())["config"])
     if cfg.probe.train_split != "train":
         raise SystemExit(f"{args.run} was probed with probe.train_split={cfg.probe.train_split!r}; this sweep "
@@ -81,7 +88,32 @@ def main(argv=None) -> dict:
                   + f" | {ridge_bin_error(xtr, ytr, xte, yte):.2f}"
                   + f" | {ridge_bin_error(train[rep].mean(1), ytr, test[rep].mean(1), yte):.2f} | {d_err_middle(yte):.2f} |",
                   flush=True)
+            if args.cv:
+                cv = [cross_validated_d_err(xtr, ytr, c, args.cv, int(cfg.probe.max_iter)) for c in args.C]
+                best = int(np.argmin(cv))
+                print(f"|   | {prop}, {args.cv}-fold CV on train | " + " | ".join(f"{e:.2f}" for e in cv)
+                      + f" | picks C={args.C[best]:g}: test D_err {errs[best]:.2f} | | |", flush=True)
+            if args.trees:
+                t_last = trees_bin_error(xtr, ytr, xte, yte)
+                t_mean = trees_bin_error(train[rep].mean(1), ytr, test[rep].mean(1), yte)
+                print(f"|   | {prop}, boosted trees | last step {t_last:.2f}, steps averaged {t_mean:.2f} |", flush=True)
     return table
+
+
+def cross_validated_d_err(x: np.ndarray, y: np.ndarray, C: float, folds: int, max_iter: int) -> float:
+    """Mean D_err over ``folds`` shuffled folds of the train split (seed 0)."""
+    from sklearn.model_selection import KFold
+
+    return float(np.mean([PropertyDecoder(C=C, max_iter=max_iter).fit(x[a], y[a]).score_d_err(x[b], y[b])
+                          for a, b in KFold(folds, shuffle=True, random_state=0).split(x)]))
+
+
+def trees_bin_error(xtr: np.ndarray, ytr: np.ndarray, xte: np.ndarray, yte: np.ndarray) -> float:
+    """Mean |bin error| of boosted regression trees (as the exact-motion oracle's), rounded and clipped."""
+    from sklearn.ensemble import HistGradientBoostingRegressor
+
+    g = HistGradientBoostingRegressor(max_iter=200, learning_rate=0.05, random_state=0).fit(xtr, ytr)
+    return float(np.abs(np.clip(np.round(g.predict(xte)), 0, 29) - yte).mean())
 
 
 if __name__ == "__main__":

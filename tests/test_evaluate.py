@@ -71,8 +71,14 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
             values = [m["probe"]["last_step"][rep][prop]["d_err"] for m in metrics]
             ms = rows[name][prop]
             assert ms["n"] == 2 and ms["mean"] == pytest.approx(np.mean(values)), (name, prop, ms, values)
+            ridge = [m["probe"]["last_step"][rep][prop]["ridge_abs_bin_error"] for m in metrics]
+            assert rows[name]["ridge"][prop]["mean"] == pytest.approx(np.mean(ridge)), (name, prop)
     assert rows["random"]["friction"]["mean"] == pytest.approx(9.989, abs=1e-3)
     assert rows["middle"]["mass"]["mean"] == pytest.approx(7.5)
+    # the ridge column's middle row: the constant middle guess on the test labels, as each run's probe scored it
+    test_middle = metrics[0]["probe"]["last_step"]["R_p"]["mass"]["middle"]
+    assert rows["middle"]["ridge"]["mass"]["mean"] == pytest.approx(test_middle)
+    assert "ridge read-out" in md and f"{np.mean(ridge):.2f}" in md
     assert 0 <= rows["oracle"]["friction"]["mean"] <= 29 and "exact-motion oracle" in md
     # per-step curves: one value per step, for every model
     steps = 3

@@ -16,6 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -400,3 +401,13 @@ def test_probe_c_sweep_reproduces_the_runs_probe(smoke_run):
             assert table[(rep, prop)][1.0] == pytest.approx(m["probe"]["last_step"][rep][prop]["d_err"], abs=1e-3)  # lbfgs stops at max_iter: not bit-exact
     assert (smoke_run["folder"] / "probe_features.npz").is_file()
     assert sweep.main([str(smoke_run["folder"]), "--C", "1.0"]) == {k: {1.0: v[1.0]} for k, v in table.items()}
+    # the cross-validated and the tree read-outs run on the cached features and leave the table alone
+    assert sweep.main([str(smoke_run["folder"]), "--C", "1.0", "--cv", "2", "--trees"]) == {
+        k: {1.0: v[1.0]} for k, v in table.items()}
+    # and they read what is there: a feature that is the bin decodes to ~0, one of pure noise to ~random
+    rng = np.random.default_rng(0)
+    y = rng.integers(0, 30, 600)
+    onehot = np.eye(30, dtype=np.float32)[y] * 5
+    assert sweep.cross_validated_d_err(onehot, y, 10.0, 3, 2000) < 0.3
+    assert sweep.cross_validated_d_err(rng.normal(size=(600, 8)).astype(np.float32), y, 1e-4, 3, 2000) > 9.0
+    assert sweep.trees_bin_error(y[:, None].astype(np.float32), y, y[:, None].astype(np.float32), y) == 0.0

@@ -7,8 +7,10 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.decoding import ORACLE_NOTE
-from densephys.experiments.suite import RunResult, mean_std, d_err_of, motion_oracle, separation, d_err_table, PROPS
+from densephys.experiments.decoding import ORACLE_NOTE, RIDGE_NOTE
+from densephys.experiments.suite import (
+    PROPS, RunResult, d_err_of, d_err_table, mean_std, motion_oracle, ridge_of, separation,
+)
 
 
 def _ablation_tables(exp: DictConfig, results: list[RunResult]) -> dict:
@@ -23,6 +25,7 @@ def _ablation_tables(exp: DictConfig, results: list[RunResult]) -> dict:
         pp = paper.get(env, [None, None])
         rows.append({"name": env, "label": labels.get(env, env),
                      **{p: mean_std([d_err_of(r.metrics, "R_p", p) for r in rs]) for p in PROPS},
+                     "ridge": {p: mean_std([ridge_of(r.metrics, "R_p", p) for r in rs]) for p in PROPS},
                      "paper": {"friction": pp[0], "mass": pp[1]}, "oracle": motion_oracle(rs[0])})
     return {"rows": rows, "labels": labels}
 
@@ -48,7 +51,8 @@ def _ablation_targets(t: dict) -> list[str]:
 
 def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
     tables = _ablation_tables(exp, results)
-    return Analysis(tables, _ablation_targets(tables), d_err_table(tables, "interactions", len(seeds)), list(ORACLE_NOTE))
+    return Analysis(tables, _ablation_targets(tables), d_err_table(tables, "interactions", len(seeds)),
+                    list(ORACLE_NOTE) + list(RIDGE_NOTE))
 
 
 register_experiment("ablation", analyse)

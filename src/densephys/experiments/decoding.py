@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
 from densephys.experiments.suite import (
-    PROPS, RunResult, d_err_of, d_err_table, mean_std, motion_oracle, per_step_of, separation,
+    PROPS, RunResult, d_err_of, d_err_table, mean_std, motion_oracle, per_step_of, ridge_of, separation,
 )
 
 
@@ -23,14 +23,16 @@ def _decoding_tables(exp: DictConfig, results: list[RunResult]) -> dict:
     by_model: dict[str, list[RunResult]] = {}
     for r in results:
         by_model.setdefault(r.model, []).append(r)
-    rows, numbers = [], {}
+    rows, numbers, ridge = [], {}, {}
     for model, rs in by_model.items():
-        numbers[model] = {p: [d_err_of(r.metrics, "R_p", p) for r in rs] for p in PROPS}
-        if model == "densephysnet":
-            numbers["R_v"] = {p: [d_err_of(r.metrics, "R_v", p) for r in rs] for p in PROPS}
+        for name, rep in ((model, "R_p"),) + ((("R_v", "R_v"),) if model == "densephysnet" else ()):
+            numbers[name] = {p: [d_err_of(r.metrics, rep, p) for r in rs] for p in PROPS}
+            ridge[name] = {p: [ridge_of(r.metrics, rep, p) for r in rs] for p in PROPS}
     any_m = results[0].metrics["probe"]
     numbers["random"] = {p: [any_m["random"]] for p in PROPS}
     numbers["middle"] = {p: [any_m["middle"]] for p in PROPS}
+    # a constant guess of the middle bin, scored on the test labels as the ridge read-out is
+    ridge["middle"] = {p: [any_m["last_step"]["R_p"][p].get("middle")] for p in PROPS}
     labels = {"densephysnet": "DensePhysNet (R_p)", "R_v": "R_v (no interaction)", "forward": "forward model",
               "inverse": "inverse model", "pushnet": "Push-Net-style LSTM", "random": "random",
               "middle": "predict the middle"}
@@ -39,7 +41,8 @@ def _decoding_tables(exp: DictConfig, results: list[RunResult]) -> dict:
         ms = {p: mean_std(vals[p]) for p in PROPS}
         pp = paper.get(name, [None, None])
         rows.append({"name": name, "label": labels.get(name, name), **{p: ms[p] for p in PROPS},
-                     "paper": {"friction": pp[0], "mass": pp[1]}})
+                     "paper": {"friction": pp[0], "mass": pp[1]},
+                     **({"ridge": {p: mean_std(ridge[name][p]) for p in PROPS}} if name in ridge else {})})
     oracle = motion_oracle(results[0])
     labels["oracle"] = "exact-motion oracle (reference)"
     rows.append({"name": "oracle", "label": labels["oracle"],
@@ -109,6 +112,12 @@ def _plot_decoding(folder: Path, name: str, t: dict) -> Path | None:
     return path
 
 
+RIDGE_NOTE = ["Ridge read-out: a ridge regression of the bin index on the same features (penalty by "
+              "leave-one-out), mean |bin error| on the test split; on the predict-the-middle row (where a "
+              "table has one), the constant middle guess on the same labels. Not the paper's metric: the 30-way classifier's D_err stays above "
+              "predict-the-middle until the features separate the bins, while this falls below it as soon as they "
+              "carry some of the property.", ""]
+
 ORACLE_NOTE = ["Exact-motion oracle: the same 30-way linear probe (same train sequences, same C) on the *true* "
                "centroid motions of each sequence (mean log displacement per interaction kind, their squares and "
                "products; `python -m densephys.oracle`): about what a linear read-out of the motions gets from "
@@ -122,7 +131,7 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
     if p:
         figures["d_err_per_step"] = p
     return Analysis(tables, _decoding_targets(tables), d_err_table(tables, "representation", len(seeds)),
-                    list(ORACLE_NOTE), figures)
+                    list(ORACLE_NOTE) + list(RIDGE_NOTE), figures)
 
 
 register_experiment("decoding", analyse)

@@ -43,7 +43,7 @@ from densephys import keys
 from densephys.experiments import get_experiment
 
 __all__ = ["ExperimentError", "RunResult", "split_overrides", "run_experiment", "mean_std", "fmt", "paper_value",
-           "d_err_of", "per_step_of", "motion_oracle", "separation", "d_err_table", "last_step_maps",
+           "d_err_of", "ridge_of", "per_step_of", "motion_oracle", "separation", "d_err_table", "last_step_maps",
            "depth_silhouettes", "PROPS", "log"]
 
 
@@ -236,6 +236,13 @@ def d_err_of(metrics: dict, rep: str, prop: str) -> float | None:
     return ls.get(rep, {}).get(prop, {}).get("d_err")
 
 
+def ridge_of(metrics: dict, rep: str, prop: str) -> float | None:
+    """The probe's ridge read-out of the same last-step features, mean |bin error|
+    (:func:`densephys.probes.ridge_bin_error`), or None for a run probed before it existed."""
+    ls = (metrics.get("probe") or {}).get("last_step", {})
+    return ls.get(rep, {}).get(prop, {}).get("ridge_abs_bin_error")
+
+
 def per_step_of(metrics: dict, rep: str, prop: str) -> list[float] | None:
     return ((metrics.get("probe") or {}).get("per_step", {}).get(rep) or {}).get(prop)
 
@@ -275,15 +282,23 @@ def separation(a: dict, b: dict, digits: int = 2) -> str:
 
 
 def d_err_table(t: dict, first_col: str, seeds: int) -> list[str]:
-    """The D_err table; an ``oracle`` column where the rows carry one (the ablation's, per env)."""
+    """The D_err table; a ridge column where rows carry ``ridge`` (the probe's ridge read-out of
+    the same features, mean |bin error|), an ``oracle`` column where they carry one (the
+    ablation's, per env)."""
+    ridge = any(r.get("ridge") for r in t["rows"])
     col = any(r.get("oracle") for r in t["rows"])
     lines = [f"| {first_col} | friction D_err | mass D_err | paper friction | paper mass |"
+             + (" ridge read-out, mean abs. bin error (friction / mass) |" if ridge else "")
              + (" exact-motion oracle (friction / mass) |" if col else ""),
-             "|---|---|---|---|---|" + ("---|" if col else "")]
+             "|---|---|---|---|---|" + ("---|" if ridge else "") + ("---|" if col else "")]
     for r in t["rows"]:
         n = None if r["name"] in ("random", "middle", "oracle") else seeds
         line = (f"| {r['label']} | {fmt(r['friction'], seeds=n)} | {fmt(r['mass'], seeds=n)} | "
                 f"{paper_value(r['paper']['friction'])} | {paper_value(r['paper']['mass'])} |")
+        if ridge:
+            g = r.get("ridge")
+            line += (f" {fmt(g['friction'], seeds=n)} / {fmt(g['mass'], seeds=n)} |"
+                     if g and g["friction"]["mean"] is not None else " – |")
         if col:
             o = r.get("oracle")
             line += f" {o['friction']:.2f} / {o['mass']:.2f} |" if o else " – |"
