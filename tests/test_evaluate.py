@@ -112,9 +112,26 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
     assert json.loads((folder / "metrics.json").read_text())["config"]["probe"]["C"] == 1.0
 
 
-def test_planning_end_to_end(smoke_dirs):
+def test_trial_cache_round_trip_and_key(tmp_path):
+    from densephys.experiments.suite import TrialCache
+
+    path = tmp_path / "trials.pt"
+    c = TrialCache(path, {"a": 1})
+    c.put(0, {"x": np.arange(3)})
+    c.put(2, {"x": 5})
+    again = TrialCache(path, {"a": 1})
+    assert sorted(again.records) == [0, 2] and 1 not in again and again[2] == {"x": 5}
+    assert np.array_equal(again[0]["x"], np.arange(3))
+    assert TrialCache(path, {"a": 2}).records == {}  # other settings, runs or code: nothing reused
+    assert TrialCache(None, {"a": 1}).records == {}
+    path.write_bytes(b"torn")
+    assert TrialCache(path, {"a": 1}).records == {}
+
+
+def test_planning_end_to_end(smoke_dirs, monkeypatch):
     # the decoding runs of seed 0 are reused; every planner plans in every trial and step count
-    res = run_experiment(["experiment=planning", "experiment.seeds=[0]", *smoke_dirs["common"]])
+    over = ["experiment=planning", "experiment.seeds=[0]", *smoke_dirs["common"]]
+    res = run_experiment(over)
     assert all(r["reused"] for r in res["runs"])
     t = res["tables"]
     rows = t["rows"]
@@ -139,10 +156,30 @@ def test_planning_end_to_end(smoke_dirs):
     assert (out / "planning.png").stat().st_size > 1000
     assert (out / "planning_demo_common_0.png").stat().st_size > 1000
 
+    # a rerun resumes from the trial cache: the dropped trial alone is recomputed, and the tables are the same
+    import torch
 
-def test_novel_task_end_to_end(smoke_dirs):
+    from densephys.experiments import planning
+
+    cache = smoke_dirs["base"] / "runs" / "experiments" / "planning-smoke" / "trials-common.pt"
+    blob = torch.load(cache, weights_only=False)
+    assert sorted(blob["records"]) == [0, 1]
+    del blob["records"][1]
+    torch.save(blob, cache)
+    seeds, real = [], planning._trial
+    monkeypatch.setattr(planning, "_trial", lambda *a, **k: seeds.append(a[4]) or real(*a, **k))
+    again = run_experiment(over)
+    assert seeds == [1001]  # experiment.seed + 1: trial 1 of the common family; the uncommon ones all reused
+    assert again["tables"]["rows"] == rows and again["tables"]["skipped_trials"] == t["skipped_trials"]
+    seeds.clear()
+    run_experiment([*over, "experiment.reuse_trials=false"])
+    assert seeds == [1000, 1001, 1000, 1001]
+
+
+def test_novel_task_end_to_end(smoke_dirs, monkeypatch):
     # reuses the decoding runs; trains the slide-only DensePhysNet of the smoke scale
-    res = run_experiment(["experiment=novel_task", "experiment.seeds=[0]", *smoke_dirs["common"]])
+    over = ["experiment=novel_task", "experiment.seeds=[0]", *smoke_dirs["common"]]
+    res = run_experiment(over)
     t = res["tables"]
     rows = {r["name"]: r for r in t["rows"]}
     assert set(rows) == {"densephysnet", "densephysnet_argmax", "densephysnet_slide", "inverse", "pushnet",
@@ -156,6 +193,15 @@ def test_novel_task_end_to_end(smoke_dirs):
     assert t["search_ms_mean"] < 2000
     md = (smoke_dirs["base"] / "results" / "smoke" / "novel_task.md").read_text()
     assert "true properties (reference)" in md and "## Targets" in md
+
+    # a rerun takes every trial from the trial cache: nothing is explored or searched again
+    from densephys.experiments import novel_task
+
+    def no_trial(*a, **k):
+        raise AssertionError("the novel task recomputed a cached trial")
+
+    monkeypatch.setattr(novel_task, "_trial", no_trial)
+    assert run_experiment(over)["tables"]["rows"] == t["rows"]
 
 
 def test_objects_end_to_end(smoke_dirs):

@@ -8,6 +8,7 @@ title: "Novel task: distance of the object from the target after the chosen cube
 seeds: [0, 1, 2]
 results_dir: results
 train_missing: true       # false: use the finished runs only (n per row), train nothing
+reuse_trials: true        # keep each trial in <run_dir>/experiments/<name>-<scale>/trials-*.pt; a rerun resumes
 jobs: 1
 run_overrides: {}
 runs:

@@ -8,6 +8,7 @@ seeds: [0, 1, 2]
 results_dir: results
 train_missing: true       # false: use the finished runs only (n per row), train nothing
 jobs: 1
+reuse_trials: true        # keep each trial in <run_dir>/experiments/<name>-<scale>/trials-*.pt; a rerun resumes
 run_overrides: {}
 runs:
   - {env: slide_collide, model: densephysnet}

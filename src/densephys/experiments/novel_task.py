@@ -26,7 +26,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, separation
+from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, separation, trial_cache
 
 LABELS = {"densephysnet": "DensePhysNet, slide + collide (expected value)",
           "densephysnet_argmax": "DensePhysNet, slide + collide (argmax)",
@@ -144,43 +144,55 @@ class _Trial:
         return self.cache[key]
 
 
-def run_trials(fitted: dict, envs: dict, hit_task, trials: int, step: int, seed0: int, trange) -> dict:
+def run_trials(fitted: dict, envs: dict, hit_task, trials: int, step: int, seed0: int, trange, cache=None) -> dict:
     """Explore, decode, search and score every trial; ``{"errors": {name: {seed: [m]}}, "decoded":
-    [...], "search_s": [...]}``."""
+    [...], "search_s": [...]}``. ``cache`` (a :class:`~densephys.experiments.suite.TrialCache`)
+    keeps each trial's record as it finishes and supplies those already kept."""
     from densephys.policies.exploration import BalancedRandomPolicy
-    from densephys.policies.planners import prior_properties
 
     policies = {name: BalancedRandomPolicy(env.config) for name, env in envs.items()}
-    main = "slide_collide" if "slide_collide" in envs else next(iter(envs))
     errors: dict[str, dict[int, list[float]]] = {}
     decoded, search_s = [], []
-    prior = prior_properties()
     t_start = time.perf_counter()
-
-    def add(name, seed, value):
-        errors.setdefault(name, {}).setdefault(seed, []).append(value)
-
     for i in range(trials):
-        seed = seed0 + i
-        rolls = {name: _explore(env, policies[name], step + 1, seed) for name, env in envs.items()}
-        task = envs[main].task  # the hit happens where the slide + collide exploration left the object
-        phys = task.physics()
-        truth = {"mass": float(phys["mass"][0]), "friction": float(phys["friction"][0])}
-        pose = task.object_poses()[0]
-        hit_task.place(int(phys["shape_id"][0]), pose, truth["mass"], truth["friction"])
-        trial = _Trial(hit_task, pose[:2].astype(np.float64) + np.array([0.0, np.random.default_rng(seed).uniform(*trange)]))
-        add("true_properties", -1, trial.error(None, None))
-        add("prior", -1, trial.error(prior["mass"], prior["friction"]))
-        for (name, s), f in fitted.items():
-            d = decode(f, rolls[f["env"]], step)
-            decoded.append({"trial": i, "name": name, "seed": s, "decoded": d, "true": truth})
-            add(name, s, trial.error(d["mass"]["expected"], d["friction"]["expected"]))
-            if name == "densephysnet":
-                add("densephysnet_argmax", s, trial.error(d["mass"]["argmax"], d["friction"]["argmax"]))
-        search_s += trial.search_s
+        if cache is not None and i in cache:
+            rec = cache[i]
+        else:
+            rec = _trial(fitted, envs, policies, hit_task, step, seed0 + i, trange)
+            if cache is not None:
+                cache.put(i, rec)
+        for (name, seed), value in rec["errors"].items():
+            errors.setdefault(name, {}).setdefault(seed, []).append(value)
+        decoded += [{"trial": i, **d} for d in rec["decoded"]]
+        search_s += rec["search_s"]
         if i == 0 or (i + 1) % 20 == 0:
             log(f"novel task: trial {i + 1}/{trials} ({time.perf_counter() - t_start:.0f} s)")
     return {"errors": errors, "decoded": decoded, "search_s": search_s}
+
+
+def _trial(fitted: dict, envs: dict, policies: dict, hit_task, step: int, seed: int, trange) -> dict:
+    """One trial (episode seed ``seed``): ``{"errors": {(name, seed): m}, "decoded": [...], "search_s": [...]}``."""
+    from densephys.policies.planners import prior_properties
+
+    main = "slide_collide" if "slide_collide" in envs else next(iter(envs))
+    rolls = {name: _explore(env, policies[name], step + 1, seed) for name, env in envs.items()}
+    task = envs[main].task  # the hit happens where the slide + collide exploration left the object
+    phys = task.physics()
+    truth = {"mass": float(phys["mass"][0]), "friction": float(phys["friction"][0])}
+    pose = task.object_poses()[0]
+    hit_task.place(int(phys["shape_id"][0]), pose, truth["mass"], truth["friction"])
+    trial = _Trial(hit_task, pose[:2].astype(np.float64) + np.array([0.0, np.random.default_rng(seed).uniform(*trange)]))
+    prior = prior_properties()
+    errors = {("true_properties", -1): trial.error(None, None),
+              ("prior", -1): trial.error(prior["mass"], prior["friction"])}
+    decoded = []
+    for (name, s), f in fitted.items():
+        d = decode(f, rolls[f["env"]], step)
+        decoded.append({"name": name, "seed": s, "decoded": d, "true": truth})
+        errors[(name, s)] = trial.error(d["mass"]["expected"], d["friction"]["expected"])
+        if name == "densephysnet":
+            errors[("densephysnet_argmax", s)] = trial.error(d["mass"]["argmax"], d["friction"]["argmax"])
+    return {"errors": errors, "decoded": decoded, "search_s": trial.search_s}
 
 
 def _tables(res: dict, seeds: list[int]) -> tuple[list[dict], dict]:
@@ -245,7 +257,8 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
         if trange is None:
             trange = range_info = measure_target_range(hit_task, _first_test_shape(base_cfg))
             log(f"novel task: targets {trange[0]:.3f}-{trange[1]:.3f} m north (the grid's reach on a prior-mean object)")
-        res = run_trials(fitted, envs, hit_task, int(p["trials"]), step, int(p["seed"]), trange)
+        cache = trial_cache(exp, results, "all", {**p, "target_range": list(trange), "interactions": step})
+        res = run_trials(fitted, envs, hit_task, int(p["trials"]), step, int(p["seed"]), trange, cache=cache)
     finally:
         hit_task.close()
         for env in envs.values():

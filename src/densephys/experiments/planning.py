@@ -31,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 from densephys import keys
 from densephys.camera import Camera
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, separation
+from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, separation, trial_cache
 
 REFERENCES = {"true_physics": "true", "prior": "prior"}
 LABELS = {"densephysnet": "DensePhysNet", "forward": "forward model", "inverse": "inverse model",
@@ -106,82 +106,108 @@ def _state_keys(td) -> list:
 
 
 def run_trials(env, planners: dict, steps: list[int], trials: int, radius: float, seed: int,
-               demo_trials: int = 0, demo_planner=None, progress: bool = False) -> dict:
+               demo_trials: int = 0, demo_planner=None, progress: bool = False, cache=None) -> dict:
     """Run the trials of one family; returns per-planner, per-step lists of errors (m) and target
     distances, the planning times, the trials left out and the demo records (the first
     ``demo_trials`` trials: their depth frames, and the frame after ``demo_planner``'s slide at
-    the last step count, executed for real)."""
-    from torchrl.envs.utils import step_mdp
+    the last step count, executed for real).
+
+    ``cache`` (a :class:`~densephys.experiments.suite.TrialCache`) keeps each trial's record as it
+    finishes and supplies those already kept: trial ``i`` depends on ``seed + i`` alone."""
     from tqdm.auto import tqdm
+
+    errors = {name: {s: [] for s in steps} for name in planners}
+    distances = {s: [] for s in steps}
+    times = {name: [] for name in planners}
+    demos, skipped = [], []
+    for i in tqdm(range(trials), desc="planning trials", disable=not progress, leave=False):
+        if cache is not None and i in cache:
+            rec = cache[i]
+        else:
+            rec = _trial(env, planners, steps, radius, seed + i, demo=i < demo_trials, demo_planner=demo_planner)
+            if cache is not None:
+                cache.put(i, rec)
+        for name in planners:
+            for s, e in rec["errors"][name].items():
+                errors[name][s].append(e)
+            times[name] += rec["times"][name]
+        for s, d in rec["distances"].items():
+            distances[s].append(d)
+        if rec["skipped"]:  # an exploration step pushed the object out: this trial's later step counts are missing
+            skipped.append(i)
+        if rec["demo"] is not None:
+            demos.append({"trial": i, **rec["demo"]})
+        if not progress and (i + 1) % 20 == 0:
+            log(f"planning: trial {i + 1}/{trials}")
+    return {"errors": errors, "distances": distances, "times": times, "skipped": skipped, "demos": demos}
+
+
+def _trial(env, planners: dict, steps: list[int], radius: float, seed: int, demo: bool, demo_planner) -> dict:
+    """One trial (episode seed ``seed``): every planner's error at every step count reached, the
+    target distances, the planning times, whether exploration ended it early, and (``demo``) the
+    depth frames with the planned and reached positions."""
+    from torchrl.envs.utils import step_mdp
 
     from densephys.envs import sample_target
     from densephys.policies.exploration import BalancedRandomPolicy
 
     task = env.base_env.task
     cfg = env.base_env.config
-    errors = {name: {s: [] for s in steps} for name in planners}
-    distances = {s: [] for s in steps}
-    times = {name: [] for name in planners}
-    demos, skipped = [], []
+    errors = {name: {} for name in planners}
+    distances, times = {}, {name: [] for name in planners}
+    env.set_seed(seed)
+    td = env.reset()
+    explore = BalancedRandomPolicy(cfg, seed=seed)
+    rng = np.random.default_rng(seed)
+    states = {name: None for name in planners}
+    frames = [td[keys.DEPTH][0].clone()]
+    records = {}
+    skipped = False
     last = max(steps)
-    for i in tqdm(range(trials), desc="planning trials", disable=not progress, leave=False):
-        env.set_seed(seed + i)
-        td = env.reset()
-        explore = BalancedRandomPolicy(cfg, seed=seed + i)
-        rng = np.random.default_rng(seed + i)
-        states = {name: None for name in planners}
-        frames = [td[keys.DEPTH][0].clone()]
-        demo = {"trial": i, "frames": frames, "steps": {}}
-        ok = True
-        for step in range(last + 1):
-            if step in steps:
-                xy = td[keys.OBJECT_POSE][0, :2].double().numpy()
-                target = sample_target(rng, xy, radius, cfg.workspace_half)
-                env.transform.set_target(target)
-                obs = env.transform.observe(td.clone())
-                distances[step].append(float(np.linalg.norm(target - xy)))
-                record = {"target": target, "start": xy, "planned": {}, "reached": {}}
-                for name, planner in planners.items():
-                    ptd = obs.clone()
-                    if states[name] is not None:
-                        ptd.update(states[name])
-                    t0 = time.perf_counter()
-                    planner(ptd)
-                    times[name].append(time.perf_counter() - t0)
-                    action = {n: int(ptd["action", n]) for n in ("type", "object", "direction", "speed", "side")}
-                    reached = task.what_if(action)[0, :2].astype(np.float64)
-                    errors[name][step].append(float(np.linalg.norm(reached - target)))
-                    record["planned"][name] = ptd[keys.PLANNED_POSITION].double().numpy()
-                    record["reached"][name] = reached
-                    if name == demo_planner and step == last and i < demo_trials:
-                        shown = ptd.select(*(k for k in ptd.keys() if k not in (keys.NEXT,)))
-                demo["steps"][step] = record
-                env.transform.clear_target()
-            if step == last:
-                if i < demo_trials and demo_planner in planners:
-                    frames.append(step_mdp(env.step(shown))[keys.DEPTH][0].clone())  # the end of the trial
-                break
-            td = explore(td)
+    for step in range(last + 1):
+        if step in steps:
+            xy = td[keys.OBJECT_POSE][0, :2].double().numpy()
+            target = sample_target(rng, xy, radius, cfg.workspace_half)
+            env.transform.set_target(target)
+            obs = env.transform.observe(td.clone())
+            distances[step] = float(np.linalg.norm(target - xy))
+            record = {"target": target, "start": xy, "planned": {}, "reached": {}}
             for name, planner in planners.items():
-                ptd = td.clone()
+                ptd = obs.clone()
                 if states[name] is not None:
                     ptd.update(states[name])
-                with torch.no_grad():
-                    planner.advance(ptd)
-                nxt = ptd.get("next", None)
-                states[name] = nxt.select(*_state_keys(nxt)) if nxt is not None and _state_keys(nxt) else None
-            td = step_mdp(env.step(td))
-            frames.append(td[keys.DEPTH][0].clone())
-            if bool(td[keys.OUT_OF_WORKSPACE].any()):
-                ok = False
-                break
-        if not ok:  # an exploration step pushed the object out: this trial's later step counts are missing
-            skipped.append(i)
-        if not progress and (i + 1) % 20 == 0:
-            log(f"planning: trial {i + 1}/{trials}")
-        if i < demo_trials:
-            demos.append(demo)
-    return {"errors": errors, "distances": distances, "times": times, "skipped": skipped, "demos": demos}
+                t0 = time.perf_counter()
+                planner(ptd)
+                times[name].append(time.perf_counter() - t0)
+                action = {n: int(ptd["action", n]) for n in ("type", "object", "direction", "speed", "side")}
+                reached = task.what_if(action)[0, :2].astype(np.float64)
+                errors[name][step] = float(np.linalg.norm(reached - target))
+                record["planned"][name] = ptd[keys.PLANNED_POSITION].double().numpy()
+                record["reached"][name] = reached
+                if name == demo_planner and step == last and demo:
+                    shown = ptd.select(*(k for k in ptd.keys() if k not in (keys.NEXT,)))
+            records[step] = record
+            env.transform.clear_target()
+        if step == last:
+            if demo and demo_planner in planners:
+                frames.append(step_mdp(env.step(shown))[keys.DEPTH][0].clone())  # the end of the trial
+            break
+        td = explore(td)
+        for name, planner in planners.items():
+            ptd = td.clone()
+            if states[name] is not None:
+                ptd.update(states[name])
+            with torch.no_grad():
+                planner.advance(ptd)
+            nxt = ptd.get("next", None)
+            states[name] = nxt.select(*_state_keys(nxt)) if nxt is not None and _state_keys(nxt) else None
+        td = step_mdp(env.step(td))
+        frames.append(td[keys.DEPTH][0].clone())
+        if bool(td[keys.OUT_OF_WORKSPACE].any()):
+            skipped = True
+            break
+    return {"errors": errors, "distances": distances, "times": times, "skipped": skipped,
+            "demo": {"frames": frames, "steps": records} if demo else None}
 
 
 def _rows(per_seed: dict, families: list[str], steps: list[int]) -> list[dict]:
@@ -351,9 +377,13 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
                     f"{radius_info['n']} episodes, sd {radius_info['std']:.3f})")
             planners = _planners(results, env)
             log(f"planning: {fam} objects, {p['trials']} trials, steps {steps}, {len(planners)} planners")
+            demo_planner = ("densephysnet", seeds[0])
+            cache = trial_cache(exp, results, fam, {**p, "family": fam, "radius": float(radius), "steps": steps,
+                                                    "planners": sorted(map(list, planners)),
+                                                    "demo_planner": list(demo_planner)})
             res = run_trials(env, planners, steps, int(p["trials"]), float(radius), int(p["seed"]),
-                             demo_trials=int(p["demo_trials"]), demo_planner=("densephysnet", seeds[0]),
-                             progress=bool(results[0].cfg.train.progress))
+                             demo_trials=int(p["demo_trials"]), demo_planner=demo_planner,
+                             progress=bool(results[0].cfg.train.progress), cache=cache)
             camera = Camera.from_info(env.base_env.camera_info())
         finally:
             env.close()

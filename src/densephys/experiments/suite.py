@@ -26,8 +26,10 @@ figures in an offline wandb run in ``<run_dir>/experiments/<experiment>-<scale>/
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -44,7 +46,7 @@ from densephys.experiments import get_experiment
 
 __all__ = ["ExperimentError", "RunResult", "split_overrides", "run_experiment", "mean_std", "fmt", "paper_value",
            "d_err_of", "ridge_of", "per_step_of", "motion_oracle", "separation", "d_err_table", "last_step_maps",
-           "depth_silhouettes", "PROPS", "log"]
+           "depth_silhouettes", "PROPS", "log", "TrialCache", "trial_cache"]
 
 
 class ExperimentError(ValueError):
@@ -121,6 +123,81 @@ class RunResult:
     cfg: DictConfig
     seconds: float
     reused: bool
+
+
+def _code_hash() -> str:
+    """SHA-1 of the package's Python sources: a cached trial is reused only by the same code."""
+    import importlib
+
+    files = set()
+    for pkg in ("densephys", "densephys.envs", "densephys.policies"):  # three folders in an editable install
+        root = Path(importlib.import_module(pkg).__file__).resolve().parent
+        files |= {(pkg, f.relative_to(root).as_posix(), f) for f in root.rglob("*.py")}
+    h = hashlib.sha1()
+    for pkg, rel, f in sorted(files):
+        h.update(f"{pkg}:{rel}".encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+class TrialCache:
+    """Per-trial records of a long evaluation (planning, the novel task), kept in a file so that a
+    stopped evaluation resumes at its first missing trial and a repeated one (the suite run again)
+    redoes only its tables.
+
+    Records are reused only when ``key`` (the settings, the runs' folders, ids and steps, and the
+    package's code hash) equals the one they were written with; otherwise the file is started
+    afresh. Trial ``i`` must depend on ``i`` and the key alone (each trial seeds its own episode),
+    so that a resumed evaluation equals an uninterrupted one. ``path=None`` keeps nothing.
+    """
+
+    def __init__(self, path: Path | None, key: dict):
+        self.path = None if path is None else Path(path)
+        self.key = json.dumps(key, sort_keys=True, default=json_default)
+        self.records: dict[int, Any] = {}
+        if self.path is not None and self.path.exists():
+            try:
+                blob = torch.load(self.path, map_location="cpu", weights_only=False)
+            except Exception as e:  # noqa: BLE001 - a torn or foreign file: start afresh, say why
+                log(f"trial cache {self.path}: unreadable ({type(e).__name__}: {e}); recomputing every trial")
+                blob = {}
+            if blob.get("key") == self.key:
+                self.records = dict(blob.get("records", {}))
+                log(f"trial cache {self.path}: reusing {len(self.records)} trial(s) (delete the file to recompute)")
+            elif blob:
+                log(f"trial cache {self.path}: written for other settings, runs or code; recomputing every trial")
+
+    def __contains__(self, i: int) -> bool:
+        return i in self.records
+
+    def __getitem__(self, i: int) -> Any:
+        return self.records[i]
+
+    def put(self, i: int, record: Any) -> None:
+        """Keep trial ``i``'s record and rewrite the file (atomically: a stop never tears it)."""
+        self.records[i] = record
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        torch.save({"key": self.key, "records": self.records}, tmp)
+        os.replace(tmp, self.path)
+
+
+def trial_cache(exp: DictConfig, results: list["RunResult"], part: str, settings: dict) -> TrialCache:
+    """The :class:`TrialCache` of one part (e.g. a family) of experiment ``exp``, in
+    ``<run_dir>/experiments/<experiment>-<scale>/trials-<part>.pt``, keyed on ``settings``, the runs
+    and the code; ``experiment.reuse_trials=false`` recomputes (and rewrites) every trial."""
+    cfg = results[0].cfg
+    path = Path(cfg.run_dir) / "experiments" / f"{exp.name}-{cfg.scale.name}" / f"trials-{part}.pt"
+    runs = [{"env": r.env, "model": r.model, "seed": r.seed, "folder": str(r.folder),
+             "run_id": r.metrics.get("run_id"), "global_step": r.metrics.get("global_step")} for r in results]
+    key = {"experiment": exp.name, "part": part, "settings": settings, "runs": runs, "code": _code_hash()}
+    cache = TrialCache(path, key)
+    if not bool(exp.get("reuse_trials", True)) and cache.records:
+        log(f"experiment.reuse_trials=false: recomputing the {len(cache.records)} cached trial(s) of {path}")
+        cache.records = {}
+    return cache
 
 
 def _compose_run(env: str, model: str, seed: int, overrides: list[str]) -> DictConfig:
