@@ -44,6 +44,7 @@ train:
   val_sequences: null     # test sequences validated after each epoch (null: all)
   eval_batch_size: 32
   log_every: 10           # steps between logged training losses
+  checkpoint_every: 50    # optimizer steps between checkpoints within an epoch (null: epoch ends only)
   flow_examples: 3        # test sequences drawn (every step) in flow_examples.png
   progress: true          # tqdm bars
   stream_data: false      # true: read the datasets batch by batch from disk (paper scale), not into RAM

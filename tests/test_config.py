@@ -29,7 +29,7 @@ def test_good_values_pass_and_ints_count_as_numbers():
 def test_non_semantic_keys_follow_the_field_metadata():
     fields = non_semantic_fields(TrainConfig)
     assert set(fields) == {"num_threads", "device", "eval_batch_size", "log_every", "flow_examples", "progress", "stream_data",
-                           "debug_nan_at_step"}
+                           "checkpoint_every", "debug_nan_at_step"}
     assert {f"train.{f}" for f in fields} <= set(NON_SEMANTIC_KEYS)
     assert "train.lr" not in NON_SEMANTIC_KEYS
     stored = {"train": {"lr": 1e-3, "num_threads": 1}, "workers": 1}

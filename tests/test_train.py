@@ -21,7 +21,7 @@ import pytest
 import torch
 
 from densephys.runs import ConfigError, load_checkpoint, save_checkpoint
-from densephys.training import left_zero_flow_at, run
+from densephys.training import NonFiniteLossError, left_zero_flow_at, run
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ["scale=smoke", "logger.mode=disabled", "train.progress=false"]
@@ -126,6 +126,26 @@ def test_resume_continues_the_curve(smoke_run):
     with pytest.raises(ConfigError, match=r"train\.batch_size"):
         run(_compose(_overrides(smoke_run, "resume", "train.epochs=3", "train.batch_size=2")))
     assert load_checkpoint(folder / "checkpoint.pt")["global_step"] == 4
+
+
+def test_a_run_stopped_mid_epoch_resumes_where_it_stopped_and_equals_an_uninterrupted_one(smoke_run):
+    torch.set_num_threads(1)
+    over = ("train.epochs=2", "train.batch_size=2", "train.checkpoint_every=1")  # 3 steps per epoch
+    with pytest.raises(NonFiniteLossError, match="global step 6"):  # a stop in epoch 2's last batch
+        run(_compose(_overrides(smoke_run, "mid", *over, "train.debug_nan_at_step=6")))
+    path = smoke_run["run_dir"] / "mid" / "checkpoint.pt"
+    c = load_checkpoint(path)
+    assert (c["epoch"], c["epoch_batches"], c["global_step"]) == (1, 2, 5)
+    m = run(_compose(_overrides(smoke_run, "mid", *over)))
+    assert m["global_step"] == 6 and m["invocations"] == 2
+    resumed = load_checkpoint(path)
+    assert (resumed["epoch"], resumed["epoch_batches"]) == (2, 0)
+    run(_compose(_overrides(smoke_run, "mid-straight", *over)))
+    straight = load_checkpoint(smoke_run["run_dir"] / "mid-straight" / "checkpoint.pt")
+    assert [h["step"] for h in resumed["history"]["train"]] == [1, 2, 3, 4, 5, 6]
+    assert [h["loss"] for h in resumed["history"]["train"]] == [h["loss"] for h in straight["history"]["train"]]
+    for k, v in straight["model"].items():
+        assert torch.equal(resumed["model"][k], v), k
 
 
 def test_resume_accepts_a_checkpoint_older_than_a_model_field(smoke_run):

@@ -55,6 +55,10 @@ class TrainConfig:
         log_every: log the training loss every this many steps.
         flow_examples: sequences shown in the flow images.
         progress: tqdm progress bars.
+        checkpoint_every: also checkpoint every this many optimizer steps within an epoch, so
+            that a stopped run loses at most that many (null: only at epoch ends). A run resumed
+            from such a checkpoint skips the batches of that epoch already trained (the batch order
+            is that of ``(seed, epoch)``), so it equals an uninterrupted one.
         stream_data: read the per-step fields of the datasets from disk batch by batch
             (:class:`densephys.data.sequences.StreamedField`) instead of loading both splits into
             RAM as float32; the same values, so the same results.
@@ -79,6 +83,7 @@ class TrainConfig:
     log_every: int = dataclasses.field(default=10, metadata={"semantic": False})
     flow_examples: int = dataclasses.field(default=3, metadata={"semantic": False})
     progress: bool = dataclasses.field(default=True, metadata={"semantic": False})
+    checkpoint_every: int | None = dataclasses.field(default=50, metadata={"semantic": False})
     stream_data: bool = dataclasses.field(default=False, metadata={"semantic": False})
     debug_nan_at_step: int | None = dataclasses.field(default=None, metadata={"semantic": False})
 
@@ -87,7 +92,7 @@ class TrainConfig:
         for name in ("epochs", "batch_size", "eval_batch_size", "log_every"):
             _positive_int("train", name, getattr(self, name), minimum=1 if name != "epochs" else 0)
         _positive_int("train", "flow_examples", self.flow_examples, minimum=0)
-        for name in ("num_threads", "max_train_sequences", "val_sequences"):
+        for name in ("num_threads", "max_train_sequences", "val_sequences", "checkpoint_every"):
             if getattr(self, name) is not None:
                 _positive_int("train", name, getattr(self, name), minimum=1)
         if self.debug_nan_at_step is not None:

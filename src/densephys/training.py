@@ -41,13 +41,16 @@ Stages, each timed (``metrics.json["timings_s"]``):
 Run folder ``<run_dir>/<run_name>/``, by default
 ``runs/<env>-<scale>/<model>-e<train.epochs>-s<train.seed>/`` (e.g.
 ``runs/slide_collide-cpu/densephysnet-e7-s0/``; the evaluation suite reuses these folders):
-``checkpoint.pt`` (written atomically after every epoch: model, model name and config,
-optimizer, scheduler, epoch, global step, RNG states, wandb run id, history), ``metrics.json``
+``checkpoint.pt`` (written atomically after every epoch and every ``train.checkpoint_every``
+optimizer steps within one: model, model name and config, optimizer, scheduler, epoch, batches of
+the current epoch done, global step, RNG states, wandb run id, history), ``metrics.json``
 (``model``: name, class, config, parameters, ``macs_per_frame`` for DensePhysNet configs),
 ``history.json``, ``report.md``, ``*.png``, ``wandb/``, ``hydra/``.
 
-Resuming: rerun the same command. Training continues after the last finished epoch, at the
-same global step numbers (the batch order of epoch ``e`` depends only on ``(train.seed, e)``).
+Resuming: rerun the same command. Training continues after the last checkpoint (at an epoch
+end, or mid-epoch: the batches of that epoch already trained are skipped), at the same global
+step numbers, so a resumed run equals an uninterrupted one (the batch order of epoch ``e``
+depends only on ``(train.seed, e)``, and the RNG states are restored).
 A checkpoint of another model name or config in the run folder fails the run, naming both.
 Extending a finished run to more epochs: the default run name holds the epoch count, so name
 the old folder, ``run_name=slide_collide-cpu/densephysnet-e7-s0 train.epochs=10`` (a plain
@@ -200,6 +203,7 @@ class Job:
     optimizer: Any = None
     scheduler: Any = None
     epoch: int = 0
+    epoch_batches: int = 0  # batches of epoch ``epoch + 1`` already trained (a mid-epoch checkpoint)
     global_step: int = 0
     train_seconds: float = 0.0
     frames: int = 0
@@ -356,12 +360,14 @@ def stage_resume(job: Job) -> None:
         job.optimizer.load_state_dict(ckpt["optimizer"])
         job.scheduler.load_state_dict(ckpt["scheduler"])
         job.epoch, job.global_step = int(ckpt["epoch"]), int(ckpt["global_step"])
+        job.epoch_batches = int(ckpt.get("epoch_batches", 0))
         job.train_seconds = float(ckpt.get("train_seconds", 0.0))
         job.history = ckpt["history"]
         job.run_id = ckpt["wandb_run_id"]
         job.invocations = int(ckpt.get("invocations", 0))
         _set_rng_state(ckpt["rng"])
-        _log(f"resumed from {ckpt_path}: epoch {job.epoch}, global step {job.global_step}, run id {job.run_id}")
+        within = f" and {job.epoch_batches} batch(es) of epoch {job.epoch + 1}" if job.epoch_batches else ""
+        _log(f"resumed from {ckpt_path}: epoch {job.epoch}{within}, global step {job.global_step}, run id {job.run_id}")
     job.invocations += 1
     num_params = sum(p.numel() for p in job.model.parameters())
     macs = _macs(job)
@@ -377,14 +383,16 @@ def _macs(job: Job) -> int | None:
 
 
 def stage_fit(job: Job) -> None:
-    """3. Train epoch by epoch up to ``train.epochs``; validate and checkpoint after each."""
+    """3. Train epoch by epoch up to ``train.epochs``; validate and checkpoint after each (and
+    every ``train.checkpoint_every`` steps within one)."""
     t0 = time.perf_counter()
     while job.epoch < job.train.epochs:
         t_epoch = time.perf_counter()
-        _train_epoch(job)
+        _train_epoch(job, t_epoch)
         epoch_s = time.perf_counter() - t_epoch
         job.scheduler.step()
         job.epoch += 1
+        job.epoch_batches = 0
         job.history["val"].append(_validate_epoch(job, epoch_s))
         job.train_seconds += time.perf_counter() - t_epoch
         _save_checkpoint(job)
@@ -407,8 +415,9 @@ def left_zero_flow_at(train_history: list[dict], ratio: float = PLATEAU_RATIO) -
     return None
 
 
-def _train_epoch(job: Job) -> None:
-    """One pass over the train split in the batch order of ``(train.seed, epoch)``."""
+def _train_epoch(job: Job, t_epoch: float) -> None:
+    """One pass over the train split in the batch order of ``(train.seed, epoch)``, from batch
+    ``job.epoch_batches`` on (the earlier ones were trained before a mid-epoch checkpoint)."""
     from tqdm.auto import tqdm
 
     from densephys.data.sequences import iterate_batches
@@ -417,14 +426,17 @@ def _train_epoch(job: Job) -> None:
     model.train()
     gen = torch.Generator().manual_seed(tcfg.seed * 100003 + job.epoch)
     steps_per_epoch = math.ceil(len(data) / tcfg.batch_size)
-    bar = tqdm(total=steps_per_epoch, desc=f"epoch {job.epoch + 1}/{tcfg.epochs}", unit="batch",
+    done, every = job.epoch_batches, tcfg.checkpoint_every
+    bar = tqdm(total=steps_per_epoch, initial=done, desc=f"epoch {job.epoch + 1}/{tcfg.epochs}", unit="batch",
                disable=not tcfg.progress, dynamic_ncols=True)
     lr = job.optimizer.param_groups[0]["lr"]
     run_loss, run_n, run_frames = 0.0, 0, 0
     run_mse, run_zero = 0.0, 0.0  # plain flow MSE and the zero-flow MSE of the same batches
     t_log = time.perf_counter()
     amp = tcfg.amp == "bf16"
-    for idx in iterate_batches(len(data), tcfg.batch_size, generator=gen):
+    for b, idx in enumerate(iterate_batches(len(data), tcfg.batch_size, generator=gen)):
+        if b < done:  # trained before the checkpoint this run resumed from
+            continue
         batch = data.training_input(idx, job.device)
         with torch.autocast(device_type=job.device.type, dtype=torch.bfloat16, enabled=amp):
             loss, stats = model.training_loss(batch)
@@ -448,6 +460,7 @@ def _train_epoch(job: Job) -> None:
             torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
         job.optimizer.step()
         job.global_step += 1
+        job.epoch_batches = b + 1
         job.frames += idx.numel() * data.steps
         run_loss += value
         run_n += 1
@@ -468,6 +481,8 @@ def _train_epoch(job: Job) -> None:
             run_mse, run_zero = 0.0, 0.0
         bar.update(1)
         bar.set_postfix(loss=f"{value:.4f}")
+        if every and job.epoch_batches % every == 0 and job.epoch_batches < steps_per_epoch:
+            _save_checkpoint(job, train_seconds=job.train_seconds + time.perf_counter() - t_epoch)
     bar.close()
 
 
@@ -500,13 +515,15 @@ def _validate_epoch(job: Job, epoch_s: float) -> dict:
     return {"epoch": job.epoch, "step": step, "loss": val_loss, "epe": None, "epoch_seconds": epoch_s}
 
 
-def _save_checkpoint(job: Job) -> None:
+def _save_checkpoint(job: Job, train_seconds: float | None = None) -> None:
+    """Checkpoint the job (``train_seconds``: the training time so far, when mid-epoch)."""
     save_checkpoint(job.checkpoint, {
         "model": job.model.state_dict(), "optimizer": job.optimizer.state_dict(),
-        "scheduler": job.scheduler.state_dict(), "epoch": job.epoch, "global_step": job.global_step,
+        "scheduler": job.scheduler.state_dict(), "epoch": job.epoch, "epoch_batches": job.epoch_batches,
+        "global_step": job.global_step,
         "rng": _rng_state(), "wandb_run_id": job.run_id, "invocations": job.invocations,
         "model_name": job.model_name, "model_config": dataclasses.asdict(job.model_config),
-        "train_seconds": job.train_seconds, "history": job.history, "config": job.resolved,
+        "train_seconds": job.train_seconds if train_seconds is None else train_seconds, "history": job.history, "config": job.resolved,
     })
     write_json(job.folder / HISTORY, job.history)
 
