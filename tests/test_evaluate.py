@@ -192,7 +192,8 @@ def test_novel_task_end_to_end(smoke_dirs, monkeypatch):
     assert 0 <= near < far < 0.5 and t["target_range_measured"] == [near, far]
     assert t["search_ms_mean"] < 2000
     md = (smoke_dirs["base"] / "results" / "smoke" / "novel_task.md").read_text()
-    assert "true properties (reference)" in md and "## Targets" in md
+    assert "true properties (reference)" in md and "## Targets" in md and "![novel_task](novel_task.png)" in md
+    assert (smoke_dirs["base"] / "results" / "smoke" / "novel_task.png").stat().st_size > 1000
 
     # a rerun takes every trial from the trial cache: nothing is explored or searched again
     from densephys.experiments import novel_task

@@ -211,6 +211,42 @@ def _tables(res: dict, seeds: list[int]) -> tuple[list[dict], dict]:
     return rows, {n: {prop: float(np.mean(v)) for prop, v in e.items()} for n, e in dec_err.items()}
 
 
+def _plot(out_dir: Path, name: str, rows: list[dict], decoded: list[dict]) -> Path:
+    """Left: distance to the target per method (mean ± std over seeds; references hatched).
+    Right: the decoded (expected) against the true friction and mass of each trial, per method."""
+    from densephys.report import pyplot
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), gridspec_kw={"width_ratios": [1.4, 1, 1]})
+    ax = axes[0]
+    y = np.arange(len(rows))[::-1]
+    means = [r["error_m"]["mean"] or 0.0 for r in rows]
+    stds = [r["error_m"]["std"] or 0.0 for r in rows]
+    bars = ax.barh(y, means, xerr=stds, color=["0.75" if r["name"] in REFERENCES else "C0" for r in rows])
+    for b, r in zip(bars, rows):
+        if r["name"] in REFERENCES:
+            b.set_hatch("//")
+    ax.set_yticks(y, [r["label"] for r in rows], fontsize=8)
+    ax.set_xlabel("distance of the object from the target (m)")
+    ax.set_title("novel task: mean ± std over seeds")
+    names = list(dict.fromkeys(d["name"] for d in decoded))
+    for ax, prop, unit in ((axes[1], "friction", ""), (axes[2], "mass", " (kg)")):
+        for k, n in enumerate(names):
+            pts = np.array([(d["true"][prop], d["decoded"][prop]["expected"]) for d in decoded if d["name"] == n])
+            ax.scatter(pts[:, 0], pts[:, 1], s=6, alpha=0.5, color=f"C{k}", label=LABELS.get(n, n).split(" (")[0])
+        lo, hi = ax.get_xlim()
+        ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+        ax.set_xlabel(f"true {prop}{unit}")
+        ax.set_ylabel(f"decoded {prop}{unit} (expected value)")
+        ax.set_title(f"decoded {prop}, every trial and seed")
+    axes[2].legend(fontsize=7, markerscale=2)
+    fig.tight_layout()
+    path = out_dir / f"{name}.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def _targets(rows: list[dict], search_ms: float | None) -> list[str]:
     by = {r["name"]: r for r in rows}
     out = []
@@ -281,7 +317,8 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
              f"object's bounding circle; targets {trange[0]:.3f}-{trange[1]:.3f} m north of the object"
              + (" (the range the grid reaches on a prior-mean object, measured)" if range_info else "")
              + ". Mean ± std over training seeds of the mean distance over trials; references have no seeds.", ""]
-    return Analysis(tables, _targets(rows, search_ms), lines, notes, {})
+    figures = {"novel_task": _plot(out_dir, exp.name, rows, res["decoded"])}
+    return Analysis(tables, _targets(rows, search_ms), lines, notes, figures)
 
 
 def _first_test_shape(cfg) -> int:
