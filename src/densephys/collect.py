@@ -1,6 +1,7 @@
 """Collect the train and test datasets of a config: ``python -m densephys.collect env=slide_collide``.
 
-Resumable (rerun the same command after an interruption) and parallel (``workers=2``).
+Resumable (rerun the same command after an interruption) and parallel (``workers=2``);
+``train.progress=false`` turns the progress bars off (for logs), as it does for training.
 See :mod:`densephys.data.collect` for the dataset layout.
 
 ``python -m densephys.collect env=slide_collide verify=true`` collects nothing: it checks the
@@ -39,7 +40,7 @@ def verify_splits(cfg: DictConfig) -> int:
 def main(cfg: DictConfig) -> None:
     if cfg.get("verify"):
         sys.exit(verify_splits(cfg))
-    paths = collect_splits(cfg)
+    paths = collect_splits(cfg, progress=bool(cfg.train.progress))
     for split, path in paths.items():
         print(f"{split}: {path}")
 
