@@ -237,6 +237,24 @@ def test_ablation_end_to_end(smoke_dirs):
     # run that the novel-task experiment trained
     assert [r["reused"] for r in res["runs"] if r["env"] in ("slide_collide", "slide")] == [True, True]
 
+    # every run left its record beside the tables; with its folder gone (a new machine), the
+    # ablation takes the run from its record, trains nothing and gives the same row
+    records = smoke_dirs["base"] / "results" / "smoke" / "runs"
+    assert {p.relative_to(records).as_posix() for p in records.rglob("*.json")} >= {
+        f"{e}-smoke/densephysnet-e1-s0.json" for e in rows}
+    folder = Path(next(r["folder"] for r in res["runs"] if r["env"] == "collide"))
+    moved = folder.with_name(folder.name + "-moved")
+    folder.rename(moved)
+    try:
+        again = run_experiment(["experiment=ablation", "experiment.seeds=[0]", "experiment.train_missing=false",
+                                *smoke_dirs["common"]])
+    finally:
+        moved.rename(folder)
+    by_env = {r["env"]: r for r in again["runs"]}
+    assert by_env["collide"]["reused"] == "record" and by_env["slide"]["reused"] is True and not again["missing"]
+    assert {r["name"]: r for r in again["tables"]["rows"]}["collide"] == rows["collide"]
+    assert "| record |" in (smoke_dirs["base"] / "results" / "smoke" / "ablation.md").read_text()
+
 
 def test_materials_end_to_end(smoke_dirs):
     res = run_experiment(["experiment=materials", "experiment.seeds=[0]", "logger.mode=offline",

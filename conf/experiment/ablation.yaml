@@ -5,6 +5,7 @@ title: "Action ablation: D_err of DensePhysNet's R_p per interaction set"
 seeds: [0, 1, 2]
 results_dir: results
 train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
+use_records: true         # a run whose folder is gone is taken from results/<scale>/runs/<run_name>.json (same config)
 jobs: 1                   # training processes at once (each with cores // jobs threads; logs in <run folder>/train.log)
 # (none: the scale's own budget; see conf/experiment/decoding.yaml)
 run_overrides: {}

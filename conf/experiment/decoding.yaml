@@ -7,6 +7,7 @@ title: "Property decoding: D_err of friction and mass (30 bins), last step"
 seeds: [0, 1, 2]           # training seeds (model init, batch order); the datasets are shared
 results_dir: results       # tables and figures go to <results_dir>/<scale>/
 train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
+use_records: true         # a run whose folder is gone is taken from results/<scale>/runs/<run_name>.json (same config)
 jobs: 1                   # training processes at once (each with cores // jobs threads; logs in <run folder>/train.log)
 # extra overrides of every run, per scale name (then the command line's, which win)
 # (none: each run is the main job of its env and model at the scale's own budget; at scale=cpu a

@@ -18,6 +18,14 @@ time, each in its own process with half the cores, logging to ``<run folder>/tra
 passed to every run, after the experiment's own ``run_overrides`` for that scale. ``env=``,
 ``model=`` and ``train.seed=`` are set by the experiment.
 
+Run records: every finished run an experiment uses leaves a copy of its ``metrics.json`` (its
+config, validation and probe numbers; ~10 kB) in ``<results_dir>/<scale>/runs/<run_name>.json``,
+which lies in git beside the tables. Experiments whose tables need only those numbers (decoding
+and ablation: ``use_records: true`` in their config) take a run from its record when its folder
+is gone (a new machine, a cleaned ``runs/``) and the record's config equals the one asked for on
+every semantic key, probe included; such runs are marked ``record`` in the tables' run list.
+So such a suite advances across machines: train some seeds on one, the rest on another.
+
 Outputs in ``<results_dir>/<scale>/``: ``<experiment>.md`` (tables in the paper's layout, our
 mean +- standard deviation over seeds beside the paper's numbers, and a check of the issue's
 targets), ``<experiment>.json`` (every per-seed number), PNG figures; the same tables and
@@ -46,7 +54,8 @@ from densephys.experiments import get_experiment
 
 __all__ = ["ExperimentError", "RunResult", "split_overrides", "run_experiment", "mean_std", "fmt", "paper_value",
            "d_err_of", "ridge_of", "per_step_of", "motion_oracle", "separation", "d_err_table", "last_step_maps",
-           "depth_silhouettes", "PROPS", "log", "TrialCache", "trial_cache"]
+           "depth_silhouettes", "PROPS", "log", "TrialCache", "trial_cache", "read_record", "write_record",
+           "record_path", "records_dir"]
 
 
 class ExperimentError(ValueError):
@@ -123,6 +132,7 @@ class RunResult:
     cfg: DictConfig
     seconds: float
     reused: bool
+    record: Path | None = None  # the run record the metrics came from (its folder is gone), else None
 
 
 def _code_hash() -> str:
@@ -240,8 +250,49 @@ def _finished(folder: Path, cfg: DictConfig) -> dict | None:
     return m
 
 
-def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train: bool = True) -> RunResult | None:
-    """The run's results: reused if finished, else trained (or None when ``train`` is False)."""
+def record_path(records: Path, cfg: DictConfig) -> Path:
+    """Where the run record of the run ``cfg`` describes lies: ``<records>/<run_name>.json``."""
+    return Path(records) / f"{cfg.run_name}.json"
+
+
+def write_record(records: Path, r: RunResult) -> Path:
+    """Keep ``r``'s metrics (config, validation, probe) as its run record (atomically)."""
+    path = record_path(records, r.cfg)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"folder": str(r.folder), "metrics": r.metrics}, indent=1, default=json_default))
+    os.replace(tmp, path)
+    return path
+
+
+def read_record(records: Path, cfg: DictConfig) -> dict | None:
+    """The metrics of the run record for ``cfg``, if there is one of exactly this config (every
+    semantic key, ``train.epochs`` and ``probe.*`` included) with a probe; else None (logged)."""
+    from densephys.runs import config_differences, format_differences
+
+    path = record_path(records, cfg)
+    if not path.exists():
+        return None
+    try:
+        m = json.loads(path.read_text())["metrics"]
+    except (OSError, ValueError, KeyError) as e:
+        log(f"run record {path} unreadable ({e}): not used")
+        return None
+    stored = m.get("config")
+    if stored is None or not m.get("probe"):
+        log(f"run record {path} has no config or no probe: not used")
+        return None
+    diffs = config_differences(stored, OmegaConf.to_container(cfg, resolve=True))
+    if diffs:
+        log(f"run record {path} is of another config ({format_differences(diffs)}): not used")
+        return None
+    return m
+
+
+def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train: bool = True,
+                    records: Path | None = None) -> RunResult | None:
+    """The run's results: reused if finished, else taken from its run record (where ``records``
+    is given), else trained (or None when ``train`` is False)."""
     from densephys.runs import run_folder
     from densephys.training import run
 
@@ -250,6 +301,9 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
     t0 = time.perf_counter()
     metrics = _finished(folder, cfg)
     reused = metrics is not None
+    if metrics is None and records is not None and (metrics := read_record(records, cfg)) is not None:
+        return RunResult(env, model, seed, folder, metrics, cfg, time.perf_counter() - t0, True,
+                         record=record_path(records, cfg))
     if metrics is None:
         if not train:
             return None
@@ -257,7 +311,8 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
     return RunResult(env, model, seed, folder, metrics, cfg, time.perf_counter() - t0, reused)
 
 
-def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], jobs: int) -> dict:
+def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], jobs: int,
+                       records: Path | None = None) -> dict:
     """Train the unfinished runs of ``plan`` in ``jobs`` processes at once (``experiment.jobs``).
 
     The datasets are collected first, here, one env at a time (two processes must not collect
@@ -276,7 +331,7 @@ def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], j
     todo, collected = [], set()
     for env, model, seed in plan:
         cfg = _compose_run(env, model, seed, overrides)
-        if _finished(run_folder(cfg), cfg) is not None:
+        if _finished(run_folder(cfg), cfg) is not None or (records is not None and read_record(records, cfg)):
             continue
         key = str(dataset_path(cfg, "train"))
         if key not in collected:
@@ -329,10 +384,13 @@ def motion_oracle(res: RunResult) -> dict[str, float]:
     centroid motions of its datasets (:mod:`densephys.oracle`): what a linear read-out of the
     motions gets from this data, a reference for the learned representations."""
     from densephys.data import load_dataset
-    from densephys.data.splits import dataset_path
+    from densephys.data.splits import collect_splits, dataset_path
     from densephys.motion import oracle_probe
 
     t0 = time.perf_counter()
+    if not (dataset_path(res.cfg, "train").exists() and dataset_path(res.cfg, "test").exists()):
+        log(f"exact-motion oracle {res.env}: collecting its datasets first (the run came from its record)")
+        collect_splits(res.cfg, progress=bool(res.cfg.train.progress))
     n = res.cfg.probe.train_sequences
     out = oracle_probe(load_dataset(dataset_path(res.cfg, "train")), load_dataset(dataset_path(res.cfg, "test")),
                        num_train=None if n is None else int(n), C=float(res.cfg.probe.C))
@@ -424,6 +482,9 @@ def run_experiment(overrides: list[str]) -> dict:
     results, missing = _gather_runs(exp, seeds, per_run, scale)
     out_dir = Path(exp.results_dir) / scale
     out_dir.mkdir(parents=True, exist_ok=True)
+    for r in results:
+        if r.record is None:
+            write_record(records_dir(exp, scale), r)
     t0 = time.perf_counter()
     from densephys.training import thread_limits
 
@@ -458,15 +519,25 @@ def _run_overrides(exp: DictConfig, scale: str, run_over: list[str]) -> list[str
     return [*list(by_scale.get(scale) or []), *run_over]
 
 
+def records_dir(exp: DictConfig, scale: str) -> Path:
+    """``<results_dir>/<scale>/runs``: the run records (module docs)."""
+    return Path(exp.results_dir) / scale / "runs"
+
+
 def _gather_runs(exp: DictConfig, seeds: list[int], per_run: list[str], scale: str) -> tuple[list[RunResult], list[dict]]:
-    """Every (run, seed) of the experiment, reused or trained (``experiment.train_missing``,
-    ``experiment.jobs``); returns the finished ones and those left out."""
+    """Every (run, seed) of the experiment, reused, taken from its run record (``use_records``)
+    or trained (``experiment.train_missing``, ``experiment.jobs``); returns the finished ones and
+    those left out."""
     plan = [(r.env, r.model, s) for s in seeds for r in exp.runs]
     train_missing = bool(exp.get("train_missing", True))
+    use_records = exp.get("use_records", False)
+    if not isinstance(use_records, bool):
+        raise ExperimentError(f"experiment.use_records={use_records!r}: expected true or false")
+    records = records_dir(exp, scale) if use_records else None
     jobs = exp.get("jobs", 1)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ExperimentError(f"experiment.jobs={jobs!r}: expected a positive integer (training processes at once)")
-    failed, trained = _train_in_parallel(plan, per_run, jobs) if (train_missing and jobs > 1) else ({}, set())
+    failed, trained = _train_in_parallel(plan, per_run, jobs, records) if (train_missing and jobs > 1) else ({}, set())
     results, missing = [], []
     for i, (env, model, seed) in enumerate(plan):
         tag = f"run {i + 1}/{len(plan)}"
@@ -475,14 +546,15 @@ def _gather_runs(exp: DictConfig, seeds: list[int], per_run: list[str], scale: s
             log(f"{tag} failed in its own process (log: {failed[env, model, seed]}): left out")
             missing.append({"env": env, "model": model, "seed": seed, "failed": str(failed[env, model, seed])})
             continue
-        r = _train_or_reuse(env, model, seed, per_run, train=train_missing)
+        r = _train_or_reuse(env, model, seed, per_run, train=train_missing, records=records)
         if r is None:
             log(f"{tag} not finished and experiment.train_missing=false: left out")
             missing.append({"env": env, "model": model, "seed": seed})
             continue
         if (env, model, seed) in trained:
             r.reused = False
-        log(f"{tag} {'reused' if r.reused else 'trained'}: {r.folder} ({r.seconds:.0f} s)")
+        log(f"{tag} {'from its run record' if r.record else 'reused' if r.reused else 'trained'}: "
+            f"{r.record or r.folder} ({r.seconds:.0f} s)")
         results.append(r)
     if not results:
         raise ExperimentError(f"no finished runs for experiment {exp.name} at scale {scale} "
@@ -492,7 +564,8 @@ def _gather_runs(exp: DictConfig, seeds: list[int], per_run: list[str], scale: s
 
 def _run_info(r: RunResult) -> dict:
     m = r.metrics
-    return {"env": r.env, "model": r.model, "seed": r.seed, "folder": str(r.folder), "reused": r.reused,
+    return {"env": r.env, "model": r.model, "seed": r.seed, "folder": str(r.folder),
+            "reused": "record" if r.record else r.reused, "record": None if r.record is None else str(r.record),
             "epochs": m.get("epochs"), "train_sequences": m.get("train_sequences"),
             "test_sequences": m.get("test_sequences"), "train_seconds": m.get("train_seconds_all_invocations"),
             "total_seconds_last_invocation": (m.get("timings_s") or {}).get("total_this_invocation"),
@@ -511,10 +584,10 @@ def _markdown(exp, analysis, scale, seeds, per_run, missing, runs_info, when, co
                + ", ".join(f"{m['env']}/{m['model']}/seed {m['seed']}"
                            + (f" (failed, log `{m['failed']}`)" if m.get("failed") else "") for m in missing) + ".", ""]
     md += ["## Targets", "", *analysis.targets, "", "## Runs", "",
-           "| env | model | seed | epochs | train seq. | train s | reused | run folder |", "|---|---|---|---|---|---|---|---|"]
+           "| env | model | seed | epochs | train seq. | train s | reused | run folder (or record) |", "|---|---|---|---|---|---|---|---|"]
     for ri in runs_info:
         md.append(f"| {ri['env']} | {ri['model']} | {ri['seed']} | {ri['epochs']} | {ri['train_sequences']} | "
-                  f"{(ri['train_seconds'] or 0):.0f} | {ri['reused']} | `{ri['folder']}` |")
+                  f"{(ri['train_seconds'] or 0):.0f} | {ri['reused']} | `{ri.get('record') or ri['folder']}` |")
     train_s = sum(float(ri["train_seconds"] or 0) for ri in runs_info)
     md += ["", f"Wall time of this command: {wall:.0f} s (analysis {analysis_s:.0f} s); training time of the runs "
            f"(all their invocations): {train_s:.0f} s."]
