@@ -361,3 +361,31 @@ def test_ridge_bin_error_sees_a_weak_signal_that_the_argmax_d_err_hides():
     with pytest.raises(ValueError, match="train_bins"):
         ridge_bin_error(xtr, ytr[:10], xte, yte)
 
+
+
+def test_probe_results_do_not_depend_on_workers_and_the_thread_limit_comes_back():
+    """The probe's decoders fitted two at a time (threads, one BLAS thread each) give exactly the
+    serial results, and the process's BLAS pool is as wide afterwards as before."""
+    from threadpoolctl import threadpool_info
+
+    from densephys.probes import probe_properties
+
+    rng = np.random.default_rng(2)
+
+    def reps(n):
+        mass, fric = rng.integers(0, 30, n), rng.integers(0, 30, n)
+        rp = rng.normal(size=(n, 3, 40)).astype(np.float32)
+        rp[..., 0] += 0.1 * mass[:, None]
+        rp[..., 1] += 0.1 * fric[:, None]
+        return {"R_p": rp, "R_v": rng.normal(size=(n, 3, 40)).astype(np.float32), "mass_bin": mass, "friction_bin": fric}
+
+    train, test = reps(600), reps(200)
+    before = [lib["num_threads"] for lib in threadpool_info()]
+    serial = probe_properties(train, test, per_step_reps=("R_p", "R_v"), workers=1)
+    threaded = probe_properties(train, test, per_step_reps=("R_p", "R_v"), workers=2)
+    assert [lib["num_threads"] for lib in threadpool_info()] == before
+    assert threaded == serial
+    assert serial["last_step"]["R_p"]["mass"]["d_err"] < serial["last_step"]["R_v"]["mass"]["d_err"] - 0.5
+    assert len(serial["per_step"]["R_v"]["friction"]) == 3
+    with pytest.raises(ValueError, match="workers must be a positive int, got 0"):
+        probe_properties(train, test, workers=0)

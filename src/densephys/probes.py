@@ -596,6 +596,7 @@ def probe_properties(
     max_iter: int = 2000,
     per_step: bool = True,
     per_step_reps: tuple[str, ...] = ("R_p", "R_v"),
+    workers: int = 1,
 ) -> dict[str, Any]:
     """30-way linear decoders of the friction and mass bins on representation features.
 
@@ -608,6 +609,11 @@ def probe_properties(
         num_bins, C, max_iter: see :func:`densephys.probes.decode_properties`.
         per_step: also decode at every step ``0..T-1`` (one decoder per step).
         per_step_reps: which representations to decode per step (those not present are skipped).
+        workers: decoders fitted at once, in threads. Every fit runs with one BLAS / OpenMP thread
+            whatever ``workers`` is: measured on 2 cores (1000 x 512 features, 30 bins), one
+            logistic fit took 0.6 s on one BLAS thread and 2.4-2.7 s on two, and 18 fits took 8.6 s
+            one after the other and 5.1 s with ``workers=2``. The results do not depend on
+            ``workers`` (each fit is the same single-threaded computation).
 
     Returns:
         ``{"last_step": {"R_p": {"friction": {"d_err", "accuracy", "middle", "ridge_abs_bin_error"
@@ -619,6 +625,8 @@ def probe_properties(
         "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}`` (no ``per_step*``
         keys' entries without ``per_step``).
     """
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
     for name, reps in (("train_reps", train_reps), ("test_reps", test_reps)):
         if "R_p" not in reps:
             raise ValueError(f"{name} has no 'R_p' features (the model must write keys.R_P; "
@@ -628,6 +636,7 @@ def probe_properties(
         if (r in train_reps) != (r in test_reps):
             raise ValueError(f"{r!r} features are in only one of train_reps and test_reps")
     steps = train_reps["R_p"].shape[1]
+    last = steps - 1
 
     def decode(rep: str, t: int) -> dict[str, Any]:
         return decode_properties(
@@ -636,36 +645,61 @@ def probe_properties(
             num_bins=num_bins, C=C, max_iter=max_iter,
         )
 
-    out: dict[str, Any] = {"last_step": {}, "per_step": {}}
-    base = None
+    def ridge(rep: str, t: int | None, prop: str) -> float:  # t None: the features averaged over steps
+        tr, te = train_reps[rep], test_reps[rep]
+        xtr, xte = (tr.mean(1), te.mean(1)) if t is None else (tr[:, t], te[:, t])
+        return ridge_bin_error(xtr, train_reps[f"{prop}_bin"], xte, test_reps[f"{prop}_bin"], num_bins)
+
+    # every fit is independent: list them, run them (in threads), then assemble the results
+    jobs: dict[tuple, Any] = {}
     for rep in present:
-        res = decode(rep, steps - 1)
-        base = base or res
+        jobs[("decode", rep, last)] = (decode, rep, last)
+        for prop in ("friction", "mass"):
+            jobs[("ridge", rep, last, prop)] = (ridge, rep, last, prop)
+            jobs[("ridge", rep, None, prop)] = (ridge, rep, None, prop)
+    step_reps = [r for r in per_step_reps if r in present] if per_step else []
+    for rep in step_reps:
+        for t in range(last):
+            jobs[("decode", rep, t)] = (decode, rep, t)
+            for prop in ("friction", "mass"):
+                jobs[("ridge", rep, t, prop)] = (ridge, rep, t, prop)
+    done = _run_fits(jobs, workers)
+
+    out: dict[str, Any] = {"last_step": {}, "per_step": {}}
+    for rep in present:
+        res = done[("decode", rep, last)]
         out["last_step"][rep] = {"friction": res["friction"], "mass": res["mass"]}
         for prop in ("friction", "mass"):
-            out["last_step"][rep][prop]["ridge_abs_bin_error"] = ridge_bin_error(
-                train_reps[rep][:, steps - 1], train_reps[f"{prop}_bin"],
-                test_reps[rep][:, steps - 1], test_reps[f"{prop}_bin"], num_bins)
+            out["last_step"][rep][prop]["ridge_abs_bin_error"] = done[("ridge", rep, last, prop)]
             # a memory check: the same read-out of the features averaged over every step
-            out["last_step"][rep][prop]["ridge_steps_mean_abs_bin_error"] = ridge_bin_error(
-                train_reps[rep].mean(1), train_reps[f"{prop}_bin"],
-                test_reps[rep].mean(1), test_reps[f"{prop}_bin"], num_bins)
+            out["last_step"][rep][prop]["ridge_steps_mean_abs_bin_error"] = done[("ridge", rep, None, prop)]
+    base = done[("decode", present[0], last)]
     out["random"] = base["random"]
     out["middle"] = base["middle"]
     if per_step:
         out["per_step_ridge"] = {}
-        for rep in (r for r in per_step_reps if r in present):
-            curves: dict[str, list[float]] = {"friction": [], "mass": []}
-            ridge: dict[str, list[float]] = {"friction": [], "mass": []}
-            for t in range(steps):
-                res = out["last_step"][rep] if t == steps - 1 else decode(rep, t)
-                for prop in curves:
-                    curves[prop].append(float(res[prop]["d_err"]))
-                    ridge[prop].append(float(res[prop]["ridge_abs_bin_error"]) if t == steps - 1 else ridge_bin_error(
-                        train_reps[rep][:, t], train_reps[f"{prop}_bin"], test_reps[rep][:, t],
-                        test_reps[f"{prop}_bin"], num_bins))
-            out["per_step"][rep] = curves
-            out["per_step_ridge"][rep] = ridge
+        for rep in step_reps:
+            out["per_step"][rep] = {prop: [float(done[("decode", rep, t)][prop]["d_err"]) for t in range(steps)]
+                                    for prop in ("friction", "mass")}
+            out["per_step_ridge"][rep] = {prop: [float(done[("ridge", rep, t, prop)]) for t in range(steps)]
+                                          for prop in ("friction", "mass")}
     out["num_train"] = int(train_reps["R_p"].shape[0])
     out["num_test"] = int(test_reps["R_p"].shape[0])
     return out
+
+
+def _run_fits(jobs: dict[tuple, tuple], workers: int) -> dict[tuple, Any]:
+    """``{key: fn(*args)}`` for ``jobs = {key: (fn, *args)}``, ``workers`` at a time in threads, with
+    one BLAS / OpenMP thread (set once here, for the whole pool: threadpoolctl's limits are
+    process-wide, so they are not nested inside the threads)."""
+    import sklearn.linear_model  # noqa: F401  (threadpoolctl limits only the libraries already loaded)
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        if workers == 1:
+            return {key: fn(*args) for key, (fn, *args) in jobs.items()}
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            futures = {key: pool.submit(fn, *args) for key, (fn, *args) in jobs.items()}
+            return {key: f.result() for key, f in futures.items()}

@@ -643,8 +643,9 @@ def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, train_data, final, e
         fit = {k: v[:n_fit] for k, v in cut.items()}
         score = {k: v[n_fit:] for k, v in cut.items()}
         where = f"fit on {n_fit} test-split sequences, scored on the other {n_test}"
+    # the decoders are fitted as many at a time as torch has threads, each on one BLAS thread
     res = probe_fn(fit, score, C=pcfg.C, max_iter=pcfg.max_iter, per_step=pcfg.per_step,
-                   per_step_reps=pcfg.per_step_reps)
+                   per_step_reps=pcfg.per_step_reps, workers=torch.get_num_threads())
     res["protocol"] = where
     res["pool"] = pcfg.pool
     res["feature_dim"] = int(fit["R_p"].shape[-1])
