@@ -275,6 +275,24 @@ def test_materials_end_to_end(smoke_dirs):
     assert rows["R_v"]["oracle"] is None and "exact-motion oracle" in (out / "materials.md").read_text()
     # the offline wandb run of the experiment
     assert list((smoke_dirs["base"] / "runs" / "experiments" / "materials-smoke" / "wandb").glob("offline-run-*"))
+    # a machine without the run folders: the run records stand in, with the numbers kept in them
+    # (the SVM accuracies, the t-SNE points, the oracle); the same tables and figure come back
+    base = smoke_dirs["base"]
+    elsewhere = ["experiment=materials", "experiment.seeds=[0]", "logger.mode=disabled", *smoke_dirs["common"][:-2],
+                 f"run_dir={base / 'elsewhere'}", f"experiment.results_dir={base / 'results'}"]
+    (out / "materials_tsne.png").unlink()
+    again = run_experiment(elsewhere)
+    assert [r["reused"] for r in again["runs"]] == ["record", "record"]
+    assert again["tables"] == res["tables"]
+    assert (out / "materials_tsne.png").stat().st_size > 1000
+    assert not (base / "elsewhere" / "materials-smoke").exists()
+    record = json.loads((out / "runs" / "materials-smoke" / "densephysnet-e1-s0.json").read_text())
+    kept = record["metrics"]["products"]["materials"]
+    assert kept["key"]["settings"]["test_pixels"] == 100 and kept["value"]["numbers"]["R_p"]["accuracy"] == \
+        rows["R_p_slide_collide"]["accuracy"]["mean"]
+    # other SVM settings: the records hold no numbers for them, so there is nothing to take
+    with pytest.raises(ExperimentError, match="no finished runs"):
+        run_experiment([*elsewhere, "experiment.test_pixels=50", "experiment.train_missing=false"])
 
 
 def test_separation_of_means():

@@ -389,3 +389,24 @@ def test_probe_results_do_not_depend_on_workers_and_the_thread_limit_comes_back(
     assert len(serial["per_step"]["R_v"]["friction"]) == 3
     with pytest.raises(ValueError, match="workers must be a positive int, got 0"):
         probe_properties(train, test, workers=0)
+
+
+def test_fit_property_decoders_in_threads_equals_one_decoder_at_a_time():
+    """The experiments' decoders (novel task, more objects) fitted two at a time on one BLAS thread
+    each predict exactly what one PropertyDecoder per property fitted alone predicts."""
+    from densephys.probes import PropertyDecoder, fit_property_decoders
+
+    rng = np.random.default_rng(3)
+    n = 500
+    labels = {"friction": rng.integers(0, 30, n), "mass": rng.integers(0, 30, n)}
+    x = rng.normal(size=(n, 20)).astype(np.float32)
+    x[:, 0] += 0.5 * labels["friction"]
+    x[:, 1] += 0.5 * labels["mass"]
+    fitted = fit_property_decoders(x, labels, C=0.5, workers=2)
+    assert set(fitted) == {"friction", "mass"}
+    for prop, y in labels.items():
+        alone = PropertyDecoder(C=0.5).fit(x, y)
+        np.testing.assert_array_equal(fitted[prop].predict_proba(x), alone.predict_proba(x))
+        assert fitted[prop].evaluate(x, y)["d_err"] < d_err_middle(y) - 2.0
+    with pytest.raises(ValueError, match="workers must be a positive int, got 0"):
+        fit_property_decoders(x, labels, workers=0)

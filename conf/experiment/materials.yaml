@@ -10,6 +10,9 @@ name: materials
 title: "Material classification: linear SVM accuracy on pixel features"
 seeds: [0, 1, 2]
 results_dir: results
+use_records: true         # a run whose folder is gone is taken from results/<scale>/runs/<run_name>.json, when it
+                          # holds this experiment's numbers for the same record_products settings (below)
+record_products: [train_sequences, train_pixels, test_sequences, test_pixels, tsne_pixels, svm_C]
 train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
 jobs: 1                   # training processes at once (each with cores // jobs threads; logs in <run folder>/train.log)
 run_overrides:

@@ -556,6 +556,19 @@ def decode_properties(
     return out
 
 
+def fit_property_decoders(
+    X: np.ndarray, labels: dict[str, np.ndarray], C: float = 1.0, workers: int = 1
+) -> dict[str, PropertyDecoder]:
+    """One :class:`PropertyDecoder` per entry of ``labels`` (``{property: bins}``), all on the
+    features ``X``, fitted ``workers`` at a time on one BLAS thread each (as in
+    :func:`probe_properties`: on 2 cores one fit on one thread is ~4x faster than on two)."""
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
+    X = _check_features(X, "X")
+    jobs = {prop: (PropertyDecoder(C=C).fit, X, y) for prop, y in labels.items()}
+    return _run_fits(jobs, min(int(workers), max(len(jobs), 1)))
+
+
 def ridge_bin_error(train_feats, train_bins, test_feats, test_bins, num_bins: int = 30) -> float:
     """Mean absolute bin error of a ridge regression of the bin index (standardised features, the
     penalty chosen by leave-one-out over 1..1e5, predictions rounded and clipped to the bins).

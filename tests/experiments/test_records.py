@@ -2,10 +2,13 @@
 
 import json
 
+import numpy as np
+
 from omegaconf import OmegaConf
 
 from densephys.experiments.suite import (
-    RunResult, _compose_run, _train_or_reuse, read_record, record_path, write_record,
+    ExperimentError, RunResult, _compose_run, _train_or_reuse, keep_product, product_key, read_record, record_path,
+    run_product, write_record,
 )
 
 
@@ -54,3 +57,43 @@ def test_a_record_of_another_config_is_not_used(tmp_path, capsys):
     rec["metrics"]["probe"] = None
     path.write_text(json.dumps(rec))
     assert read_record(records, r.cfg) is None
+
+
+def test_an_experiments_products_travel_in_the_record_and_gate_its_use(tmp_path, capsys):
+    """Numbers an experiment computed from the model (``record_products``) are kept in the run
+    record; a record without them for today's settings is not taken; rewriting a record from a
+    run folder's metrics keeps them, unless the config changed."""
+    import pytest
+
+    over, r = _fake_run(tmp_path)
+    records = tmp_path / "rec"
+    exp = OmegaConf.create({"name": "mine", "svm_C": 1.0, "pixels": 100, "record_products": ["svm_C", "pixels"]})
+    key = product_key(exp)
+    assert key == {"experiment": "mine", "settings": {"svm_C": 1.0, "pixels": 100}}
+    assert product_key(OmegaConf.create({"name": "plain"})) is None
+    with pytest.raises(ExperimentError, match=r"record_products names \['nope'\]"):
+        product_key(OmegaConf.create({"name": "bad", "record_products": ["nope"]}))
+    write_record(records, r)
+    assert read_record(records, r.cfg) is not None and read_record(records, r.cfg, key) is None
+    assert "has no mine numbers for the settings {'svm_C': 1.0, 'pixels': 100}: not used" in capsys.readouterr().out
+    assert run_product(exp, r) is None
+    kept = keep_product(exp, r, {"accuracy": np.float64(0.75), "points": np.arange(3)})
+    assert kept == {"accuracy": 0.75, "points": [0, 1, 2]} and run_product(exp, r) == kept
+    write_record(records, r)
+    got = _train_or_reuse("slide", "densephysnet", 0, over, train=False, records=records, product=key)
+    assert got is not None and got.record is not None and run_product(exp, got) == kept
+    other = OmegaConf.merge(exp, {"pixels": 50})
+    assert read_record(records, r.cfg, product_key(other)) is None and run_product(other, got) is None
+    assert "(it has them for {'svm_C': 1.0, 'pixels': 100})" in capsys.readouterr().out
+    # another experiment rewrites the record from the folder's metrics (no products): they stay
+    plain = RunResult(r.env, r.model, r.seed, r.folder, {k: v for k, v in r.metrics.items() if k != "products"},
+                      r.cfg, 1.0, True)
+    write_record(records, plain)
+    assert read_record(records, r.cfg, key)["products"]["mine"]["value"] == kept
+    # a run of another config under the same name: the old products go
+    path = record_path(records, r.cfg)
+    rec = json.loads(path.read_text())
+    rec["metrics"]["config"]["probe"]["C"] = 0.5
+    path.write_text(json.dumps(rec))
+    write_record(records, plain)
+    assert "products" not in json.loads(path.read_text())["metrics"]

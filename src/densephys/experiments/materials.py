@@ -13,11 +13,15 @@ from omegaconf import DictConfig, OmegaConf
 from densephys import keys
 from densephys.runs import load_trained_model
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import RunResult, mean_std, fmt, paper_value, last_step_maps, depth_silhouettes, log
+from densephys.experiments.suite import (
+    ExperimentError, RunResult, depth_silhouettes, fmt, keep_product, last_step_maps, log, mean_std, paper_value,
+    run_product,
+)
 
 
 def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) -> dict:
-    """SVM accuracies (and t-SNE inputs) of one trained materials run."""
+    """SVM accuracies, the t-SNE embedding of ``tsne_pixels`` test pixels per representation and
+    the exact-motion oracle of one trained materials run (JSON-ready: kept in its run record)."""
     from densephys.data.splits import dataset_path
     from densephys.data.sequences import load_sequences
     from densephys.probes import MaterialClassifier, mask_to_rep_resolution, pixel_features
@@ -55,10 +59,40 @@ def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) ->
         out[rep] = {"accuracy": clf.accuracy(xte, yte), "accuracy_all_pixels": clf.accuracy(xall, yall),
                     "train_pixels": int(len(ytr)), "test_pixels": int(len(yte)), "all_test_pixels": int(len(yall))}
         xt, yt = sample(te, int(exp.tsne_pixels))
-        tsne[rep] = (xt, yt)
+        tsne[rep] = {"xy": _tsne(xt, seed), "material": yt.astype(int).tolist()}
     labels = sets["test"]["material"]
     out["majority"] = float(np.bincount(labels[labels >= 0]).max() / max(int((labels >= 0).sum()), 1))
-    return {"numbers": out, "tsne": tsne}
+    return {"numbers": out, "tsne": tsne, "oracle": _material_oracle(exp, res)}
+
+
+def _tsne(x: np.ndarray, seed: int) -> list[list[float]]:
+    """2-D t-SNE of the standardised features ``x`` (rounded: it is kept in the run record)."""
+    from sklearn.manifold import TSNE
+
+    if len(x) < 5:
+        return []
+    perp = float(min(30, max(2, (len(x) - 1) // 3)))
+    emb = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed).fit_transform(
+        (x - x.mean(0)) / (x.std(0) + 1e-6))
+    return np.round(emb, 3).tolist()
+
+
+def material_numbers(exp: DictConfig, r: RunResult) -> dict:
+    """The run's materials numbers: from its run record / metrics when kept there for today's
+    settings (``record_products``), else computed from its trained model and kept."""
+    got = run_product(exp, r)
+    if got is not None:
+        log(f"material SVM {r.env} seed {r.seed}: numbers kept in its metrics / run record")
+        return got
+    if r.record is not None:  # the suite takes a record only with the product: this is a bug
+        raise ExperimentError(f"run record {r.record} has no materials numbers for today's settings")
+    t0 = time.perf_counter()
+    probe = keep_product(exp, r, _material_probe(exp, r, rv_too=(r.env == "materials"), seed=r.seed))
+    log(f"material SVM {r.env} seed {r.seed}: " + ", ".join(
+        f"{k} {v['accuracy'] * 100:.1f}% ({v['accuracy_all_pixels'] * 100:.1f}% on {v['all_test_pixels']} px)"
+        for k, v in probe["numbers"].items() if isinstance(v, dict) and "accuracy" in v)
+         + f" ({time.perf_counter() - t0:.0f} s)")
+    return probe
 
 
 def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
@@ -66,26 +100,21 @@ def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
                 ("R_p_slide", "materials_slide", keys.R_P, "R_p, sliding only"),
                 ("R_p_slide_collide", "materials", keys.R_P, "R_p, sliding + collision")]
     per_seed: dict[str, list[dict]] = {r[0]: [] for r in rows_def}
-    tsne_inputs = {}
+    tsne = {}
+    oracle: dict[str, dict | None] = {}
     iou, majority = [], []
     first_seed = min(r.seed for r in results)
-    for r in results:
-        t0 = time.perf_counter()
-        probe = _material_probe(exp, r, rv_too=(r.env == "materials"), seed=r.seed)
-        log(f"material SVM {r.env} seed {r.seed}: " + ", ".join(
-            f"{k} {v['accuracy'] * 100:.1f}% ({v['accuracy_all_pixels'] * 100:.1f}% on {v['all_test_pixels']} px)"
-            for k, v in probe["numbers"].items() if isinstance(v, dict) and "accuracy" in v)
-             + f" ({time.perf_counter() - t0:.0f} s)")
+    for r in sorted(results, key=lambda r: r.seed):
+        probe = material_numbers(exp, r)
         iou.append(probe["numbers"]["silhouette_iou"]["test"])
         majority.append(probe["numbers"]["majority"])
+        oracle.setdefault(r.env, probe["oracle"])  # the first seed's (the datasets are shared)
         for name, env, rep, _ in rows_def:
             if r.env == env and rep in probe["numbers"]:
                 per_seed[name].append({"seed": r.seed, **probe["numbers"][rep]})
                 if r.seed == first_seed:
-                    tsne_inputs[name] = probe["tsne"][rep]
+                    tsne[name] = probe["tsne"][rep]
     paper = OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}
-    oracle = {env: _material_oracle(exp, next(r for r in results if r.env == env))
-              for env in sorted({r.env for r in results})}
     rows = []
     for name, env, rep, label in rows_def:
         vals = per_seed[name]
@@ -95,7 +124,8 @@ def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
                      "all_test_pixels": int(np.mean([v["all_test_pixels"] for v in vals])) if vals else 0,
                      "paper": paper.get(name), "per_seed": vals,
                      "oracle": oracle.get(env) if rep == keys.R_P else None})
-    return {"rows": rows, "silhouette_iou": mean_std(iou), "majority": mean_std(majority), "tsne_inputs": tsne_inputs}
+    return {"rows": rows, "silhouette_iou": mean_std(iou), "majority": mean_std(majority), "tsne": tsne,
+            "tsne_seed": first_seed}
 
 
 def _material_oracle(exp: DictConfig, res: RunResult) -> dict | None:
@@ -142,10 +172,10 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
     lines.append(f"| majority class of the test sequences | {fmt(tables['majority'], 1, 100, len(seeds), '%')} | "
                  "| – | 33.3% (chance) |")
     figures = {}
-    p = _plot_tsne(out_dir, exp.name, tables, min(seeds))
+    p = _plot_tsne(out_dir, exp.name, tables)
     if p:
         figures["tsne"] = p
-    tables.pop("tsne_inputs")
+    tables.pop("tsne")  # the figure's points stay in the run records, not in materials.json
     notes = [f"Silhouettes by OpenCV background subtraction of the depth; IoU with the simulator's "
              f"segmentation on the test frames used: {fmt(tables['silhouette_iou'], 3)}.", "",
              "Exact-motion oracle: a linear SVM on the true centroid motions of each sequence "
@@ -158,32 +188,28 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
 register_experiment("materials", analyse)
 
 
-def _plot_tsne(folder: Path, name: str, t: dict, seed: int) -> Path | None:
-    from sklearn.manifold import TSNE
-
+def _plot_tsne(folder: Path, name: str, t: dict) -> Path | None:
     from densephys.envs.properties import MATERIAL_NAMES
     from densephys.report import pyplot
 
-    inputs = t["tsne_inputs"]
-    if not inputs:
+    emb = t["tsne"]
+    if not emb:
         return None
     plt = pyplot()
     rows = {r["name"]: r for r in t["rows"]}
-    fig, axes = plt.subplots(1, len(inputs), figsize=(4.2 * len(inputs), 4.2), squeeze=False)
-    for ax, (rep, (x, y)) in zip(axes[0], inputs.items()):
-        if len(x) >= 5:
-            perp = float(min(30, max(2, (len(x) - 1) // 3)))
-            emb = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed).fit_transform(
-                (x - x.mean(0)) / (x.std(0) + 1e-6))
-            for k, mat in enumerate(MATERIAL_NAMES):
-                sel = y == k
-                ax.scatter(emb[sel, 0], emb[sel, 1], s=4, label=mat)
+    fig, axes = plt.subplots(1, len(emb), figsize=(4.2 * len(emb), 4.2), squeeze=False)
+    for ax, (rep, e) in zip(axes[0], emb.items()):
+        xy, y = np.asarray(e["xy"], dtype=float).reshape(-1, 2), np.asarray(e["material"])
+        for k, mat in enumerate(MATERIAL_NAMES):
+            sel = y[: len(xy)] == k
+            ax.scatter(xy[sel, 0], xy[sel, 1], s=4, label=mat)
         acc = rows[rep]["accuracy"]
         ax.set_title(f"{rows[rep]['label']}\nSVM accuracy {fmt(acc, 1, 100, unit='%')}", fontsize=10)
         ax.set_xticks([])
         ax.set_yticks([])
     axes[0][0].legend(markerscale=3, fontsize=8)
-    fig.suptitle(f"t-SNE of {len(next(iter(inputs.values()))[0])} test pixels per representation (seed {seed})")
+    fig.suptitle(f"t-SNE of {len(next(iter(emb.values()))['material'])} test pixels per representation "
+                 f"(seed {t['tsne_seed']})")
     fig.tight_layout()
     path = folder / f"{name}_tsne.png"
     fig.savefig(path, dpi=100)

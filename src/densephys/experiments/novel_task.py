@@ -64,7 +64,9 @@ def fit_decoders(run: RunResult, step: int) -> dict:
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
     from densephys.inference import extract_representations
-    from densephys.probes import PropertyDecoder
+    import torch
+
+    from densephys.probes import fit_property_decoders
     from densephys.runs import load_trained_model
 
     model = load_trained_model(run.folder)
@@ -74,7 +76,8 @@ def fit_decoders(run: RunResult, step: int) -> dict:
         raise ExperimentError(f"experiment.interactions={step}: the run's sequences have only {data.steps} steps")
     reps = extract_representations(model, data, pool=int(run.cfg.probe.pool))
     x = reps["R_p"][:, step]
-    dec = {prop: PropertyDecoder(C=float(run.cfg.probe.C)).fit(x, reps[f"{prop}_bin"]) for prop in ("friction", "mass")}
+    dec = fit_property_decoders(x, {prop: reps[f"{prop}_bin"] for prop in ("friction", "mass")},
+                                C=float(run.cfg.probe.C), workers=torch.get_num_threads())
     return {"model": model, "decoders": dec, "pool": int(run.cfg.probe.pool)}
 
 

@@ -58,7 +58,9 @@ def object_features(model, data, objects: int, pool: int) -> dict:
 def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
-    from densephys.probes import PropertyDecoder
+    import torch
+
+    from densephys.probes import fit_property_decoders
     from densephys.runs import load_trained_model
 
     counts = [int(k) for k in exp.counts]
@@ -75,7 +77,8 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
         n = r.cfg.probe.train_sequences
         train = load_sequences(dataset_path(r.cfg, "train"), max_sequences=None if n is None else int(n))
         tr = object_features(model, train, trained, pool)
-        decoders = {p: PropertyDecoder(C=float(r.cfg.probe.C)).fit(tr["x"], tr[f"{p}_bin"]) for p in PROPS}
+        decoders = fit_property_decoders(tr["x"], {p: tr[f"{p}_bin"] for p in PROPS},
+                                         C=float(r.cfg.probe.C), workers=torch.get_num_threads())
         for k in counts:
             te = object_features(model, load_sequences(test_dataset(r, k)), k, pool)
             for p in PROPS:

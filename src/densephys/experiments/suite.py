@@ -25,6 +25,11 @@ and ablation: ``use_records: true`` in their config) take a run from its record 
 is gone (a new machine, a cleaned ``runs/``) and the record's config equals the one asked for on
 every semantic key, probe included; such runs are marked ``record`` in the tables' run list.
 So such a suite advances across machines: train some seeds on one, the rest on another.
+An experiment whose tables need numbers computed from the trained model (materials: SVM
+accuracies on pixel features) keeps them in the record too, as a *product*
+(``record_products``: the experiment config keys those numbers depend on; :func:`run_product`,
+:func:`keep_product`); a record is then used only when it holds the product for the same values
+of those keys.
 
 Outputs in ``<results_dir>/<scale>/``: ``<experiment>.md`` (tables in the paper's layout, our
 mean +- standard deviation over seeds beside the paper's numbers, and a check of the issue's
@@ -55,7 +60,7 @@ from densephys.experiments import get_experiment
 __all__ = ["ExperimentError", "RunResult", "split_overrides", "run_experiment", "mean_std", "fmt", "paper_value",
            "d_err_of", "ridge_of", "per_step_of", "motion_oracle", "separation", "d_err_table", "last_step_maps",
            "depth_silhouettes", "PROPS", "log", "TrialCache", "trial_cache", "read_record", "write_record",
-           "record_path", "records_dir"]
+           "record_path", "records_dir", "product_key", "run_product", "keep_product"]
 
 
 class ExperimentError(ValueError):
@@ -256,18 +261,72 @@ def record_path(records: Path, cfg: DictConfig) -> Path:
 
 
 def write_record(records: Path, r: RunResult) -> Path:
-    """Keep ``r``'s metrics (config, validation, probe) as its run record (atomically)."""
+    """Keep ``r``'s metrics (config, validation, probe) as its run record (atomically). The
+    products other experiments kept in the record before (same config) stay in it."""
     path = record_path(records, r.cfg)
     path.parent.mkdir(parents=True, exist_ok=True)
+    metrics = dict(r.metrics)
+    kept = _record_products(records, r.cfg)
+    if kept:
+        metrics["products"] = {**kept, **(r.metrics.get("products") or {})}
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"folder": str(r.folder), "metrics": r.metrics}, indent=1, default=json_default))
+    tmp.write_text(json.dumps({"folder": str(r.folder), "metrics": metrics}, indent=1, default=json_default))
     os.replace(tmp, path)
     return path
 
 
-def read_record(records: Path, cfg: DictConfig) -> dict | None:
+def product_key(exp: DictConfig) -> dict | None:
+    """``{"experiment": name, "settings": {key: value}}`` for the experiment config's
+    ``record_products`` keys, or None when the experiment keeps no products in the run records."""
+    names = exp.get("record_products")
+    if names is None:
+        return None
+    names = list(names)
+    unknown = [k for k in names if k not in exp]
+    if unknown:
+        raise ExperimentError(f"experiment.record_products names {unknown}, which experiment {exp.name} does not "
+                              f"have (its keys: {sorted(exp)})")
+    return json.loads(json.dumps({"experiment": str(exp.name), "settings": {
+        k: OmegaConf.to_container(exp[k], resolve=True) if OmegaConf.is_config(exp[k]) else exp[k] for k in names}}))
+
+
+def run_product(exp: DictConfig, r: RunResult) -> Any | None:
+    """The numbers the experiment kept for run ``r`` (in its metrics, so in its run record) for
+    today's ``record_products`` settings, or None."""
+    key = product_key(exp)
+    got = (r.metrics.get("products") or {}).get(str(exp.name))
+    return got["value"] if key is not None and got is not None and got.get("key") == key else None
+
+
+def keep_product(exp: DictConfig, r: RunResult, value: Any) -> Any:
+    """Keep ``value`` as the experiment's product of run ``r`` (written into its run record by the
+    runner after the analysis); returns ``value`` as stored (JSON round trip)."""
+    key = product_key(exp)
+    if key is None:
+        raise ExperimentError(f"experiment {exp.name} has no record_products: it keeps no products in run records")
+    value = json.loads(json.dumps(value, default=json_default))
+    r.metrics.setdefault("products", {})[str(exp.name)] = {"key": key, "value": value}
+    return value
+
+
+def _record_products(records: Path, cfg: DictConfig) -> dict:
+    """The products kept in the run record of ``cfg`` if it is of exactly this config, else ``{}``."""
+    from densephys.runs import config_differences
+
+    try:
+        m = json.loads(record_path(records, cfg).read_text())["metrics"]
+    except (OSError, ValueError, KeyError):
+        return {}
+    if m.get("config") is None or config_differences(m["config"], OmegaConf.to_container(cfg, resolve=True)):
+        return {}
+    return dict(m.get("products") or {})
+
+
+def read_record(records: Path, cfg: DictConfig, product: dict | None = None) -> dict | None:
     """The metrics of the run record for ``cfg``, if there is one of exactly this config (every
-    semantic key, ``train.epochs`` and ``probe.*`` included) with a probe; else None (logged)."""
+    semantic key, ``train.epochs`` and ``probe.*`` included) with a probe, and (where ``product``,
+    a :func:`product_key`, is given) with that experiment's product for those settings; else None
+    (logged)."""
     from densephys.runs import config_differences, format_differences
 
     path = record_path(records, cfg)
@@ -286,11 +345,18 @@ def read_record(records: Path, cfg: DictConfig) -> dict | None:
     if diffs:
         log(f"run record {path} is of another config ({format_differences(diffs)}): not used")
         return None
+    if product is not None:
+        got = (m.get("products") or {}).get(product["experiment"])
+        if got is None or got.get("key") != product:
+            log(f"run record {path} has no {product['experiment']} numbers for the settings "
+                f"{product['settings']}" + (f" (it has them for {got.get('key', {}).get('settings')})" if got else "")
+                + ": not used")
+            return None
     return m
 
 
 def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train: bool = True,
-                    records: Path | None = None) -> RunResult | None:
+                    records: Path | None = None, product: dict | None = None) -> RunResult | None:
     """The run's results: reused if finished, else taken from its run record (where ``records``
     is given), else trained (or None when ``train`` is False)."""
     from densephys.runs import run_folder
@@ -301,7 +367,10 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
     t0 = time.perf_counter()
     metrics = _finished(folder, cfg)
     reused = metrics is not None
-    if metrics is None and records is not None and (metrics := read_record(records, cfg)) is not None:
+    if reused and records is not None and product is not None:  # the products its record keeps (module docs)
+        if kept := _record_products(records, cfg):
+            metrics["products"] = kept
+    if metrics is None and records is not None and (metrics := read_record(records, cfg, product)) is not None:
         return RunResult(env, model, seed, folder, metrics, cfg, time.perf_counter() - t0, True,
                          record=record_path(records, cfg))
     if metrics is None:
@@ -312,7 +381,7 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
 
 
 def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], jobs: int,
-                       records: Path | None = None) -> dict:
+                       records: Path | None = None, product: dict | None = None) -> dict:
     """Train the unfinished runs of ``plan`` in ``jobs`` processes at once (``experiment.jobs``).
 
     The datasets are collected first, here, one env at a time (two processes must not collect
@@ -331,7 +400,7 @@ def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], j
     todo, collected = [], set()
     for env, model, seed in plan:
         cfg = _compose_run(env, model, seed, overrides)
-        if _finished(run_folder(cfg), cfg) is not None or (records is not None and read_record(records, cfg)):
+        if _finished(run_folder(cfg), cfg) is not None or (records is not None and read_record(records, cfg, product)):
             continue
         key = str(dataset_path(cfg, "train"))
         if key not in collected:
@@ -490,6 +559,10 @@ def run_experiment(overrides: list[str]) -> dict:
 
     with thread_limits(results[0].cfg.train.num_threads):  # the runs' thread count (train.num_threads=1 beside others)
         analysis = analyse(exp, results, out_dir, seeds)
+    if product_key(exp) is not None:  # again, now with the products the analysis kept (record_products)
+        for r in results:
+            if r.record is None:
+                write_record(records_dir(exp, scale), r)
     analysis_s = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
     runs_info = [_run_info(r) for r in results]
@@ -534,10 +607,12 @@ def _gather_runs(exp: DictConfig, seeds: list[int], per_run: list[str], scale: s
     if not isinstance(use_records, bool):
         raise ExperimentError(f"experiment.use_records={use_records!r}: expected true or false")
     records = records_dir(exp, scale) if use_records else None
+    product = product_key(exp)
     jobs = exp.get("jobs", 1)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ExperimentError(f"experiment.jobs={jobs!r}: expected a positive integer (training processes at once)")
-    failed, trained = _train_in_parallel(plan, per_run, jobs, records) if (train_missing and jobs > 1) else ({}, set())
+    failed, trained = (_train_in_parallel(plan, per_run, jobs, records, product) if (train_missing and jobs > 1)
+                       else ({}, set()))
     results, missing = [], []
     for i, (env, model, seed) in enumerate(plan):
         tag = f"run {i + 1}/{len(plan)}"
@@ -546,7 +621,7 @@ def _gather_runs(exp: DictConfig, seeds: list[int], per_run: list[str], scale: s
             log(f"{tag} failed in its own process (log: {failed[env, model, seed]}): left out")
             missing.append({"env": env, "model": model, "seed": seed, "failed": str(failed[env, model, seed])})
             continue
-        r = _train_or_reuse(env, model, seed, per_run, train=train_missing, records=records)
+        r = _train_or_reuse(env, model, seed, per_run, train=train_missing, records=records, product=product)
         if r is None:
             log(f"{tag} not finished and experiment.train_missing=false: left out")
             missing.append({"env": env, "model": model, "seed": seed})
