@@ -203,6 +203,17 @@ def test_novel_task_end_to_end(smoke_dirs, monkeypatch):
 
     monkeypatch.setattr(novel_task, "_trial", no_trial)
     assert run_experiment(over)["tables"]["rows"] == t["rows"]
+    monkeypatch.undo()
+    # a machine without the run folders: the four runs' trials come from their run records; only
+    # the references are explored and searched again, and the table is the same
+    base = smoke_dirs["base"]
+    record = json.loads((base / "results" / "smoke" / "runs" / "slide-smoke" / "densephysnet-e1-s0.json").read_text())
+    kept = record["metrics"]["products"]["novel_task"]["value"]
+    assert len(kept["errors"]["densephysnet_slide"]) == 2 and len(kept["decoded"]) == 2
+    again = run_experiment([*over, f"run_dir={base / 'elsewhere'}"])
+    assert [r["reused"] for r in again["runs"]] == ["record"] * 4
+    assert again["tables"]["rows"] == t["rows"]
+    assert again["tables"]["decoded_mean_abs_error"] == t["decoded_mean_abs_error"]
 
 
 def test_objects_end_to_end(smoke_dirs):
@@ -220,6 +231,11 @@ def test_objects_end_to_end(smoke_dirs):
     md = (smoke_dirs["base"] / "results" / "smoke" / "objects.md").read_text()
     assert "4.59" in md and "1 (decoding experiment" in md
     assert (smoke_dirs["base"] / "results" / "smoke" / "objects.png").stat().st_size > 1000
+    # a machine without the run folder: its D_err per count comes from its run record
+    again = run_experiment(["experiment=objects", "experiment.seeds=[0]", *smoke_dirs["common"],
+                            f"run_dir={smoke_dirs['base'] / 'elsewhere'}"])
+    assert [r["reused"] for r in again["runs"]] == ["record"]
+    assert again["tables"]["rows"] == res["tables"]["rows"]
 
 
 def test_ablation_end_to_end(smoke_dirs):

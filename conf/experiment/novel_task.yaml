@@ -7,6 +7,9 @@ name: novel_task
 title: "Novel task: distance of the object from the target after the chosen cube hit"
 seeds: [0, 1, 2]
 results_dir: results
+use_records: true         # a run whose folder is gone is taken from results/<scale>/runs/<run_name>.json, when it
+                          # holds this experiment's numbers for the same record_products settings (below)
+record_products: [trials, interactions, target_range, seed, by_scale]
 train_missing: true       # false: use the finished runs only (n per row), train nothing
 reuse_trials: true        # keep each trial in <run_dir>/experiments/<name>-<scale>/trials-*.pt; a rerun resumes
 jobs: 1

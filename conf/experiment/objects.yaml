@@ -5,6 +5,9 @@ name: objects
 title: "More objects: D_err per object, trained on 2 objects"
 seeds: [0, 1, 2]
 results_dir: results
+use_records: true         # a run whose folder is gone is taken from results/<scale>/runs/<run_name>.json, when it
+                          # holds this experiment's numbers for the same record_products settings (below)
+record_products: [counts]
 train_missing: true       # false: use the finished runs only (n per row), train nothing
 jobs: 1
 run_overrides:

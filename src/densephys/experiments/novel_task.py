@@ -26,7 +26,9 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, separation, trial_cache
+from densephys.experiments.suite import (
+    ExperimentError, RunResult, fmt, keep_product, log, mean_std, run_product, separation, trial_cache,
+)
 
 LABELS = {"densephysnet": "DensePhysNet, slide + collide (expected value)",
           "densephysnet_argmax": "DensePhysNet, slide + collide (argmax)",
@@ -113,13 +115,22 @@ def measure_target_range(hit_task, shape_id: int) -> list[float]:
     return [float(ends.min()), float(ends.max())]
 
 
+def _row_name(r: RunResult) -> str:
+    """The table row of run ``r``; the slide-only DensePhysNet run is ``densephysnet_slide``."""
+    return "densephysnet_slide" if (r.env == "slide" and r.model == "densephysnet") else r.model
+
+
+def _row_names(r: RunResult) -> list[str]:
+    """Every row run ``r`` gives (DensePhysNet slide + collide also gives its argmax row)."""
+    name = _row_name(r)
+    return [name, "densephysnet_argmax"] if name == "densephysnet" else [name]
+
+
 def _fit_all(results: list[RunResult], step: int) -> dict[tuple[str, int], dict]:
-    """Every run's model and decoders, by (row name, seed); the slide-only run is ``densephysnet_slide``."""
+    """Every run's model and decoders, by (row name, seed)."""
     fitted = {}
     for r in results:
-        if r.env not in ("slide_collide", "slide"):
-            raise ExperimentError(f"novel_task runs are slide_collide or slide runs, got env {r.env!r}")
-        name = "densephysnet_slide" if (r.env == "slide" and r.model == "densephysnet") else r.model
+        name = _row_name(r)
         t0 = time.perf_counter()
         fitted[(name, r.seed)] = f = fit_decoders(r, step)
         f["env"] = r.env
@@ -158,8 +169,8 @@ def run_trials(fitted: dict, envs: dict, hit_task, trials: int, step: int, seed0
     decoded, search_s = [], []
     t_start = time.perf_counter()
     for i in range(trials):
-        if cache is not None and i in cache:
-            rec = cache[i]
+        if cache is not None and i in cache and all(key in cache[i]["errors"] for key in fitted):
+            rec = cache[i]  # (a kept trial is recomputed when it lacks a run decoded here)
         else:
             rec = _trial(fitted, envs, policies, hit_task, step, seed0 + i, trange)
             if cache is not None:
@@ -284,12 +295,23 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
     p = _params(exp, str(results[0].cfg.scale.name))
     step = int(p["interactions"])
     t_start = time.perf_counter()
-    fitted = _fit_all(results, step)
-    envs = {}
     for r in results:
+        if r.env not in ("slide_collide", "slide"):
+            raise ExperimentError(f"novel_task runs are slide_collide or slide runs, got env {r.env!r}")
+    # runs whose trials are kept in their metrics / run record (record_products) are not explored
+    # again; the references (true properties, prior mean) are recomputed: they need no model
+    kept = {id(r): got for r in results if (got := run_product(exp, r)) is not None}
+    live = [r for r in results if id(r) not in kept]
+    if kept:
+        log(f"novel task: the trials of {len(kept)} run(s) are kept in their run records; exploring for "
+            f"{len(live)} run(s) and the references")
+    fitted = _fit_all(live, step)
+    main = next((r for r in results if r.env == "slide_collide"), results[0])
+    envs = {main.env: DensePhysEnv(_task_config(main), max_steps=None)}
+    for r in live:
         if r.env not in envs:
             envs[r.env] = DensePhysEnv(_task_config(r), max_steps=None)
-    base_cfg = envs["slide_collide" if "slide_collide" in envs else next(iter(envs))].config
+    base_cfg = envs[main.env].config
     hit_task = CubeHitTask(task_config=base_cfg, obs_mode="none")
     try:
         trange, range_info = p["target_range"], None
@@ -302,6 +324,7 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
         hit_task.close()
         for env in envs.values():
             env.close()
+    _keep_and_merge(exp, results, live, kept, res)
     rows, dec_mae = _tables(res, seeds)
     search_ms = 1000 * float(np.mean(res["search_s"])) if res["search_s"] else None
     tables = {"rows": rows, "target_range_m": list(trange), "target_range_measured": range_info,
@@ -322,6 +345,21 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
              + ". Mean ± std over training seeds of the mean distance over trials; references have no seeds.", ""]
     figures = {"novel_task": _plot(out_dir, exp.name, rows, res["decoded"])}
     return Analysis(tables, _targets(rows, search_ms), lines, notes, figures)
+
+
+def _keep_and_merge(exp: DictConfig, results: list[RunResult], live: list[RunResult], kept: dict, res: dict) -> None:
+    """Keep each live run's trials (errors per row, decoded properties) as its product, for its run
+    record; add the kept runs' trials to ``res``."""
+    for r in live:
+        keep_product(exp, r, {"errors": {n: res["errors"][n][r.seed] for n in _row_names(r)},
+                              "decoded": [d for d in res["decoded"] if d["name"] == _row_name(r) and d["seed"] == r.seed]})
+    from_records = {(_row_name(r), r.seed) for r in results if id(r) in kept}
+    res["decoded"] = [d for d in res["decoded"] if (d["name"], d["seed"]) not in from_records]
+    for r in results:
+        if id(r) in kept:
+            for n, v in kept[id(r)]["errors"].items():
+                res["errors"].setdefault(n, {})[r.seed] = list(v)
+            res["decoded"] += kept[id(r)]["decoded"]
 
 
 def _first_test_shape(cfg) -> int:

@@ -18,7 +18,9 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, paper_value
+from densephys.experiments.suite import (
+    ExperimentError, RunResult, fmt, keep_product, log, mean_std, paper_value, run_product,
+)
 
 PROPS = ("friction", "mass")
 
@@ -56,13 +58,6 @@ def object_features(model, data, objects: int, pool: int) -> dict:
 
 
 def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
-    from densephys.data.sequences import load_sequences
-    from densephys.data.splits import dataset_path
-    import torch
-
-    from densephys.probes import fit_property_decoders
-    from densephys.runs import load_trained_model
-
     counts = [int(k) for k in exp.counts]
     if not counts or min(counts) < 1:
         raise ExperimentError(f"experiment.counts={list(exp.counts)!r}: expected object counts >= 1")
@@ -71,18 +66,14 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
     for r in results:
         if r.model != "densephysnet":
             raise ExperimentError(f"the objects experiment decodes DensePhysNet runs, got model {r.model!r}")
-        trained = int(r.cfg.env.task.num_objects)
-        model = load_trained_model(r.folder)
-        pool = int(r.cfg.probe.pool)
-        n = r.cfg.probe.train_sequences
-        train = load_sequences(dataset_path(r.cfg, "train"), max_sequences=None if n is None else int(n))
-        tr = object_features(model, train, trained, pool)
-        decoders = fit_property_decoders(tr["x"], {p: tr[f"{p}_bin"] for p in PROPS},
-                                         C=float(r.cfg.probe.C), workers=torch.get_num_threads())
+        d_err = run_product(exp, r)
+        if d_err is None:
+            d_err = keep_product(exp, r, _object_d_err(r, counts))
+        else:
+            log(f"objects: seed {r.seed}: D_err per count kept in its metrics / run record")
         for k in counts:
-            te = object_features(model, load_sequences(test_dataset(r, k)), k, pool)
             for p in PROPS:
-                per[k][p].append(float(decoders[p].evaluate(te["x"], te[f"{p}_bin"])["d_err"]))
+                per[k][p].append(float(d_err[str(k)][p]))
             log(f"objects: seed {r.seed}, {k} objects: friction {per[k]['friction'][-1]:.2f}, "
                 f"mass {per[k]['mass'][-1]:.2f} ({time.perf_counter() - t_start:.0f} s)")
     paper = OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}
@@ -122,6 +113,31 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
              "mean ± std over training seeds. The 1-object row is the decoding experiment's DensePhysNet (trained on "
              "single objects), for reference.", ""]
     return Analysis(tables, targets, lines, notes, figures)
+
+
+def _object_d_err(r: RunResult, counts: list[int]) -> dict[str, dict[str, float]]:
+    """``{str(count): {property: D_err per object}}`` of run ``r``: decoders fit on its own 2-object
+    train split (both objects pooled), scored on test scenes of each count."""
+    import torch
+
+    from densephys.data.sequences import load_sequences
+    from densephys.data.splits import dataset_path
+    from densephys.probes import fit_property_decoders
+    from densephys.runs import load_trained_model
+
+    trained = int(r.cfg.env.task.num_objects)
+    model = load_trained_model(r.folder)
+    pool = int(r.cfg.probe.pool)
+    n = r.cfg.probe.train_sequences
+    train = load_sequences(dataset_path(r.cfg, "train"), max_sequences=None if n is None else int(n))
+    tr = object_features(model, train, trained, pool)
+    decoders = fit_property_decoders(tr["x"], {p: tr[f"{p}_bin"] for p in PROPS},
+                                     C=float(r.cfg.probe.C), workers=torch.get_num_threads())
+    out = {}
+    for k in counts:
+        te = object_features(model, load_sequences(test_dataset(r, k)), k, pool)
+        out[str(k)] = {p: float(decoders[p].evaluate(te["x"], te[f"{p}_bin"])["d_err"]) for p in PROPS}
+    return out
 
 
 def _single_object_row(out_dir: Path) -> dict | None:

@@ -26,7 +26,8 @@ is gone (a new machine, a cleaned ``runs/``) and the record's config equals the 
 every semantic key, probe included; such runs are marked ``record`` in the tables' run list.
 So such a suite advances across machines: train some seeds on one, the rest on another.
 An experiment whose tables need numbers computed from the trained model (materials: SVM
-accuracies on pixel features) keeps them in the record too, as a *product*
+accuracies on pixel features; novel task: per-trial errors; more objects: D_err per count) keeps
+them in the record too, as a *product*
 (``record_products``: the experiment config keys those numbers depend on; :func:`run_product`,
 :func:`keep_product`); a record is then used only when it holds the product for the same values
 of those keys.
