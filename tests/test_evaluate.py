@@ -258,14 +258,20 @@ def test_ablation_end_to_end(smoke_dirs):
     records = smoke_dirs["base"] / "results" / "smoke" / "runs"
     assert {p.relative_to(records).as_posix() for p in records.rglob("*.json")} >= {
         f"{e}-smoke/densephysnet-e1-s0.json" for e in rows}
+    # (its datasets gone too: the exact-motion oracle is kept in the record, nothing is collected)
     folder = Path(next(r["folder"] for r in res["runs"] if r["env"] == "collide"))
-    moved = folder.with_name(folder.name + "-moved")
-    folder.rename(moved)
+    data = smoke_dirs["base"] / "data" / "collide-smoke"
+    assert json.loads((records / "collide-smoke" / "densephysnet-e1-s0.json").read_text())[
+        "metrics"]["products"]["motion_oracle"]["value"] == rows["collide"]["oracle"]
+    for path in (folder, data):
+        path.rename(path.with_name(path.name + "-moved"))
     try:
         again = run_experiment(["experiment=ablation", "experiment.seeds=[0]", "experiment.train_missing=false",
                                 *smoke_dirs["common"]])
+        assert not data.exists()
     finally:
-        moved.rename(folder)
+        for path in (folder, data):
+            path.with_name(path.name + "-moved").rename(path)
     by_env = {r["env"]: r for r in again["runs"]}
     assert by_env["collide"]["reused"] == "record" and by_env["slide"]["reused"] is True and not again["missing"]
     assert {r["name"]: r for r in again["tables"]["rows"]}["collide"] == rows["collide"]

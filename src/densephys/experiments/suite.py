@@ -368,7 +368,7 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
     t0 = time.perf_counter()
     metrics = _finished(folder, cfg)
     reused = metrics is not None
-    if reused and records is not None and product is not None:  # the products its record keeps (module docs)
+    if reused and records is not None:  # the products its record keeps (module docs)
         if kept := _record_products(records, cfg):
             metrics["products"] = kept
     if metrics is None and records is not None and (metrics := read_record(records, cfg, product)) is not None:
@@ -449,14 +449,24 @@ def per_step_of(metrics: dict, rep: str, prop: str) -> list[float] | None:
     return ((metrics.get("probe") or {}).get("per_step", {}).get(rep) or {}).get(prop)
 
 
+ORACLE_PRODUCT = {"experiment": "motion_oracle", "settings": {"version": 1}}  # bump when the oracle changes
+
+
 def motion_oracle(res: RunResult) -> dict[str, float]:
     """D_err of the run's own probe (30-way linear, same train sequences, same C) on the *exact*
     centroid motions of its datasets (:mod:`densephys.oracle`): what a linear read-out of the
-    motions gets from this data, a reference for the learned representations."""
+    motions gets from this data, a reference for the learned representations.
+
+    It depends on the run's config alone (its datasets and probe settings), so it is kept in the
+    run's metrics, hence in its run record (product ``motion_oracle``): a run taken from its record
+    needs no datasets for it."""
     from densephys.data import load_dataset
     from densephys.data.splits import collect_splits, dataset_path
     from densephys.motion import oracle_probe
 
+    got = (res.metrics.get("products") or {}).get(ORACLE_PRODUCT["experiment"])
+    if got is not None and got.get("key") == ORACLE_PRODUCT:
+        return dict(got["value"])
     t0 = time.perf_counter()
     if not (dataset_path(res.cfg, "train").exists() and dataset_path(res.cfg, "test").exists()):
         log(f"exact-motion oracle {res.env}: collecting its datasets first (the run came from its record)")
@@ -464,9 +474,10 @@ def motion_oracle(res: RunResult) -> dict[str, float]:
     n = res.cfg.probe.train_sequences
     out = oracle_probe(load_dataset(dataset_path(res.cfg, "train")), load_dataset(dataset_path(res.cfg, "test")),
                        num_train=None if n is None else int(n), C=float(res.cfg.probe.C))
-    d = {p: out[p]["linear_d_err"] for p in PROPS}
+    d = {p: float(out[p]["linear_d_err"]) for p in PROPS}
     log(f"exact-motion oracle {res.env}: friction {d['friction']:.2f}, mass {d['mass']:.2f} "
          f"({time.perf_counter() - t0:.0f} s)")
+    res.metrics.setdefault("products", {})[ORACLE_PRODUCT["experiment"]] = {"key": ORACLE_PRODUCT, "value": d}
     return d
 
 
@@ -560,10 +571,9 @@ def run_experiment(overrides: list[str]) -> dict:
 
     with thread_limits(results[0].cfg.train.num_threads):  # the runs' thread count (train.num_threads=1 beside others)
         analysis = analyse(exp, results, out_dir, seeds)
-    if product_key(exp) is not None:  # again, now with the products the analysis kept (record_products)
-        for r in results:
-            if r.record is None:
-                write_record(records_dir(exp, scale), r)
+    for r in results:  # again, with the products the analysis kept (record_products, the motion oracle)
+        if r.metrics.get("products"):
+            write_record(records_dir(exp, scale), r)
     analysis_s = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
     runs_info = [_run_info(r) for r in results]
