@@ -286,6 +286,13 @@ def test_materials_end_to_end(smoke_dirs):
     for r in rows.values():
         assert 0.0 <= r["accuracy"]["mean"] <= 1.0
         assert r["per_seed"][0]["train_pixels"] > 0 and r["per_seed"][0]["test_pixels"] > 0
+    # the majority-class rate of each env's test sequences, measured (one number per env, not per run)
+    by_env = res["tables"]["majority_by_env"]
+    assert set(by_env) == {"materials", "materials_slide"} and res["tables"]["majority"] == by_env["materials"]
+    assert 1 / 3 <= by_env["materials"] <= 1
+    majority_line = next(ln for ln in (smoke_dirs["base"] / "results" / "smoke" / "materials.md").read_text().splitlines()
+                         if ln.startswith("| majority class"))
+    assert f"{by_env['materials'] * 100:.1f}% (materials)" in majority_line and "(n=" not in majority_line
     # OpenCV silhouettes agree with the simulator's segmentation
     assert res["tables"]["silhouette_iou"]["mean"] > 0.6
     out = smoke_dirs["base"] / "results" / "smoke"

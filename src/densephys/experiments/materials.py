@@ -102,12 +102,12 @@ def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
     per_seed: dict[str, list[dict]] = {r[0]: [] for r in rows_def}
     tsne = {}
     oracle: dict[str, dict | None] = {}
-    iou, majority = [], []
+    iou, majority = [], {}
     first_seed = min(r.seed for r in results)
     for r in sorted(results, key=lambda r: r.seed):
         probe = material_numbers(exp, r)
         iou.append(probe["numbers"]["silhouette_iou"]["test"])
-        majority.append(probe["numbers"]["majority"])
+        majority.setdefault(r.env, probe["numbers"]["majority"])  # one per env: its test split is the seeds' own
         oracle.setdefault(r.env, probe["oracle"])  # the first seed's (the datasets are shared)
         for name, env, rep, _ in rows_def:
             if r.env == env and rep in probe["numbers"]:
@@ -124,7 +124,9 @@ def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
                      "all_test_pixels": int(np.mean([v["all_test_pixels"] for v in vals])) if vals else 0,
                      "paper": paper.get(name), "per_seed": vals,
                      "oracle": oracle.get(env) if rep == keys.R_P else None})
-    return {"rows": rows, "silhouette_iou": mean_std(iou), "majority": mean_std(majority), "tsne": tsne,
+    # the R_v row's sequences (env materials) set the majority rate the no-interaction baseline is judged by
+    maj = majority.get("materials", next(iter(majority.values())))
+    return {"rows": rows, "silhouette_iou": mean_std(iou), "majority": maj, "majority_by_env": majority, "tsne": tsne,
             "tsne_seed": first_seed}
 
 
@@ -152,7 +154,7 @@ def _materials_targets(t: dict) -> list[str]:
     rv = rows["R_v"]["accuracy"]["mean"]
     if sc is not None:
         out.append(f"- R_p (slide + collide) at least 85%: {sc * 100:.1f}%: " + ("**yes**" if sc >= 0.85 else "**no**"))
-    maj = (t.get("majority") or {}).get("mean")
+    maj = t.get("majority")
     if rv is not None and maj is not None:
         out.append(f"- R_v within 10 points of the majority class ({maj * 100:.1f}% of the test sequences): "
                    f"{rv * 100:.1f}%: " + ("**yes**" if abs(rv - maj) <= 0.10 else "**no**"))
@@ -169,7 +171,9 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
         orc = f"{r['oracle']['linear_svm_accuracy'] * 100:.1f}%" if r.get("oracle") else "–"
         lines.append(f"| {r['label']} | {acc} | {acc_all} (~{r['all_test_pixels']} px) | {orc} | "
                      f"{paper_value(r['paper'], 0)}% |")
-    lines.append(f"| majority class of the test sequences | {fmt(tables['majority'], 1, 100, len(seeds), '%')} | "
+    lines.append("| majority class of the test sequences | " + " / ".join(
+        f"{v * 100:.1f}%" + (f" ({env})" if len(tables["majority_by_env"]) > 1 else "")
+        for env, v in tables["majority_by_env"].items()) + " | "
                  "| – | 33.3% (chance) |")
     figures = {}
     p = _plot_tsne(out_dir, exp.name, tables)
