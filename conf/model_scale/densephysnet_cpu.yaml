@@ -3,7 +3,7 @@
 channels: 32
 num_res_blocks: 4          # paper: 50 (at 160x160: ~50 GMAC/frame, seconds per frame here)
 downsample: 2              # features 32x32
-# The memory and the input below are not the paper's; chosen by measurement on 2026-12-17 (README, "More
+# The memory and the input below are not the paper's; chosen by measurement on 2026-12-17 (docs/notebook.md, "More
 # attempts"), 7 epochs at batch 8 (conf/scale/cpu.yaml), seeds 0-1: warp_mean R_p D_err 8.01 / 7.92 and
 # 8.50 / 7.77, ridge read-out 5.88 / 6.17 and 6.00 / 6.24 (predict-the-middle 7.29 / 7.56), against warp_both
 # 8.71 / 8.29 and 8.63 / 8.23, ridge 6.28 / 6.55 and 6.40 / 6.25. Seeds 0-2 of this default: 8.34 +- 0.29 /

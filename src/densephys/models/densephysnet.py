@@ -39,7 +39,7 @@ Memory (``DensePhysNetConfig.memory``). The recurrent state ``keys.MODEL_STATE``
   (``[2C + 1, H', W']``; the count is not warped). The memory then accumulates the evidence of
   every interaction, where the gate of the other modes can only keep or overwrite it: measured
   on ``"warp_both"``, a ridge read-out of R_p averaged over a sequence's steps decodes friction
-  and mass better than R_p of its last step (README, "More attempts").
+  and mass better than R_p of its last step (docs/notebook.md, "More attempts").
 
 At the start of a sequence (``is_init`` True) the memory is zeros, whatever the state key holds.
 
