@@ -337,9 +337,11 @@ def test_steps_mean_ridge_sees_what_the_last_step_lost():
     for prop in ("friction", "mass"):
         last, mean = res[prop]["ridge_abs_bin_error"], res[prop]["ridge_steps_mean_abs_bin_error"]
         assert mean < last - 1.5, (last, mean)  # noise sd 8 bins per step, 8 / sqrt(6) averaged
+        assert res[prop]["steps_mean_d_err"] < res[prop]["d_err"] - 1.0, res[prop]  # the 30-way decoders too
     res = probe_properties(reps(1500, True), reps(400, True), per_step=False)["last_step"]["R_p"]
     for prop in ("friction", "mass"):
         assert res[prop]["ridge_abs_bin_error"] < 0.5 < res[prop]["ridge_steps_mean_abs_bin_error"], res[prop]
+        assert res[prop]["d_err"] < res[prop]["steps_mean_d_err"], res[prop]
 
 
 def test_ridge_bin_error_sees_a_weak_signal_that_the_argmax_d_err_hides():

@@ -632,7 +632,8 @@ def probe_properties(
         ``{"last_step": {"R_p": {"friction": {"d_err", "accuracy", "middle", "ridge_abs_bin_error"
         (:func:`ridge_bin_error`), "ridge_steps_mean_abs_bin_error" (the same read-out of the
         features averaged over all steps: below the last step's where the steps carry the property
-        but the memory does not gather it into the last one)}, "mass": {...}},
+        but the memory does not gather it into the last one), "steps_mean_d_err" (the 30-way
+        decoders' D_err on those averaged features)}, "mass": {...}},
         "R_v": {...} (if present)}, "per_step": {"R_p": {"friction": [T], "mass": [T]}, ...},
         "per_step_ridge": the same for the ridge read-out's mean |bin error|,
         "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}`` (no ``per_step*``
@@ -651,10 +652,12 @@ def probe_properties(
     steps = train_reps["R_p"].shape[1]
     last = steps - 1
 
-    def decode(rep: str, t: int) -> dict[str, Any]:
+    def decode(rep: str, t: int | None) -> dict[str, Any]:  # t None: the features averaged over steps
+        tr, te = train_reps[rep], test_reps[rep]
+        xtr, xte = (tr.mean(1), te.mean(1)) if t is None else (tr[:, t], te[:, t])
         return decode_properties(
-            train_reps[rep][:, t], train_reps["mass_bin"], train_reps["friction_bin"],
-            test_reps[rep][:, t], test_reps["mass_bin"], test_reps["friction_bin"],
+            xtr, train_reps["mass_bin"], train_reps["friction_bin"],
+            xte, test_reps["mass_bin"], test_reps["friction_bin"],
             num_bins=num_bins, C=C, max_iter=max_iter,
         )
 
@@ -667,6 +670,7 @@ def probe_properties(
     jobs: dict[tuple, Any] = {}
     for rep in present:
         jobs[("decode", rep, last)] = (decode, rep, last)
+        jobs[("decode", rep, None)] = (decode, rep, None)
         for prop in ("friction", "mass"):
             jobs[("ridge", rep, last, prop)] = (ridge, rep, last, prop)
             jobs[("ridge", rep, None, prop)] = (ridge, rep, None, prop)
@@ -686,6 +690,7 @@ def probe_properties(
             out["last_step"][rep][prop]["ridge_abs_bin_error"] = done[("ridge", rep, last, prop)]
             # a memory check: the same read-out of the features averaged over every step
             out["last_step"][rep][prop]["ridge_steps_mean_abs_bin_error"] = done[("ridge", rep, None, prop)]
+            out["last_step"][rep][prop]["steps_mean_d_err"] = float(done[("decode", rep, None)][prop]["d_err"])
     base = done[("decode", present[0], last)]
     out["random"] = base["random"]
     out["middle"] = base["middle"]

@@ -321,6 +321,10 @@ def _probe_section(probe: dict, figures: dict[str, Path]) -> list[str]:
                   "last step's where the steps carry the property but the memory does not gather it): "
                   + "; ".join(f"{r} friction {ls[r]['friction']['ridge_steps_mean_abs_bin_error']:.2f}, mass "
                               f"{ls[r]['mass']['ridge_steps_mean_abs_bin_error']:.2f}" for r in reps_ls) + ".", ""]
+    if all("steps_mean_d_err" in ls[r][p] for r in reps_ls for p in ("friction", "mass")):
+        lines += ["D_err of the 30-way decoders on those averaged features: "
+                  + "; ".join(f"{r} friction {ls[r]['friction']['steps_mean_d_err']:.2f}, mass "
+                              f"{ls[r]['mass']['steps_mean_d_err']:.2f}" for r in reps_ls) + ".", ""]
     if "d_err" in figures:
         lines += ["![d_err](d_err.png)", ""]
     per = probe.get("per_step") or {}

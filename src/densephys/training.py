@@ -578,6 +578,10 @@ def stage_probe(job: Job, final: dict) -> dict | None:
         _log("probe ridge |bin error| of the features averaged over all steps (a memory check): " + "; ".join(
             f"{rep} friction {v['friction']['ridge_steps_mean_abs_bin_error']:.2f} mass "
             f"{v['mass']['ridge_steps_mean_abs_bin_error']:.2f}" for rep, v in probe["last_step"].items()))
+    if all("steps_mean_d_err" in v[p] for v in probe["last_step"].values() for p in ("friction", "mass")):
+        _log("probe D_err of the features averaged over all steps: " + "; ".join(
+            f"{rep} friction {v['friction']['steps_mean_d_err']:.2f} mass {v['mass']['steps_mean_d_err']:.2f}"
+            for rep, v in probe["last_step"].items()))
     for rep, v in (probe.get("per_step_ridge") or {}).items():
         _log(f"probe ridge |bin error| of {rep} per step: " + "; ".join(
             f"{prop} " + " ".join(f"{x:.2f}" for x in v[prop]) for prop in ("friction", "mass")))
