@@ -9,7 +9,10 @@ logistic regressions), beside the ridge read-out of the last step, that of the f
 all steps (the probe's memory check) and predict-the-middle. ``--cv K`` also prints the D_err of
 each ``C`` by K-fold cross-validation on the train split and the test D_err of the ``C`` it picks
 (a choice made without the test split); ``--trees`` the mean |bin error| of boosted trees on the
-same features (is there more than a linear read-out finds?). The run's metrics are
+same features (is there more than a linear read-out finds?); ``--steps-mean`` the D_err of every
+``C`` on the features averaged over all steps too; ``--by-kind`` the ridge read-out at every step,
+its test error split by the kind of interaction just seen, and of the features averaged over the
+steps after each kind (where does the property enter R_p?). The run's metrics are
 not touched. The extracted features are cached in ``<run>/probe_features.npz``.
 """
 
@@ -26,7 +29,7 @@ from omegaconf import OmegaConf
 from densephys.data.sequences import load_sequences
 from densephys.data.splits import dataset_path
 from densephys.inference import extract_representations
-from densephys.probes import PropertyDecoder, d_err_middle, ridge_bin_error
+from densephys.probes import PropertyDecoder, d_err_middle, ridge_bin_error, ridge_bin_errors
 from densephys.runs import load_trained_model
 
 KEEP = ("R_p", "R_v", "mass_bin", "friction_bin")
@@ -58,6 +61,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--cv", type=int, default=0, help="K-fold cross-validation of C on the train split (0: off)")
     ap.add_argument("--trees", action="store_true", help="also boosted trees on the last step and the steps averaged")
+    ap.add_argument("--steps-mean", action="store_true", help="also D_err per C on the features averaged over all steps")
+    ap.add_argument("--by-kind", action="store_true",
+                    help="also the ridge read-out per step, split by the kind of interaction just seen")
     args = ap.parse_args(argv)
     for name in ("checkpoint.pt", "metrics.json"):
         if not (args.run / name).exists():
@@ -88,6 +94,12 @@ def main(argv=None) -> dict:
                   + f" | {ridge_bin_error(xtr, ytr, xte, yte):.2f}"
                   + f" | {ridge_bin_error(train[rep].mean(1), ytr, test[rep].mean(1), yte):.2f} | {d_err_middle(yte):.2f} |",
                   flush=True)
+            if args.steps_mean:
+                mtr, mte = train[rep].mean(1), test[rep].mean(1)
+                merrs = [PropertyDecoder(C=c, max_iter=int(cfg.probe.max_iter)).fit(mtr, ytr).score_d_err(mte, yte)
+                         for c in args.C]
+                table[(rep, prop, "steps_mean")] = dict(zip(args.C, merrs))
+                print(f"|   | {prop}, steps averaged | " + " | ".join(f"{e:.2f}" for e in merrs) + " | | | |", flush=True)
             if args.cv:
                 cv = [cross_validated_d_err(xtr, ytr, c, args.cv, int(cfg.probe.max_iter)) for c in args.C]
                 best = int(np.argmin(cv))
@@ -97,7 +109,53 @@ def main(argv=None) -> dict:
                 t_last = trees_bin_error(xtr, ytr, xte, yte)
                 t_mean = trees_bin_error(train[rep].mean(1), ytr, test[rep].mean(1), yte)
                 print(f"|   | {prop}, boosted trees | last step {t_last:.2f}, steps averaged {t_mean:.2f} |", flush=True)
+    if args.by_kind:
+        by_kind(train, test, interaction_types(cfg, len(train["R_p"]), len(test["R_p"])))
     return table
+
+
+def interaction_types(cfg, n_train: int, n_test: int) -> dict[str, np.ndarray]:
+    """``{split: [N, T]}`` interaction type of each step (densephys.actions: 0 slide, 1 collide, 2 slow push)."""
+    from tensordict import TensorDict
+
+    from densephys import keys
+
+    return {split: TensorDict.load_memmap(dataset_path(cfg, split)).get(keys.ACTION_TYPE)[:n].numpy()
+            for split, n in (("train", n_train), ("test", n_test))}
+
+
+def by_kind(train: dict, test: dict, types: dict[str, np.ndarray]) -> dict:
+    """Ridge read-out of R_p at each step (fit on all train sequences at that step), its test error
+    split by the kind of interaction the step follows; then of R_p averaged over the steps that
+    follow each kind. Prints the figures and returns ``{prop: {"per_step": [T], "after": {kind:
+    [T - 1]} (nan where no test sequence had that kind there), "mean_after": {kind: float}}}``."""
+    from densephys.actions import INTERACTIONS
+
+    steps = train["R_p"].shape[1]
+    kinds = [int(k) for k in np.unique(types["test"][:, :-1])]
+    out: dict = {}
+    for prop in ("friction", "mass"):
+        ytr, yte = train[f"{prop}_bin"], test[f"{prop}_bin"]
+        res = out[prop] = {"per_step": [], "after": {INTERACTIONS[k]: [] for k in kinds}, "mean_after": {}}
+        print(f"\nR_p {prop}, ridge |bin error| per step (predict-the-middle {d_err_middle(yte):.2f} D_err), "
+              "and split by the interaction the step follows")
+        for t in range(steps):
+            err = ridge_bin_errors(train["R_p"][:, t], ytr, test["R_p"][:, t], yte)
+            res["per_step"].append(float(err.mean()))
+            split = []
+            for k in kinds if t > 0 else []:
+                sel = types["test"][:, t - 1] == k
+                res["after"][INTERACTIONS[k]].append(float(err[sel].mean()) if sel.any() else float("nan"))
+                split.append(f"after {INTERACTIONS[k]} {res['after'][INTERACTIONS[k]][-1]:.2f}")
+            print(f"  step {t}: {err.mean():.2f}" + (f" ({', '.join(split)})" if split else ""))
+        for k in kinds:
+            def mean_after(d, tp):
+                w = (tp[:, :-1] == k).astype(np.float32)[..., None]
+                return (d["R_p"][:, 1:] * w).sum(1) / np.maximum(w.sum(1), 1.0)
+            e = ridge_bin_error(mean_after(train, types["train"]), ytr, mean_after(test, types["test"]), yte)
+            res["mean_after"][INTERACTIONS[k]] = e
+            print(f"  averaged over the steps after a {INTERACTIONS[k]}: {e:.2f}")
+    return out
 
 
 def cross_validated_d_err(x: np.ndarray, y: np.ndarray, C: float, folds: int, max_iter: int) -> float:

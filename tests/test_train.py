@@ -431,3 +431,33 @@ def test_probe_c_sweep_reproduces_the_runs_probe(smoke_run):
     assert sweep.cross_validated_d_err(onehot, y, 10.0, 3, 2000) < 0.3
     assert sweep.cross_validated_d_err(rng.normal(size=(600, 8)).astype(np.float32), y, 1e-4, 3, 2000) > 9.0
     assert sweep.trees_bin_error(y[:, None].astype(np.float32), y, y[:, None].astype(np.float32), y) == 0.0
+    # the steps-averaged D_err at the run's C is the run's own (the probe's steps_mean_d_err)
+    table = sweep.main([str(smoke_run["folder"]), "--C", "1.0", "--steps-mean", "--by-kind"])
+    for prop in ("friction", "mass"):
+        assert table[("R_p", prop, "steps_mean")][1.0] == pytest.approx(
+            m["probe"]["last_step"]["R_p"][prop]["steps_mean_d_err"], abs=1e-3)
+
+
+def test_probe_by_kind_finds_the_interaction_that_carries_the_property():
+    """R_p holds the bin after collisions and noise after slides: the read-out after collisions is
+    near 0, after slides near predict-the-middle's."""
+    spec = importlib.util.spec_from_file_location("probe_c_sweep", ROOT / "scripts" / "probe_c_sweep.py")
+    sweep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweep)
+    rng = np.random.default_rng(0)
+
+    def split(n, steps=9):  # 8 interactions: nearly every sequence has a collision
+        types = rng.integers(0, 2, (n, steps))  # 0 slide, 1 collide
+        bins = {p: rng.integers(0, 30, n) for p in ("friction", "mass")}
+        rp = rng.normal(size=(n, steps, 2)).astype(np.float32) * 10
+        for t in range(1, steps):
+            hit = types[:, t - 1] == 1
+            rp[hit, t, 0], rp[hit, t, 1] = bins["friction"][hit], bins["mass"][hit]
+        return {"R_p": rp, "friction_bin": bins["friction"], "mass_bin": bins["mass"]}, types
+
+    (tr, ttr), (te, tte) = split(800), split(300)
+    out = sweep.by_kind(tr, te, {"train": ttr, "test": tte})
+    for prop in ("friction", "mass"):
+        assert out[prop]["mean_after"]["collide"] < 1.0, out[prop]
+        assert out[prop]["mean_after"]["slide"] > 6.0, out[prop]
+        assert np.nanmax(out[prop]["after"]["collide"]) < np.nanmin(out[prop]["after"]["slide"]), out[prop]

@@ -570,7 +570,12 @@ def fit_property_decoders(
 
 
 def ridge_bin_error(train_feats, train_bins, test_feats, test_bins, num_bins: int = 30) -> float:
-    """Mean absolute bin error of a ridge regression of the bin index (standardised features, the
+    """The mean of :func:`ridge_bin_errors`."""
+    return float(ridge_bin_errors(train_feats, train_bins, test_feats, test_bins, num_bins).mean())
+
+
+def ridge_bin_errors(train_feats, train_bins, test_feats, test_bins, num_bins: int = 30) -> np.ndarray:
+    """Absolute bin error ``[N_test]`` of a ridge regression of the bin index (standardised features, the
     penalty chosen by leave-one-out over 1..1e5, predictions rounded and clipped to the bins).
 
     A check beside D_err, not the paper's metric: the 30-way classifier spreads its probability
@@ -592,7 +597,7 @@ def ridge_bin_error(train_feats, train_bins, test_feats, test_bins, num_bins: in
     _check_same_length(xte, yte, "test_feats", "test_bins")
     model = make_pipeline(StandardScaler(), RidgeCV(alphas=np.logspace(0, 5, 11))).fit(xtr, ytr)
     pred = np.clip(np.round(model.predict(xte)), 0, k - 1)
-    return float(np.abs(pred - yte).mean())
+    return np.abs(pred - yte)
 
 
 # ----------------------------------------------------------------------------- the main job's probe
