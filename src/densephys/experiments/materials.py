@@ -151,9 +151,13 @@ def _materials_targets(t: dict) -> list[str]:
     rows = {r["name"]: r for r in t["rows"]}
     out = []
     sc = rows["R_p_slide_collide"]["accuracy"]["mean"]
+    sl = rows["R_p_slide"]["accuracy"]["mean"] if "R_p_slide" in rows else None
     rv = rows["R_v"]["accuracy"]["mean"]
+    # issue 11's targets at the cpu scale: >= 90% / 60-75% / R_v within 10 points of the majority class
     if sc is not None:
-        out.append(f"- R_p (slide + collide) at least 85%: {sc * 100:.1f}%: " + ("**yes**" if sc >= 0.85 else "**no**"))
+        out.append(f"- R_p (slide + collide) at least 90%: {sc * 100:.1f}%: " + ("**yes**" if sc >= 0.90 else "**no**"))
+    if sl is not None:
+        out.append(f"- R_p (slide only) 60-75%: {sl * 100:.1f}%: " + ("**yes**" if 0.60 <= sl <= 0.75 else "**no**"))
     maj = t.get("majority")
     if rv is not None and maj is not None:
         out.append(f"- R_v within 10 points of the majority class ({maj * 100:.1f}% of the test sequences): "
