@@ -12,7 +12,10 @@ each ``C`` by K-fold cross-validation on the train split and the test D_err of t
 same features (is there more than a linear read-out finds?); ``--steps-mean`` the D_err of every
 ``C`` on the features averaged over all steps too; ``--by-kind`` the ridge read-out at every step,
 its test error split by the kind of interaction just seen, and of the features averaged over the
-steps after each kind (where does the property enter R_p?). The run's metrics are
+steps after each kind (where does the property enter R_p?); ``--memory-mean`` (a ``warp_mean``
+DensePhysNet) D_err per C on the memory's running mean of R_p after the last step (``A_T``, read
+in the last frame's bounding box, as R_p is), on ``[R_p, A_T]``, and on the same mean warped by
+the true flow in place of the predicted one. The run's metrics are
 not touched. The extracted features are cached in ``<run>/probe_features.npz``.
 """
 
@@ -64,6 +67,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps-mean", action="store_true", help="also D_err per C on the features averaged over all steps")
     ap.add_argument("--by-kind", action="store_true",
                     help="also the ridge read-out per step, split by the kind of interaction just seen")
+    ap.add_argument("--memory-mean", action="store_true",
+                    help="also D_err per C on the memory's running mean of R_p after the last step (memory=warp_mean)")
     args = ap.parse_args(argv)
     for name in ("checkpoint.pt", "metrics.json"):
         if not (args.run / name).exists():
@@ -111,6 +116,82 @@ def main(argv=None) -> dict:
                 print(f"|   | {prop}, boosted trees | last step {t_last:.2f}, steps averaged {t_mean:.2f} |", flush=True)
     if args.by_kind:
         by_kind(train, test, interaction_types(cfg, len(train["R_p"]), len(test["R_p"])))
+    if args.memory_mean:
+        table.update(memory_mean_table(args.run, cfg, train, test, args.C, args.threads))
+    return table
+
+
+def memory_mean_features(model, data, pool: int, batch_size: int) -> dict[str, np.ndarray]:
+    """``{"A_T", "A_T_true_flow": [N, D]}``: bounding-box features (slot 0, last frame) of the
+    running mean of R_p over all of a sequence's steps, as a ``memory="warp_mean"`` DensePhysNet
+    keeps it (``A_T``, see :meth:`DensePhysNet.running_mean`), and of the same mean of the model's
+    R_p warped from step to step by the true flow (average-pooled to the feature grid) in place of
+    the model's predicted one (a diagnostic: what would a memory that follows the objects exactly
+    keep?)."""
+    import torch.nn.functional as F
+
+    from densephys import keys
+    from densephys.data.sequences import iterate_batches
+    from densephys.models.densephysnet import forward_splat
+    from densephys.probes import bbox_features
+
+    if getattr(getattr(model, "config", None), "memory", None) != "warp_mean" or data.steps < 2:
+        raise SystemExit("--memory-mean needs a DensePhysNet with model.memory=warp_mean and sequences of >= 2 steps")
+    was_training = model.training
+    model.eval()
+    out: dict[str, list[np.ndarray]] = {"A_T": [], "A_T_true_flow": []}
+    try:
+        with torch.no_grad():
+            for idx in iterate_batches(len(data), batch_size, shuffle=False):
+                td = data.model_input(idx, torch.device("cpu"))
+                with model.set_recurrent_mode(True):
+                    td = model(td)
+                r_p = td.get(keys.R_P).float()
+                # the state the last step read: the one the step before it wrote
+                memory = td.get((keys.NEXT, keys.MODEL_STATE))[:, -2, :model.memory_channels].float()
+                means = {"A_T": model.running_mean(memory, r_p[:, -1])[0]}
+                d = data.flow.shape[-1] // r_p.shape[-1]
+                flow = F.avg_pool2d(data.flow[idx].flatten(0, 1).float(), d).unflatten(0, r_p.shape[:2]) / d
+                mean = r_p[:, 0]
+                for t in range(1, r_p.shape[1]):
+                    mean = forward_splat(mean, flow[:, t - 1])
+                    mean = mean + (r_p[:, t] - mean) / (t + 1)
+                means["A_T_true_flow"] = mean
+                for name, m in means.items():
+                    out[name].append(bbox_features(m, data.segmentation[idx][:, -1], slot=0, pool=pool, on_empty="full"))
+    finally:
+        model.train(was_training)
+    return {name: np.concatenate(chunks) for name, chunks in out.items()}
+
+
+def memory_mean_table(run: Path, cfg, train: dict, test: dict, cs: list[float], threads: int) -> dict:
+    """D_err per C of ``A_T`` and of ``[R_p, A_T]`` (last step); ``A_T`` cached in ``<run>/memory_mean_features.npz``."""
+    cache = run / "memory_mean_features.npz"
+    names = ("A_T", "A_T_true_flow")
+    z = dict(np.load(cache)) if cache.exists() else {}
+    if not all(f"{split}/{name}" in z for split in ("train", "test") for name in names):
+        torch.set_num_threads(threads)
+        model = load_trained_model(run)
+        for split, n in (("train", len(train["R_p"])), ("test", len(test["R_p"]))):
+            feats = memory_mean_features(model, load_sequences(dataset_path(cfg, split), n), int(cfg.probe.pool),
+                                         int(cfg.train.eval_batch_size))
+            z.update({f"{split}/{name}": feats[name] for name in names})
+        np.savez(cache, **z)
+    reps = {"A_T": (z["train/A_T"], z["test/A_T"]),
+            "[R_p, A_T]": (np.concatenate([train["R_p"][:, -1], z["train/A_T"]], 1),
+                           np.concatenate([test["R_p"][:, -1], z["test/A_T"]], 1)),
+            "A_T, warped by the true flow": (z["train/A_T_true_flow"], z["test/A_T_true_flow"])}
+    table = {}
+    print("\nThe memory's running mean of R_p after the last step (A_T), last frame's bounding box; D_err per C")
+    print("| features | property | " + " | ".join(f"C={c:g}" for c in cs) + " | ridge |")
+    print("|---|---|" + "---|" * (len(cs) + 1))
+    for name, (xtr, xte) in reps.items():
+        for prop in ("friction", "mass"):
+            ytr, yte = train[f"{prop}_bin"], test[f"{prop}_bin"]
+            errs = [PropertyDecoder(C=c, max_iter=int(cfg.probe.max_iter)).fit(xtr, ytr).score_d_err(xte, yte) for c in cs]
+            table[(name, prop)] = dict(zip(cs, errs))
+            print(f"| {name} | {prop} | " + " | ".join(f"{e:.2f}" for e in errs)
+                  + f" | {ridge_bin_error(xtr, ytr, xte, yte):.2f} |", flush=True)
     return table
 
 

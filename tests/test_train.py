@@ -438,6 +438,52 @@ def test_probe_c_sweep_reproduces_the_runs_probe(smoke_run):
             m["probe"]["last_step"]["R_p"][prop]["steps_mean_d_err"], abs=1e-3)
 
 
+def test_probe_c_sweep_reads_the_memory_mean_of_the_last_step(smoke_run):
+    """--memory-mean reads A_T as the model keeps it: the features equal those of the running
+    mean computed step by step (step mode, the state carried by hand) at the last step."""
+    from omegaconf import OmegaConf
+
+    from densephys import keys
+    from densephys.data.sequences import load_sequences
+    from densephys.data.splits import dataset_path
+    from densephys.probes import bbox_features
+    from densephys.runs import load_trained_model
+
+    spec = importlib.util.spec_from_file_location("probe_c_sweep", ROOT / "scripts" / "probe_c_sweep.py")
+    sweep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweep)
+    folder = smoke_run["folder"]
+    cfg = OmegaConf.create(json.loads((folder / "metrics.json").read_text())["config"])
+    model = load_trained_model(folder)
+    if model.config.memory != "warp_mean":
+        pytest.skip("the smoke run's model has no running-mean memory")
+    data = load_sequences(dataset_path(cfg, "test"), 3)
+    got = sweep.memory_mean_features(model, data, pool=int(cfg.probe.pool), batch_size=2)["A_T"]
+    td = data.model_input(slice(0, 3))
+    state = None
+    with torch.no_grad():
+        for t in range(data.steps):
+            out = model.step(td[keys.DEPTH][:, t], td[keys.ACTION_VECTOR][:, t], state, is_init=td[keys.IS_INIT][:, t],
+                             observed_flow=td[keys.FLOW][:, t])
+            if t == data.steps - 1:
+                mean, _ = model.running_mean(state[:, : model.memory_channels], out.r_p)
+            state = out.next_state
+    expected = bbox_features(mean, data.segmentation[:3, -1], slot=0, pool=int(cfg.probe.pool), on_empty="full")
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5)
+    # warped by the true flow: where nothing moves, the mean of R_p over the steps
+    data.flow.zero_()
+    got = sweep.memory_mean_features(model, data, pool=int(cfg.probe.pool), batch_size=2)["A_T_true_flow"]
+    with torch.no_grad(), model.set_recurrent_mode(True):
+        r_p = model(data.model_input(slice(0, 3)))[keys.R_P].float()
+    expected = bbox_features(r_p.mean(1), data.segmentation[:3, -1], slot=0, pool=int(cfg.probe.pool), on_empty="full")
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5)
+    table = sweep.main([str(folder), "--C", "1.0", "--memory-mean", "--threads", "1"])
+    assert (folder / "memory_mean_features.npz").is_file()
+    for name in ("A_T", "[R_p, A_T]", "A_T, warped by the true flow"):
+        for prop in ("friction", "mass"):
+            assert 0.0 <= table[(name, prop)][1.0] <= 29.0
+
+
 def test_probe_by_kind_finds_the_interaction_that_carries_the_property():
     """R_p holds the bin after collisions and noise after slides: the read-out after collisions is
     near 0, after slides near predict-the-middle's."""

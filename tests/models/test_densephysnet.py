@@ -286,6 +286,28 @@ def test_warp_mean_memory_accumulates_r_p():
         (2 * c + 1) * c * (H // 2) * (W // 2))
 
 
+def test_running_mean_of_a_sequence_is_the_mean_of_its_r_p(monkeypatch):
+    """With the warp made the identity (objects that do not move), the running mean read at the
+    last step of a sequence (the state the step before wrote, with the last R_p) is R_p averaged
+    over every step; other memories refuse it."""
+    import densephys.models.densephysnet as dpn
+
+    monkeypatch.setattr(dpn, "forward_splat", lambda features, flow: features)
+    cfg = dataclasses.replace(TINY, memory="warp_mean", downsample=2, norm="group", previous_depth=True)
+    net = DensePhysNet(cfg).eval()
+    td = _inputs((2, 4))
+    td[keys.IS_INIT][:, 0] = True
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        out = net(td)
+    r_p = out[keys.R_P]
+    memory = out[keys.NEXT, keys.MODEL_STATE][:, -2, : net.memory_channels]
+    mean, count = net.running_mean(memory, r_p[:, -1])
+    torch.testing.assert_close(mean, r_p.mean(1))
+    torch.testing.assert_close(count, torch.full_like(count, 4.0))
+    with pytest.raises(ValueError, match="memory='warp_mean'"):
+        DensePhysNet(dataclasses.replace(cfg, memory="warp_both")).running_mean(memory, r_p[:, -1])
+
+
 def test_gate_reads_memory():
     """With gate_reads_memory the gate's logits are g(R_v) + h(M): a memory that drives h's
     logits up opens the gate towards f(R_v), one that drives them down keeps the memory."""

@@ -817,11 +817,7 @@ class DensePhysNet(TensorDictModuleBase):
         elif self.config.memory == "warp_both":
             next_state = forward_splat(torch.cat([r_p, r_a.to(r_p.dtype)], 1), flow_feat)
         elif self.config.memory == "warp_mean":
-            c = self.config.channels
-            # the count of steps before this one (0 after a reset; clamped so that any state is safe)
-            count = memory[:, 2 * c:].to(r_p.dtype).clamp_min(0) + 1  # [N, 1, H', W']
-            mean = memory[:, :c].to(r_p.dtype)
-            mean = mean + (r_p - mean) / count
+            mean, count = self.running_mean(memory, r_p)
             next_state = torch.cat([forward_splat(torch.cat([mean, r_a.to(r_p.dtype)], 1), flow_feat), count], 1)
         else:
             next_state = r_a
@@ -831,6 +827,23 @@ class DensePhysNet(TensorDictModuleBase):
             if self.config.channels_last:
                 next_state = next_state.contiguous(memory_format=torch.channels_last)
         return DensePhysNetOutput(flow, r_v, r_p, r_a, next_state)
+
+    def running_mean(self, memory: torch.Tensor, r_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``memory="warp_mean"``: the running mean of R_p over the steps so far, this one included,
+        and the step count: ``(A_t [N, C, H', W'], t [N, 1, H', W'])``, in ``r_p``'s frame.
+
+        ``memory`` is the memory part of the state this step read (``[N, 2C + 1, H', W']``: the
+        mean of the earlier steps, warped to this frame, R_a, and the count; zeros after a
+        reset); ``A_t = A_{t-1} + (R_p,t - A_{t-1}) / t``. The probe of ``scripts/probe_c_sweep.py
+        --memory-mean`` reads ``A_t`` of the last step, where the objects are in the last frame.
+        """
+        if self.config.memory != "warp_mean":
+            raise ValueError(f"running_mean needs model.memory='warp_mean', got {self.config.memory!r}")
+        c = self.config.channels
+        # the count of steps before this one (0 after a reset; clamped so that any state is safe)
+        count = memory[:, 2 * c:2 * c + 1].to(r_p.dtype).clamp_min(0) + 1  # [N, 1, H', W']
+        mean = memory[:, :c].to(r_p.dtype)
+        return mean + (r_p - mean) / count, count
 
     @torch.no_grad()
     def step_candidates(
