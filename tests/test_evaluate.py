@@ -112,6 +112,30 @@ def test_decoding_end_to_end_and_reuse(smoke_dirs):
     assert json.loads((folder / "metrics.json").read_text())["config"]["probe"]["C"] == 1.0
 
 
+def test_each_run_record_is_written_as_its_run_finishes(smoke_dirs, monkeypatch):
+    # a stop (or a failure) in a later run or in the analysis must not lose the runs finished before it
+    import shutil
+
+    from densephys.experiments import suite
+
+    records = smoke_dirs["base"] / "results" / "smoke" / "runs"
+    shutil.rmtree(records, ignore_errors=True)
+    real, calls = suite._train_or_reuse, []
+
+    def stops_at_the_third(*args, **kwargs):
+        calls.append(args[:3])
+        if len(calls) == 3:
+            raise RuntimeError("stopped")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(suite, "_train_or_reuse", stops_at_the_third)
+    with pytest.raises(RuntimeError, match="stopped"):
+        run_experiment(["experiment=decoding", "experiment.seeds=[0]", *smoke_dirs["common"]])
+    written = sorted(p.name for p in (records / "slide_collide-smoke").glob("*.json"))
+    assert [c[1] for c in calls[:2]] == ["densephysnet", "forward"]
+    assert written == ["densephysnet-e1-s0.json", "forward-e1-s0.json"]
+
+
 def test_trial_cache_round_trip_and_key(tmp_path):
     from densephys.experiments.suite import TrialCache
 

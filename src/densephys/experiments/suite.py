@@ -563,9 +563,6 @@ def run_experiment(overrides: list[str]) -> dict:
     results, missing = _gather_runs(exp, seeds, per_run, scale)
     out_dir = Path(exp.results_dir) / scale
     out_dir.mkdir(parents=True, exist_ok=True)
-    for r in results:
-        if r.record is None:
-            write_record(records_dir(exp, scale), r)
     t0 = time.perf_counter()
     from densephys.training import thread_limits
 
@@ -641,6 +638,8 @@ def _gather_runs(exp: DictConfig, seeds: list[int], per_run: list[str], scale: s
             r.reused = False
         log(f"{tag} {'from its run record' if r.record else 'reused' if r.reused else 'trained'}: "
             f"{r.record or r.folder} ({r.seconds:.0f} s)")
+        if r.record is None:  # at once, so that a stop before the analysis keeps the finished runs
+            write_record(records_dir(exp, scale), r)
         results.append(r)
     if not results:
         raise ExperimentError(f"no finished runs for experiment {exp.name} at scale {scale} "
