@@ -215,6 +215,11 @@ def test_novel_task_end_to_end(smoke_dirs, monkeypatch):
     near, far = t["target_range_m"]
     assert 0 <= near < far < 0.5 and t["target_range_measured"] == [near, far]
     assert t["search_ms_mean"] < 2000
+    # with the same seeds, the paired gap's mean is the difference of the rows' means
+    for other in ("densephysnet_slide", "inverse", "pushnet", "prior", "true_properties"):
+        g = t["paired_gaps_m"][other]
+        assert g["seeds"] == [0] and g["trials"] == 2
+        assert g["mean"] == pytest.approx(rows[other]["error_m"]["mean"] - rows["densephysnet"]["error_m"]["mean"])
     md = (smoke_dirs["base"] / "results" / "smoke" / "novel_task.md").read_text()
     assert "true properties (reference)" in md and "## Targets" in md and "![novel_task](novel_task.png)" in md
     assert (smoke_dirs["base"] / "results" / "smoke" / "novel_task.png").stat().st_size > 1000

@@ -261,7 +261,41 @@ def _plot(out_dir: Path, name: str, rows: list[dict], decoded: list[dict]) -> Pa
     return path
 
 
-def _targets(rows: list[dict], search_ms: float | None) -> list[str]:
+def paired_gap(errors: dict, a: str, b: str) -> dict | None:
+    """Row ``b``'s distance minus row ``a``'s, paired trial by trial: the trials are the same at
+    every seed (seeded per trial), so per trial the gap is averaged over the seeds both rows have
+    (a reference, with one value per trial, pairs with every seed of the other row), and its mean
+    and standard error are taken over the trials. That judges the gap between these trained
+    models more tightly than the seeds' spread does, but says nothing of a new training seed.
+    ``errors`` is ``{row: {seed: [m per trial]}}``; ``None`` when the rows share no seed."""
+    ea, eb = errors.get(a), errors.get(b)
+    if not ea or not eb:
+        return None
+    seeds = sorted(s for s in ea if s in eb or -1 in eb)
+    if not seeds:
+        return None
+    gaps = []
+    for s in seeds:
+        va, vb = np.asarray(ea[s], float), np.asarray(eb[s if s in eb else -1], float)
+        if va.shape != vb.shape:
+            raise ExperimentError(f"novel task rows {a!r} and {b!r} at seed {s}: {va.size} against {vb.size} "
+                                  "trials; expected the same trials")
+        gaps.append(vb - va)
+    per_trial = np.mean(gaps, axis=0)
+    se = float(np.std(per_trial, ddof=1) / np.sqrt(per_trial.size)) if per_trial.size > 1 else None
+    return {"mean": float(per_trial.mean()), "se": se, "trials": int(per_trial.size), "seeds": seeds}
+
+
+def _paired_verdict(g: dict | None) -> str:
+    if g is None or g["se"] is None:
+        return "paired: not available"
+    v = ("below by more than 2 standard errors" if g["mean"] > 2 * g["se"] else
+         "above by more than 2 standard errors" if g["mean"] < -2 * g["se"] else "within 2 standard errors")
+    return (f"paired over {g['trials']} trials (seeds {', '.join(map(str, g['seeds']))}): gap {g['mean']:.4f} m, "
+            f"{v} ({2 * g['se']:.4f})")
+
+
+def _targets(rows: list[dict], search_ms: float | None, errors: dict | None = None) -> list[str]:
     by = {r["name"]: r for r in rows}
     out = []
     d = by.get("densephysnet")
@@ -278,6 +312,8 @@ def _targets(rows: list[dict], search_ms: float | None) -> list[str]:
                                                    "not below by 2 standard errors") + f" ({2 * se:.3f})")
             else:
                 verdict = separation(d["error_m"], o, 3)
+            if errors is not None:
+                verdict += "; " + _paired_verdict(paired_gap(errors, "densephysnet", other))
             out.append(f"- DensePhysNet slide + collide ({d['error_m']['mean']:.3f} m) below {LABELS[other]} "
                        f"({o['mean']:.3f} m): {verdict}")
         if "true_properties" in by:
@@ -330,6 +366,9 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
     tables = {"rows": rows, "target_range_m": list(trange), "target_range_measured": range_info,
               "trials": int(p["trials"]), "interactions": step, "search_ms_mean": search_ms,
               "decoded_mean_abs_error": dec_mae, "seconds": time.perf_counter() - t_start,
+              "paired_gaps_m": {o: paired_gap(res["errors"], "densephysnet", o)
+                                for o in ("densephysnet_argmax", "densephysnet_slide", "inverse", "pushnet", *REFERENCES)
+                                if o in res["errors"] and "densephysnet" in res["errors"]},
               "paper": OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}}
     lines = ["| method | distance to target (m) | sd over trials (m) | decoded mean abs. error: friction / mass (kg) |",
              "|---|---|---|---|"]
@@ -344,7 +383,7 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
              + (" (the range the grid reaches on a prior-mean object, measured)" if range_info else "")
              + ". Mean ± std over training seeds of the mean distance over trials; references have no seeds.", ""]
     figures = {"novel_task": _plot(out_dir, exp.name, rows, res["decoded"])}
-    return Analysis(tables, _targets(rows, search_ms), lines, notes, figures)
+    return Analysis(tables, _targets(rows, search_ms, res["errors"]), lines, notes, figures)
 
 
 def _keep_and_merge(exp: DictConfig, results: list[RunResult], live: list[RunResult], kept: dict, res: dict) -> None:
