@@ -308,14 +308,14 @@ def _targets(rows: list[dict], search_ms: float | None, errors: dict | None = No
                 se = d["error_m"]["std"] / np.sqrt(d["error_m"]["n"]) if d["error_m"]["n"] > 1 else None
                 gap = o["mean"] - d["error_m"]["mean"]
                 verdict = ("spread unknown (fewer than 2 seeds)" if se is None else
-                           f"gap {gap:.3f} m, " + ("below by more than 2 standard errors" if gap > 2 * se else
-                                                   "not below by 2 standard errors") + f" ({2 * se:.3f})")
+                           f"gap {gap:.4f} m, " + ("below by more than 2 standard errors" if gap > 2 * se else
+                                                   "not below by 2 standard errors") + f" ({2 * se:.4f})")
             else:
-                verdict = separation(d["error_m"], o, 3)
+                verdict = separation(d["error_m"], o, 4)
             if errors is not None:
                 verdict += "; " + _paired_verdict(paired_gap(errors, "densephysnet", other))
-            out.append(f"- DensePhysNet slide + collide ({d['error_m']['mean']:.3f} m) below {LABELS[other]} "
-                       f"({o['mean']:.3f} m): {verdict}")
+            out.append(f"- DensePhysNet slide + collide ({d['error_m']['mean']:.4f} m) below {LABELS[other]} "
+                       f"({o['mean']:.4f} m): {verdict}")
         if "true_properties" in by:
             ratio = d["error_m"]["mean"] / by["true_properties"]["error_m"]["mean"]
             out.append(f"- within 1.5x of the true-properties reference: {ratio:.2f}x: " + ("**yes**" if ratio <= 1.5 else "**no**"))
@@ -374,8 +374,8 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
              "|---|---|---|---|"]
     for r in rows:
         mae = dec_mae.get(r["name"])
-        lines.append(f"| {r['label']} | {fmt(r['error_m'], 3, seeds=None if r['name'] in REFERENCES else len(seeds))} | "
-                     f"{r['trial_std_m']:.3f} | " + (f"{mae['friction']:.3f} / {mae['mass']:.4f}" if mae else "–") + " |")
+        lines.append(f"| {r['label']} | {fmt(r['error_m'], 4, seeds=None if r['name'] in REFERENCES else len(seeds))} | "
+                     f"{r['trial_std_m']:.4f} | " + (f"{mae['friction']:.3f} / {mae['mass']:.4f}" if mae else "–") + " |")
     notes = [f"{p['trials']} trials on novel shapes with grid properties; the object starts at the workspace centre and is "
              f"explored with {step + 1} balanced-random interactions (the representation is read after {step}); the "
              f"cube (friction 0.25, the lowest this table allows; the paper's is 0.2) starts 0.01 m south of the "
