@@ -62,6 +62,11 @@ probe:
   max_iter: 2000
   per_step: true          # also D_err after each step 0..T-1 (one decoder per step)
   per_step_reps: [R_p, R_v]
+  curve: false            # also probe after every epoch: fit on curve_train_sequences train sequences, scored on the
+                          # epoch's validation sequences (train.val_sequences of the test split); history.json, report
+  curve_train_sequences: 500
+  curve_reps: [R_p, R_m]  # R_m: the memory's own state (DensePhysNet)
+  curve_per_step: true
 
 hydra:
   run:

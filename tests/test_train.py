@@ -507,3 +507,37 @@ def test_probe_by_kind_finds_the_interaction_that_carries_the_property():
         assert out[prop]["mean_after"]["collide"] < 1.0, out[prop]
         assert out[prop]["mean_after"]["slide"] > 6.0, out[prop]
         assert np.nanmax(out[prop]["after"]["collide"]) < np.nanmin(out[prop]["after"]["slide"]), out[prop]
+
+
+def test_the_last_per_epoch_probe_equals_the_final_probe(smoke_run):
+    """probe.curve: every epoch's validation entry holds a probe record; with the final probe's
+    fit and score sets (all train sequences, all test sequences) the last one is the final probe."""
+    torch.set_num_threads(2)
+    metrics = run(_compose(_overrides(smoke_run, "curve", "train.epochs=2", "probe.curve=true",
+                                      "probe.curve_train_sequences=null", "probe.per_step_reps=[R_p,R_m]")))
+    folder = smoke_run["run_dir"] / "curve"
+    history = json.loads((folder / "history.json").read_text())
+    assert [h["epoch"] for h in history["val"]] == [1, 2]
+    assert all("probe" in h for h in history["val"]) and metrics["val_history"] == history["val"]
+    assert history["val"][1]["train_seconds"] > history["val"][0]["train_seconds"] > 0
+    last, final = history["val"][-1]["probe"], metrics["probe"]
+    for rep in ("R_p", "R_m"):
+        for prop in ("friction", "mass"):
+            got, ref = last[rep][prop], final["last_step"][rep][prop]
+            assert got["d_err"] == ref["d_err"]
+            assert got["ridge"] == ref["ridge_abs_bin_error"]
+            assert got["steps_mean_d_err"] == ref["steps_mean_d_err"]
+            assert got["steps_mean_ridge"] == ref["ridge_steps_mean_abs_bin_error"]
+            assert got["per_step_d_err"] == final["per_step"][rep][prop]
+            assert got["per_step_ridge"] == final["per_step_ridge"][rep][prop]
+    assert last["middle"]["friction"] == final["last_step"]["R_p"]["friction"]["middle"]
+    assert (folder / "learning_curve.png").is_file()
+    assert "Learning curve of the representation" in (folder / "report.md").read_text()
+
+
+@pytest.mark.parametrize("reps", ["[]", "[R_x]"])
+def test_a_bad_curve_representation_is_refused_naming_the_field(reps):
+    from densephys.config import probe_config_from
+
+    with pytest.raises(ConfigError, match="probe.curve_reps"):
+        probe_config_from(_compose([*SMOKE, f"probe.curve_reps={reps}"]).probe)

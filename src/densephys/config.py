@@ -16,6 +16,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from densephys import keys
 from densephys.models import available_models, build_config
 __all__ = ["ConfigError", "DEVICES", "TrainConfig", "ProbeConfig", "model_name_from", "model_config_from", "train_config_from",
            "probe_config_from", "resolve_device", "non_semantic_fields", "schema_of"]
@@ -128,7 +129,17 @@ class ProbeConfig:
         C: inverse L2 strength of the logistic regressions.
         max_iter: lbfgs iterations.
         per_step: also decode at every step 0..T-1 (one decoder per step).
-        per_step_reps: the representations decoded per step (``R_p``, ``R_v``).
+        per_step_reps: the representations decoded per step (``R_p``, ``R_v``, ``R_m``).
+        curve: also probe after every epoch (the learning curve of the representation; each
+            epoch's entry of ``history.json`` / ``metrics.json["val_history"]`` gets a ``probe``
+            record, the report a figure, wandb ``curve/*``): decoders fit on the first
+            ``curve_train_sequences`` train-split sequences, scored on the per-epoch validation
+            sequences (the first ``train.val_sequences`` of the test split: a fixed subset).
+        curve_train_sequences: train-split sequences the per-epoch decoders are fit on (null:
+            ``train_sequences``). With ``curve_train_sequences == train_sequences`` and
+            ``train.val_sequences`` null, the last epoch's curve entry is the final probe's.
+        curve_reps: the representations the per-epoch probe decodes (those the model writes).
+        curve_per_step: the per-epoch probe also decodes every step (one decoder per step).
     """
 
     enabled: bool = True
@@ -141,15 +152,20 @@ class ProbeConfig:
     max_iter: int = 2000
     per_step: bool = True
     per_step_reps: tuple[str, ...] = ("R_p", "R_v")
+    curve: bool = False
+    curve_train_sequences: int | None = 500
+    curve_reps: tuple[str, ...] = ("R_p", "R_m")
+    curve_per_step: bool = True
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "per_step_reps", tuple(self.per_step_reps))
-        bad = [r for r in self.per_step_reps if r not in ("R_p", "R_v")]
-        if bad:
-            raise ConfigError(f"probe.per_step_reps must name R_p and/or R_v, got {list(self.per_step_reps)!r}")
+        for name in ("per_step_reps", "curve_reps"):
+            reps = tuple(getattr(self, name))
+            object.__setattr__(self, name, reps)
+            if any(r not in keys.REPRESENTATIONS for r in reps) or (name == "curve_reps" and not reps):
+                raise ConfigError(f"probe.{name} must name some of {list(keys.REPRESENTATIONS)}, got {list(reps)!r}")
         if self.train_split not in ("train", "test"):
             raise ConfigError(f"probe.train_split must be 'train' or 'test', got {self.train_split!r}")
-        for name in ("train_sequences", "test_sequences"):
+        for name in ("train_sequences", "test_sequences", "curve_train_sequences"):
             if getattr(self, name) is not None:
                 _positive_int("probe", name, getattr(self, name), minimum=2)
         _positive_int("probe", "pool", self.pool, minimum=1)

@@ -122,7 +122,7 @@ def evaluate_loss(model, data: Sequences, batch_size: int = 32, progress: bool =
     return total / max(n, 1)
 
 
-REPS = {"R_p": keys.R_P, "R_v": keys.R_V}  # the names of densephys.probes.REP_NAMES
+REPS = {"R_p": keys.R_P, "R_v": keys.R_V, "R_m": keys.R_M}  # the names of densephys.probes.REP_NAMES
 """Representation names (as in the probe results) and the tensordict keys they are read from."""
 
 

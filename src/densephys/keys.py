@@ -41,7 +41,7 @@ Action (the env's action spec is the composite ``ACTION``; see :mod:`densephys.e
   by policies with :func:`densephys.envs.actions.encode_action`.
 
 Model outputs (:mod:`densephys.models`): ``PRED_FLOW`` ``[2, H, W]``, ``ACTION_LOGITS`` (inverse
-model), ``R_V`` / ``R_P`` / ``R_A``
+model), ``R_V`` / ``R_P`` / ``R_A`` / ``R_M`` (the memory's own state)
 ``[C, H', W']`` and the recurrent state ``MODEL_STATE`` (R_a of the previous step), which is read
 at the root and written to ``("next", MODEL_STATE)``.
 
@@ -97,6 +97,10 @@ PRED_FLOW = "flow_pred"
 R_V = "R_v"
 R_P = "R_p"
 R_A = "R_a"
+R_M = "R_m"
+"""DensePhysNet: the memory's own state after each step, in that step's frame (``DensePhysNetOutput.r_m``)."""
+REPRESENTATIONS = (R_P, R_V, R_M)
+"""The representations a probe decodes; their keys are also their names in the probe results."""
 MODEL_STATE = "densephys_state"
 ACTION_LOGITS = "action_logits"
 """Inverse model: nested ``(ACTION_LOGITS, field)`` logits of each action field."""

@@ -42,6 +42,8 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import LinearSVC
 
+from densephys import keys
+
 __all__ = [
     "d_err",
     "d_err_random",
@@ -602,8 +604,9 @@ def ridge_bin_errors(train_feats, train_bins, test_feats, test_bins, num_bins: i
 
 # ----------------------------------------------------------------------------- the main job's probe
 
-REP_NAMES = ("R_p", "R_v")
-"""The representations a probe decodes, by their names in the probe results."""
+REP_NAMES = keys.REPRESENTATIONS
+"""The representations a probe decodes, by their names in the probe results (``R_m``: the memory's
+own state, written by DensePhysNet, ``keys.R_M``)."""
 
 
 def probe_properties(

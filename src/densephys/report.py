@@ -11,6 +11,9 @@ history and a few flow examples and writes:
 - ``d_err.png``: D_err bars of R_p and R_v (where the model has one) for friction and mass
   beside random and predict-the-middle;
 - ``d_err_per_step.png``: D_err after each step;
+- ``learning_curve.png``: the per-epoch probe (``probe.curve``): D_err and the ridge read-out of
+  R_p and the memory's state R_m per epoch, at the last step and on the steps averaged, against
+  the training seconds;
 - ``report.md``: the numbers and the plots.
 """
 
@@ -21,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["write_report"]
+__all__ = ["write_report", "plot_learning_curves", "curve_rows"]
 
 
 def pyplot():
@@ -182,6 +185,7 @@ def write_report(folder: str | Path, metrics: dict, history: dict, examples: lis
         lines += ["Flow examples (hue = direction, brightness = magnitude):", "", "![flow](flow_examples.png)", ""]
     if probe:
         lines += _probe_section(probe, figures)
+    lines += _curve_section(history, figures)
     lines += ["All numbers: `metrics.json`; training curve: `history.json`.", ""]
     (folder / "report.md").write_text("\n".join(lines))
     return figures
@@ -192,6 +196,8 @@ def _figures(folder: Path, history: dict, examples: list[dict], probe: dict | No
     for name, p in (("loss", _plot_loss(folder, history, has_flow)), ("flow_examples", _plot_flow(folder, examples))):
         if p is not None:
             figures[name] = p
+    if any("probe" in h for h in history.get("val") or []):
+        figures["learning_curve"] = plot_learning_curves(folder / "learning_curve.png", {"": history["val"]})
     if probe:
         figures["d_err"] = _plot_d_err(folder, probe)
         p = _plot_d_err_steps(folder, probe)
@@ -343,4 +349,71 @@ def _probe_section(probe: dict, figures: dict[str, Path]) -> list[str]:
         lines.append("")
         if "d_err_per_step" in figures:
             lines += ["![d_err per step](d_err_per_step.png)", ""]
+    return lines
+
+
+# ----------------------------------------------------------------------------- learning curves
+
+CURVE_PANELS = (("d_err", "D_err, last step"), ("ridge", "ridge |bin error|, last step"),
+                ("steps_mean_ridge", "ridge |bin error|, steps averaged"))
+
+
+def curve_rows(val_history: list[dict]) -> list[dict]:
+    """The per-epoch entries of a run's validation history that hold a curve probe."""
+    return [h for h in val_history if "probe" in h]
+
+
+def plot_learning_curves(path: str | Path, runs: dict[str, list[dict]]) -> Path:
+    """One figure of per-epoch probe curves (friction and mass by rows, :data:`CURVE_PANELS` by
+    columns) of one or more runs, ``{label: val_history}``, against the training seconds (the
+    probe's own time not counted); R_p solid, R_m dashed; predict-the-middle dotted."""
+    plt = pyplot()
+    path = Path(path)
+    fig, axes = plt.subplots(2, len(CURVE_PANELS), figsize=(4 * len(CURVE_PANELS), 6), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (label, hist) in enumerate(runs.items()):
+        rows = curve_rows(hist)
+        if not rows:
+            continue
+        x = [h.get("train_seconds", h["epoch"]) for h in rows]
+        for i, prop in enumerate(("friction", "mass")):
+            for j, (field, title) in enumerate(CURVE_PANELS):
+                ax = axes[i][j]
+                for rep, ls in (("R_p", "-"), ("R_m", "--")):
+                    ys = [h["probe"][rep][prop][field] for h in rows if rep in h["probe"]]
+                    if len(ys) == len(x):
+                        ax.plot(x, ys, ls, marker="o", ms=3, color=colors[k % len(colors)],
+                                label=f"{label} {rep}".strip())
+                ax.plot(x, [h["probe"]["middle"][prop] for h in rows], ":", color=colors[k % len(colors)], lw=0.8)
+                ax.set_title(f"{prop}: {title}", fontsize=9)
+                ax.set_xlabel("training seconds")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("per-epoch probe (dotted: predict the middle); lower is better", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _curve_section(history: dict, figures: dict[str, Path]) -> list[str]:
+    rows = curve_rows(history.get("val") or [])
+    if not rows:
+        return []
+    reps = [r for r in ("R_p", "R_m") if r in rows[-1]["probe"]]
+    first = rows[-1]["probe"]
+    lines = ["## Learning curve of the representation (per-epoch probe)", "",
+             f"Decoders fit on {first['num_fit']} train-split sequences, scored on the {first['num_scored']} "
+             "validation sequences of every epoch; D_err and ridge |bin error|, friction / mass "
+             f"(predict the middle on these labels: {first['middle']['friction']:.2f} / {first['middle']['mass']:.2f}).",
+             "", "| epoch | train s | " + " | ".join(f"{r} D_err | {r} ridge | {r} ridge, steps avg" for r in reps) + " |",
+             "|---|---|" + "---|---|---|" * len(reps)]
+    for h in rows:
+        cells = []
+        for r in reps:
+            p = h["probe"][r]
+            cells += [f"{p['friction'][f]:.2f} / {p['mass'][f]:.2f}" for f in ("d_err", "ridge", "steps_mean_ridge")]
+        lines.append(f"| {h['epoch']} | {h.get('train_seconds', 0):.0f} | " + " | ".join(cells) + " |")
+    lines.append("")
+    if "learning_curve" in figures:
+        lines += ["![learning curve](learning_curve.png)", ""]
     return lines

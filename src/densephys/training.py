@@ -487,14 +487,16 @@ def _train_epoch(job: Job, t_epoch: float) -> None:
 
 
 def _validate_epoch(job: Job, epoch_s: float) -> dict:
-    """The per-epoch validation entry of ``history.json`` (flow EPE, or the loss of a model without flow)."""
+    """The per-epoch validation entry of ``history.json`` (flow EPE, or the loss of a model without
+    flow), with the learning curve's probe record where ``probe.curve`` is on (:func:`curve_probe`)."""
     from densephys.inference import evaluate_loss, extract_representations
     from densephys.runlog import flow_strip
 
     tcfg, model, val_data, logger, step = job.train, job.model, job.val_data, job.logger, job.global_step
+    curve = job.probe.enabled and job.probe.curve
     if model.predicts_flow:
-        val_out = extract_representations(model, val_data, batch_size=tcfg.eval_batch_size, features=False,
-                                          progress=tcfg.progress, desc="validate",
+        val_out = extract_representations(model, val_data, batch_size=tcfg.eval_batch_size, features=curve,
+                                          pool=job.probe.pool, progress=tcfg.progress, desc="validate",
                                           keep_predictions=1 if logger.enabled else 0)
         val = val_out["flow"]
         if logger.enabled:
@@ -506,13 +508,76 @@ def _validate_epoch(job: Job, epoch_s: float) -> dict:
                     "val/mse": val["mse"], "train/epoch_seconds": epoch_s}, step=step)
         _log(f"epoch {job.epoch}: step {step}, {epoch_s:.0f} s, val EPE {val['epe']:.3f} px "
              f"(zero flow {val['zero_flow_epe']:.3f}, ratio {val['epe_ratio']:.3f})")
-        return {"epoch": job.epoch, "step": step, "epe": val["epe"], "zero_flow_epe": val["zero_flow_epe"],
-                "epe_ratio": val["epe_ratio"], "mse": val["mse"], "epoch_seconds": epoch_s}
+        entry = {"epoch": job.epoch, "step": step, "epe": val["epe"], "zero_flow_epe": val["zero_flow_epe"],
+                 "epe_ratio": val["epe_ratio"], "mse": val["mse"], "epoch_seconds": epoch_s,
+                 "train_seconds": job.train_seconds + epoch_s}
+        if curve:
+            entry["probe"] = curve_probe(job, val_out)
+        return entry
     val_loss = evaluate_loss(model, val_data, batch_size=tcfg.eval_batch_size, progress=tcfg.progress)
     logger.log({"val/loss": val_loss, "train/epoch_seconds": epoch_s}, step=step)
     _log(f"epoch {job.epoch}: step {step}, {epoch_s:.0f} s, val loss {val_loss:.4f} "
          f"(training loss on {len(val_data)} test sequences, eval mode)")
     return {"epoch": job.epoch, "step": step, "loss": val_loss, "epe": None, "epoch_seconds": epoch_s}
+
+
+CURVE_FIELDS = {"d_err": "d_err", "ridge": "ridge_abs_bin_error", "steps_mean_d_err": "steps_mean_d_err",
+                "steps_mean_ridge": "ridge_steps_mean_abs_bin_error"}
+"""The per-epoch probe record's fields and the final probe's names of the same numbers."""
+
+
+def curve_probe(job: Job, val_out: dict) -> dict:
+    """The learning curve's probe of one epoch: 30-way decoders and the ridge read-out of each of
+    ``probe.curve_reps`` that the model writes, fit on the first ``probe.curve_train_sequences``
+    train-split sequences and scored on the epoch's validation sequences (``val_out``, the features
+    of the fixed validation subset), at the last step, on the steps averaged and (with
+    ``probe.curve_per_step``) at every step. Returns ``{rep: {prop: {"d_err", "ridge",
+    "steps_mean_d_err", "steps_mean_ridge", "per_step_d_err" [T], "per_step_ridge" [T]}},
+    "middle": {prop: predict-the-middle's D_err on the scored labels}, "seconds": float}``.
+    """
+    from densephys.inference import extract_representations
+    from densephys.probes import d_err_middle, probe_properties
+
+    t0 = time.perf_counter()
+    pcfg, tcfg = job.probe, job.train
+    n_fit = pcfg.train_sequences if pcfg.curve_train_sequences is None else pcfg.curve_train_sequences
+    fit_data = job.train_data if n_fit is None else job.train_data.select(slice(0, min(n_fit, len(job.train_data))))
+    fit = extract_representations(job.model, fit_data, batch_size=tcfg.eval_batch_size, pool=pcfg.pool,
+                                  progress=tcfg.progress, desc="curve probe fit split")
+    reps = [r for r in pcfg.curve_reps if r in fit and r in val_out]
+    if not reps:
+        raise ConfigError(f"probe.curve_reps={list(pcfg.curve_reps)!r}: model {job.model_name} writes none of them "
+                          f"(it writes {[r for r in keys.REPRESENTATIONS if r in fit]})")
+    labels = ("mass_bin", "friction_bin")
+
+    def pick(d: dict, rep: str) -> dict:
+        return {"R_p": d[rep], **{k: d[k] for k in labels}}  # probe_properties decodes "R_p" (+ "R_v")
+
+    out: dict[str, Any] = {}
+    for rep in reps:
+        res = probe_properties(pick(fit, rep), pick(val_out, rep), C=pcfg.C, max_iter=pcfg.max_iter,
+                               per_step=pcfg.curve_per_step, per_step_reps=("R_p",),
+                               workers=torch.get_num_threads())
+        out[rep] = {}
+        for prop in ("friction", "mass"):
+            last = res["last_step"]["R_p"][prop]
+            rec = {name: float(last[field]) for name, field in CURVE_FIELDS.items()}
+            if pcfg.curve_per_step:
+                rec["per_step_d_err"] = res["per_step"]["R_p"][prop]
+                rec["per_step_ridge"] = res["per_step_ridge"]["R_p"][prop]
+            out[rep][prop] = rec
+    out["middle"] = {prop: float(d_err_middle(val_out[f"{prop}_bin"])) for prop in ("friction", "mass")}
+    out["num_fit"], out["num_scored"] = len(fit_data), int(len(val_out["mass_bin"]))
+    out["seconds"] = time.perf_counter() - t0
+    job.logger.log({f"curve/{rep}_{prop}_{name}": out[rep][prop][name] for rep in reps
+                    for prop in ("friction", "mass") for name in CURVE_FIELDS}, step=job.global_step)
+    _log(f"epoch {job.epoch} curve probe ({out['seconds']:.0f} s; middle {out['middle']['friction']:.2f} / "
+         f"{out['middle']['mass']:.2f}): " + "; ".join(
+             f"{rep} D_err {out[rep]['friction']['d_err']:.2f} / {out[rep]['mass']['d_err']:.2f}, ridge "
+             f"{out[rep]['friction']['ridge']:.2f} / {out[rep]['mass']['ridge']:.2f}, steps averaged ridge "
+             f"{out[rep]['friction']['steps_mean_ridge']:.2f} / {out[rep]['mass']['steps_mean_ridge']:.2f}"
+             for rep in reps))
+    return out
 
 
 def _save_checkpoint(job: Job, train_seconds: float | None = None) -> None:

@@ -77,7 +77,7 @@ def _inputs(batch: tuple[int, ...], h: int = H, w: int = W, seed: int = 0) -> Te
     )
 
 
-OUT_FIELDS = [keys.PRED_FLOW, keys.R_V, keys.R_P, keys.R_A, (keys.NEXT, keys.MODEL_STATE)]
+OUT_FIELDS = [keys.PRED_FLOW, keys.R_V, keys.R_P, keys.R_A, keys.R_M, (keys.NEXT, keys.MODEL_STATE)]
 
 
 # --------------------------------------------------------------------------------------------
@@ -304,6 +304,9 @@ def test_running_mean_of_a_sequence_is_the_mean_of_its_r_p(monkeypatch):
     mean, count = net.running_mean(memory, r_p[:, -1])
     torch.testing.assert_close(mean, r_p.mean(1))
     torch.testing.assert_close(count, torch.full_like(count, 4.0))
+    # R_m, the memory's own state the model writes, is that running mean at every step
+    torch.testing.assert_close(out[keys.R_M][:, -1], r_p.mean(1))
+    torch.testing.assert_close(out[keys.R_M][:, 1], r_p[:, :2].mean(1))
     with pytest.raises(ValueError, match="memory='warp_mean'"):
         DensePhysNet(dataclasses.replace(cfg, memory="warp_both")).running_mean(memory, r_p[:, -1])
 
@@ -389,6 +392,7 @@ def test_paper_memory_is_r_a():
     net = _make_net()
     td = net(_inputs((2,)))
     torch.testing.assert_close(td[keys.NEXT, keys.MODEL_STATE], td[keys.R_A])
+    torch.testing.assert_close(td[keys.R_M], td[keys.R_A])
 
 
 # --------------------------------------------------------------------------------------------

@@ -581,6 +581,10 @@ class DensePhysNetOutput(NamedTuple):
         next_state: ``[N, C, H', W']`` memory for the next step (R_a, warped in "warp" mode;
             ``[N, 2C, H', W']`` R_p and R_a, warped, in "warp_both" mode; ``[N, 2C + 1, H', W']``
             the running mean of R_p and R_a, warped, and the step count in "warp_mean" mode).
+        r_m: ``[N, C, H', W']`` the memory's own state after this step, in this step's frame
+            (before it is moved to the next one): the running mean ``A_t`` of R_p in
+            "warp_mean" mode, R_p in "warp_both" mode, R_a otherwise. The probe decodes it as
+            ``R_m`` beside ``R_p``: what the memory keeps, whether or not R_p reads it back.
     """
 
     flow: torch.Tensor
@@ -588,6 +592,7 @@ class DensePhysNetOutput(NamedTuple):
     r_p: torch.Tensor
     r_a: torch.Tensor
     next_state: torch.Tensor
+    r_m: torch.Tensor
 
 
 class DensePhysNet(TensorDictModuleBase):
@@ -632,7 +637,7 @@ class DensePhysNet(TensorDictModuleBase):
     """
 
     in_keys = [keys.DEPTH, keys.ACTION_VECTOR, keys.IS_INIT, keys.MODEL_STATE]
-    out_keys = [keys.PRED_FLOW, keys.R_V, keys.R_P, keys.R_A, (keys.NEXT, keys.MODEL_STATE)]
+    out_keys = [keys.PRED_FLOW, keys.R_V, keys.R_P, keys.R_A, keys.R_M, (keys.NEXT, keys.MODEL_STATE)]
     predicts_flow: bool = True
     """It writes ``keys.PRED_FLOW`` (see :mod:`densephys.models.registry`)."""
 
@@ -812,13 +817,15 @@ class DensePhysNet(TensorDictModuleBase):
         """
         r_v, r_p, x, memory = self._physical(depth, state, is_init, observed_flow)
         r_a, flow_feat, flow = self._motion(r_p, action_vector, depth.shape[-2:])
+        r_m = r_a
         if self.config.memory == "warp":
             next_state = forward_splat(r_a, flow_feat)  # flow detached inside
         elif self.config.memory == "warp_both":
+            r_m = r_p
             next_state = forward_splat(torch.cat([r_p, r_a.to(r_p.dtype)], 1), flow_feat)
         elif self.config.memory == "warp_mean":
-            mean, count = self.running_mean(memory, r_p)
-            next_state = torch.cat([forward_splat(torch.cat([mean, r_a.to(r_p.dtype)], 1), flow_feat), count], 1)
+            r_m, count = self.running_mean(memory, r_p)
+            next_state = torch.cat([forward_splat(torch.cat([r_m, r_a.to(r_p.dtype)], 1), flow_feat), count], 1)
         else:
             next_state = r_a
         if self.config.previous_depth:  # this frame's depth, packed, for the next step's encoder
@@ -826,7 +833,7 @@ class DensePhysNet(TensorDictModuleBase):
             next_state = torch.cat([next_state, packed], 1)
             if self.config.channels_last:
                 next_state = next_state.contiguous(memory_format=torch.channels_last)
-        return DensePhysNetOutput(flow, r_v, r_p, r_a, next_state)
+        return DensePhysNetOutput(flow, r_v, r_p, r_a, next_state, r_m)
 
     def running_mean(self, memory: torch.Tensor, r_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``memory="warp_mean"``: the running mean of R_p over the steps so far, this one included,
@@ -974,7 +981,7 @@ class DensePhysNet(TensorDictModuleBase):
 
         return flat(depth), flat(action), flat(is_init), flat(state), flat(observed)
 
-    _OUT_KEYS = {"flow": keys.PRED_FLOW, "r_v": keys.R_V, "r_p": keys.R_P, "r_a": keys.R_A,
+    _OUT_KEYS = {"flow": keys.PRED_FLOW, "r_v": keys.R_V, "r_p": keys.R_P, "r_a": keys.R_A, "r_m": keys.R_M,
                  "next_state": (keys.NEXT, keys.MODEL_STATE)}
 
     def _write(self, td: TensorDictBase, out: DensePhysNetOutput | dict, batch: torch.Size) -> None:
