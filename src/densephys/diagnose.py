@@ -1,0 +1,107 @@
+"""Diagnose a trained run's memory: ``python -m densephys.diagnose run=<run folder> [split=test]
+[sequences=200] [batch_size=50] [threads=2]``.
+
+Prints, and writes to ``<run folder>/diagnostics.json``, the three measurements of
+:mod:`densephys.diagnostics` on the first ``sequences`` sequences of the run's ``split``
+(``test``: novel shapes, the split the probe scores): the aggregator's gate on object and
+background cells per step, the change of the last step's flow when another sequence's memory is
+swapped in, and the validation loss split into the objects' interior, a 2-px ring and the
+background, also with each object's mean flow made exact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+
+__all__ = ["DiagnoseConfig", "main"]
+
+
+@dataclasses.dataclass
+class DiagnoseConfig:
+    run: str = "???"
+    split: str = "test"
+    sequences: int = 200
+    batch_size: int = 50
+    threads: int = 2
+
+
+def parse(args: list[str]) -> DiagnoseConfig:
+    """``key=value`` arguments -> a validated :class:`DiagnoseConfig` (a bad key or value raises
+    ``ValueError`` naming it)."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        cfg = OmegaConf.merge(OmegaConf.structured(DiagnoseConfig), OmegaConf.from_dotlist(args))
+        out = DiagnoseConfig(**OmegaConf.to_container(cfg, throw_on_missing=True))
+    except OmegaConfBaseException as e:
+        raise ValueError(str(e).splitlines()[0] + " (expected run=<run folder> and some of split, sequences, "
+                         "batch_size, threads)") from None
+    if out.split not in ("train", "test"):
+        raise ValueError(f"split must be 'train' or 'test', got {out.split!r}")
+    for name in ("sequences", "batch_size", "threads"):
+        if getattr(out, name) < 1 + (name == "sequences"):
+            raise ValueError(f"{name} must be >= {1 + (name == 'sequences')}, got {getattr(out, name)!r}")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from pathlib import Path
+
+    from densephys.cli import check_overrides
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if (code := check_overrides(args, __doc__)) is not None:
+        return code
+    try:
+        dcfg = parse(args)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    import torch
+    from omegaconf import OmegaConf
+
+    from densephys.data.sequences import load_sequences
+    from densephys.data.splits import dataset_path
+    from densephys.diagnostics import gate_by_region, loss_split, memory_swap
+    from densephys.runs import load_checkpoint, load_trained_model, write_json
+
+    folder = Path(dcfg.run)
+    try:
+        model = load_trained_model(folder)
+    except FileNotFoundError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if not hasattr(model, "aggregator"):
+        print(f"error: run={folder}: model {type(model).__name__} has no memory gate to diagnose (DensePhysNet only)",
+              file=sys.stderr)
+        return 2
+    torch.set_num_threads(dcfg.threads)
+    cfg = OmegaConf.create(load_checkpoint(folder / "checkpoint.pt")["config"])
+    data = load_sequences(dataset_path(cfg, dcfg.split), dcfg.sequences)
+    gate = gate_by_region(model, data, dcfg.batch_size)
+    swap = memory_swap(model, data, dcfg.batch_size)
+    split = loss_split(model, data, dcfg.batch_size)
+    res = {"run": str(folder), "split": dcfg.split, "sequences": len(data), "gate": gate, "memory_swap": swap,
+           "loss_split": split}
+    write_json(folder / "diagnostics.json", res)
+    print(f"{folder}: {len(data)} {dcfg.split}-split sequences of {data.steps} steps")
+    print("gate (1 = overwrite with this frame, 0 = keep the memory), per step:")
+    for region in ("object", "background"):
+        print(f"  {region:10s} " + " ".join(f"{g:.3f}" for g in gate[region]))
+    print(f"memory swap at the last step: the flow moves {swap['swap_change']:.3f} px on object pixels "
+          f"({100 * swap['ratio']:.0f}% of the model's EPE {swap['own_epe']:.3f} px; EPE with the swapped memory "
+          f"{swap['swap_epe']:.3f}; zero flow {swap['zero_flow_epe']:.3f})")
+    print(f"squared flow error (MSE {split['mse']:.4f}): "
+          + ", ".join(f"{r} {100 * split['share'][r]:.0f}% ({100 * split['pixels'][r]:.1f}% of pixels, "
+                      f"MSE {split['mse_by_region'][r]:.3f})" for r in ("interior", "ring", "background")))
+    print(f"with each object's mean flow made exact: MSE {split['mse_mean_replaced']:.4f} "
+          f"({100 * split['translation_share']:.0f}% of the loss is the objects' mean motion)")
+    print(f"written: {folder / 'diagnostics.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,195 @@
+"""Why a trained DensePhysNet does or does not keep what its interactions showed: three
+measurements on a run's model and a dataset, each a question with a number for an answer.
+
+- :func:`gate_by_region`: the aggregator's gate ``S(g(R_v) [+ h(M)])`` averaged over channels, on
+  the object's feature cells and on the background, per step. 1 means "overwrite the memory with
+  this frame's evidence", 0 "keep the memory".
+- :func:`memory_swap`: how much the last step's predicted flow changes when another sequence's
+  memory is swapped in (the state the step before wrote, from the next sequence of the batch), on
+  the last frame's object pixels, beside the model's own error there. Near 0: the prediction does
+  not read the memory, whatever it holds.
+- :func:`loss_split`: the validation squared flow error split into the objects' interior, a 2-px
+  ring about their outline (both sides) and the background, and the same error with each object's
+  mean predicted flow replaced by its true mean (what is left is the error of the motion's shape:
+  rotation and spread; what goes is the error of the object's translation, the part mass and
+  friction govern).
+
+``python -m densephys.diagnose run=<run folder> [split=test] [sequences=200]`` prints all three
+(:mod:`densephys.diagnose`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from densephys import keys
+from densephys.data.sequences import Sequences, iterate_batches
+from densephys.probes import mask_to_rep_resolution
+
+__all__ = ["gate_by_region", "memory_swap", "loss_split", "region_masks", "RING_PX"]
+
+RING_PX = 2
+"""Half-width of the ring about each object's outline in :func:`loss_split`, in pixels."""
+
+
+def _check_model(model) -> None:
+    if not hasattr(model, "aggregator") or not hasattr(model, "step"):
+        raise ValueError(f"diagnostics need a DensePhysNet (with an aggregator and step()), got {type(model).__name__}")
+
+
+def _steps(model, td, state=None, capture_gate: bool = False):
+    """Run ``model`` step by step over a ``[B, T]`` input; returns per-step outputs (and gates)."""
+    gates: list[torch.Tensor] = []
+    logits: dict[str, torch.Tensor] = {}
+    hooks = []
+    if capture_gate:
+        agg = model.aggregator
+        hooks.append(agg.g.register_forward_hook(lambda m, i, o: logits.__setitem__("g", o)))
+        if agg.h is not None:
+            hooks.append(agg.h.register_forward_hook(lambda m, i, o: logits.__setitem__("h", o)))
+    outs, states = [], []
+    try:
+        for t in range(td.batch_size[1]):
+            states.append(state)
+            out = model.step(td[keys.DEPTH][:, t].contiguous(), td[keys.ACTION_VECTOR][:, t].contiguous(), state,
+                             td[keys.IS_INIT][:, t], td[keys.FLOW][:, t].contiguous())
+            if capture_gate:
+                gates.append(torch.sigmoid(logits["g"] + logits.get("h", 0.0)).float())
+            outs.append(out)
+            state = out.next_state
+    finally:
+        for h in hooks:
+            h.remove()
+    return outs, states, gates
+
+
+@torch.no_grad()
+def gate_by_region(model, data: Sequences, batch_size: int = 50, slot: int | None = None) -> dict[str, list[float]]:
+    """Mean gate on object cells (any object, or object ``slot``) and on background cells, per step.
+
+    Returns ``{"object": [T], "background": [T]}`` (channel- and cell-averaged gate values).
+    """
+    _check_model(model)
+    model.eval()
+    sums = {"object": np.zeros(data.steps), "background": np.zeros(data.steps)}
+    counts = {"object": np.zeros(data.steps), "background": np.zeros(data.steps)}
+    for idx in iterate_batches(len(data), batch_size, shuffle=False):
+        td = data.model_input(idx)
+        _, _, gates = _steps(model, td, capture_gate=True)
+        seg = td[keys.SEGMENTATION]
+        for t, gate in enumerate(gates):
+            g = gate.mean(1)  # [B, h, w]
+            obj = seg[:, t] > 0 if slot is None else seg[:, t] == slot + 1
+            obj = mask_to_rep_resolution(obj, *g.shape[-2:])
+            for name, m in (("object", obj), ("background", ~obj)):
+                sums[name][t] += float(g[m].sum())
+                counts[name][t] += int(m.sum())
+    return {k: (sums[k] / np.maximum(counts[k], 1)).tolist() for k in sums}
+
+
+@torch.no_grad()
+def memory_swap(model, data: Sequences, batch_size: int = 50) -> dict[str, float]:
+    """The last step run with the next sequence's memory (a batch rolled by one) in place of its own.
+
+    Returns ``{"swap_change": mean |flow(own memory) - flow(swapped memory)| (px) on the last frame's
+    object pixels, "own_epe": the model's EPE there, "zero_flow_epe": the true flow's mean magnitude
+    there, "swap_epe": the EPE with the swapped memory, "ratio": swap_change / own_epe}``.
+    """
+    _check_model(model)
+    model.eval()
+    if len(data) < 2 or data.steps < 2:
+        raise ValueError(f"memory_swap needs at least 2 sequences of at least 2 steps, got {len(data)} of {data.steps}")
+    tot = {"swap_change": 0.0, "own_epe": 0.0, "zero_flow_epe": 0.0, "swap_epe": 0.0}
+    n_px = 0
+    last = data.steps - 1
+    for idx in iterate_batches(len(data), max(batch_size, 2), shuffle=False):
+        if len(idx) < 2:  # a last batch of one: pair it with the sequence before
+            idx = torch.cat([idx - 1, idx])
+        td = data.model_input(idx)
+        outs, states, _ = _steps(model, td)
+        state = states[last]
+        swapped = model.step(td[keys.DEPTH][:, last].contiguous(), td[keys.ACTION_VECTOR][:, last].contiguous(),
+                             None if state is None else state.roll(1, 0), td[keys.IS_INIT][:, last],
+                             td[keys.FLOW][:, last].contiguous()).flow.float()
+        own = outs[last].flow.float()
+        true = data.flow[idx][:, last].float()
+        m = (data.segmentation[idx][:, last] > 0)
+        norm = lambda x: torch.linalg.vector_norm(x, dim=1)[m]  # noqa: E731
+        tot["swap_change"] += float(norm(own - swapped).sum())
+        tot["own_epe"] += float(norm(own - true).sum())
+        tot["swap_epe"] += float(norm(swapped - true).sum())
+        tot["zero_flow_epe"] += float(norm(true).sum())
+        n_px += int(m.sum())
+    out = {k: v / max(n_px, 1) for k, v in tot.items()}
+    out["ratio"] = out["swap_change"] / max(out["own_epe"], 1e-12)
+    return out
+
+
+def region_masks(seg: torch.Tensor, ring: int = RING_PX) -> dict[str, torch.Tensor]:
+    """``[N, H, W]`` segmentation -> bool masks ``interior`` (object pixels ``ring`` px or more from
+    the outline), ``ring`` (pixels within ``ring`` px of it, inside or outside) and ``background``."""
+    obj = (seg > 0).float().unsqueeze(1)
+    k = 2 * ring + 1
+    dilated = F.max_pool2d(obj, k, stride=1, padding=ring) > 0
+    eroded = -F.max_pool2d(-obj, k, stride=1, padding=ring) > 0
+    dilated, eroded = dilated[:, 0], eroded[:, 0]
+    return {"interior": eroded, "ring": dilated & ~eroded, "background": ~dilated}
+
+
+def _mean_replaced(pred: torch.Tensor, true: torch.Tensor, seg: torch.Tensor) -> torch.Tensor:
+    """``pred`` ``[N, 2, H, W]`` with each object's mean flow (over its pixels in ``seg``) replaced by
+    the true one's."""
+    out = pred.clone()
+    for k in seg.unique().tolist():
+        if k == 0:
+            continue
+        m = (seg == k).unsqueeze(1)  # [N, 1, H, W]
+        cnt = m.sum((2, 3), keepdim=True).clamp_min(1)
+        shift = ((true - pred) * m).sum((2, 3), keepdim=True) / cnt  # [N, 2, 1, 1]
+        out = out + shift * m
+    return out
+
+
+@torch.no_grad()
+def loss_split(model, data: Sequences, batch_size: int = 50, ring: int = RING_PX) -> dict[str, Any]:
+    """The squared flow error of every step by region, and with the objects' mean flows made exact.
+
+    Returns ``{"mse": total mean squared error (per pixel and channel, the training loss),
+    "share": {region: its part of the summed squared error}, "mse_by_region": {region: mean squared
+    error per pixel there}, "pixels": {region: fraction of pixels}, "mse_mean_replaced": the total
+    with each object's mean predicted flow replaced by the truth's, "translation_share": 1 -
+    mse_mean_replaced / mse (the part of the loss that is the objects' mean motion)}``.
+    """
+    _check_model(model)
+    model.eval()
+    regions = ("interior", "ring", "background")
+    sq = dict.fromkeys(regions, 0.0)
+    px = dict.fromkeys(regions, 0)
+    total_sq, replaced_sq, total_px = 0.0, 0.0, 0
+    for idx in iterate_batches(len(data), batch_size, shuffle=False):
+        td = data.model_input(idx)
+        outs, _, _ = _steps(model, td)
+        for t, out in enumerate(outs):
+            pred, true = out.flow.float(), data.flow[idx][:, t].float()
+            seg = data.segmentation[idx][:, t]
+            err = (pred - true).square().sum(1)  # [N, H, W], both channels
+            for name, m in region_masks(seg, ring).items():
+                sq[name] += float(err[m].sum())
+                px[name] += int(m.sum())
+            total_sq += float(err.sum())
+            total_px += err.numel()
+            replaced_sq += float((_mean_replaced(pred, true, seg) - true).square().sum())
+    denom = 2 * total_px  # per pixel and channel, as the training MSE
+    mse = total_sq / denom
+    return {
+        "mse": mse,
+        "share": {r: sq[r] / max(total_sq, 1e-30) for r in regions},
+        "mse_by_region": {r: sq[r] / max(2 * px[r], 1) for r in regions},
+        "pixels": {r: px[r] / max(total_px, 1) for r in regions},
+        "mse_mean_replaced": replaced_sq / denom,
+        "translation_share": 1.0 - replaced_sq / max(total_sq, 1e-30),
+    }

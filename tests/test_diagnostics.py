@@ -1,0 +1,101 @@
+"""densephys.diagnostics and the ``densephys.diagnose`` app: gate, memory swap, loss split."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from densephys.data.sequences import Sequences
+from densephys.diagnose import main, parse
+from densephys.diagnostics import _mean_replaced, gate_by_region, loss_split, memory_swap, region_masks
+from densephys.models import DensePhysNet, DensePhysNetConfig
+
+H = W = 16
+N, T = 5, 3
+CFG = DensePhysNetConfig(channels=8, num_res_blocks=1, action_hidden=(16,), predictor_channels=(8,), image_size=(H, W),
+                         downsample=2, norm="group", memory="warp_mean", observed_flow=True)
+
+
+def _sequences(seed: int = 0) -> Sequences:
+    g = torch.Generator().manual_seed(seed)
+    seg = torch.zeros(N, T, H, W, dtype=torch.uint8)
+    seg[:, :, 4:10, 5:11] = 1
+    flow = torch.randn(N, T, 2, H, W, generator=g) * (seg > 0).unsqueeze(2)
+    is_init = torch.zeros(N, T, 1, dtype=torch.bool)
+    is_init[:, 0] = True
+    depth = 0.5 + 0.05 * torch.rand(N, T, 1, H, W, generator=g)
+    labels = torch.randint(0, 30, (N, 1), generator=g)
+    return Sequences(depth=depth, action=torch.rand(N, T, CFG.action_dim, generator=g), is_init=is_init, flow=flow,
+                     segmentation=seg, next_depth=depth, next_segmentation=seg, mass_bin=labels, friction_bin=labels,
+                     material=torch.zeros(N, 1, dtype=torch.long), index=torch.arange(N))
+
+
+def _net(gate_bias: float | None = None) -> DensePhysNet:
+    torch.manual_seed(0)
+    net = DensePhysNet(CFG).eval()
+    if gate_bias is not None:
+        with torch.no_grad():
+            net.aggregator.g.weight.zero_()
+            net.aggregator.g.bias.fill_(gate_bias)
+    return net
+
+
+def test_region_masks_of_a_square():
+    seg = torch.zeros(1, 12, 12, dtype=torch.uint8)
+    seg[0, 2:9, 2:9] = 1  # 7x7 object
+    m = region_masks(seg, ring=2)
+    assert int(m["interior"].sum()) == 3 * 3  # 2 px eroded from each side
+    assert int(m["ring"].sum()) == 11 * 11 - 3 * 3  # dilated by 2 (clipped at 0: rows 0..10) minus interior
+    assert int(m["background"].sum()) == 144 - 11 * 11
+    assert not (m["interior"] & m["ring"]).any() and not (m["ring"] & m["background"]).any()
+
+
+def test_mean_replaced_removes_a_rigid_shift_exactly():
+    seg = torch.zeros(2, 8, 8, dtype=torch.uint8)
+    seg[:, 1:4, 1:4], seg[:, 5:7, 5:7] = 1, 2
+    true = torch.randn(2, 2, 8, 8)
+    pred = true + torch.tensor([1.5, -2.0]).view(1, 2, 1, 1) * (seg == 1).unsqueeze(1) \
+        + torch.tensor([0.5, 0.5]).view(1, 2, 1, 1) * (seg == 2).unsqueeze(1)
+    torch.testing.assert_close(_mean_replaced(pred, true, seg), true)
+
+
+def test_gate_is_the_sigmoid_of_its_bias_on_every_cell():
+    gate = gate_by_region(_net(gate_bias=0.7), _sequences(), batch_size=2)
+    expected = float(torch.sigmoid(torch.tensor(0.7)))
+    for region in ("object", "background"):
+        assert gate[region] == pytest.approx([expected] * T, abs=1e-6)
+
+
+def test_memory_swap_is_zero_when_the_gate_ignores_the_memory():
+    data = _sequences()
+    shut = memory_swap(_net(gate_bias=100.0), data, batch_size=2)  # gate 1: the memory never reaches R_p
+    assert shut["swap_change"] == 0.0 and shut["swap_epe"] == shut["own_epe"]
+    assert shut["zero_flow_epe"] > 0
+    open_ = memory_swap(_net(gate_bias=-100.0), data, batch_size=2)  # gate 0: R_p is the memory
+    assert open_["swap_change"] > 0
+
+
+def test_loss_split_total_is_the_training_mse_and_the_shares_add_up():
+    data, net = _sequences(), _net()
+    split = loss_split(net, data, batch_size=2)
+    td = data.training_input(slice(0, N))
+    with torch.no_grad():
+        _, stats = net.training_loss(td)
+    assert split["mse"] == pytest.approx(float(stats["mse"]), rel=1e-5)
+    assert sum(split["share"].values()) == pytest.approx(1.0)
+    assert sum(split["pixels"].values()) == pytest.approx(1.0)
+    assert 0.0 <= split["mse_mean_replaced"] <= split["mse"]
+
+
+@pytest.mark.parametrize("args, match", [(["sequences=1", "run=x"], "sequences must be >= 2"),
+                                         (["split=val", "run=x"], "split must be"),
+                                         (["run=x", "colour=red"], "colour"),
+                                         ([], "run")])
+def test_bad_arguments_are_refused_naming_the_field(args, match):
+    with pytest.raises(ValueError, match=match):
+        parse(args)
+
+
+def test_the_app_refuses_a_folder_without_a_checkpoint(tmp_path, capsys):
+    assert main([f"run={tmp_path}"]) == 2
+    assert "no checkpoint.pt" in capsys.readouterr().err
