@@ -140,7 +140,7 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
     return {k: torch.stack(v, 1) for k, v in outs.items()}
 
 
-@pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean"])
+@pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean", "evidence"])
 @pytest.mark.parametrize("train", [False, True])
 @pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "gate_reads_memory"])
 def test_step_mode_equals_sequence_mode(memory, train, extra):
@@ -386,6 +386,43 @@ def test_is_init_zeroes_state(memory):
     torch.testing.assert_close(run(True, state), zero)
     torch.testing.assert_close(run(False, torch.zeros_like(state)), zero)
     assert not torch.allclose(run(False, state), zero)  # the state is used when not init
+
+
+def test_evidence_memory_is_the_confidence_weighted_mean_of_the_evidence(monkeypatch):
+    """memory="evidence": with the warp the identity and a constant confidence, R_p at step t is the
+    mean of the evidence of steps 0..t (the same evidence at every step: that evidence), W counts
+    the confidence, and R_m is R_p."""
+    import densephys.models.densephysnet as dpn
+
+    monkeypatch.setattr(dpn, "forward_splat", lambda features, flow: features)
+    cfg = dataclasses.replace(TINY, memory="evidence", downsample=2, norm="group")
+    net = DensePhysNet(cfg).eval()
+    c = cfg.channels
+    assert net.state_shape() == (2 * c, H // 2, W // 2)
+    evidence = [torch.randn(2, c, H // 2, W // 2) for _ in range(3)]
+    calls = iter(evidence * 2)
+    monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: next(calls))
+    with torch.no_grad():
+        net.confidence.weight.zero_()
+        net.confidence.bias.fill_(0.5)
+    conf = float(torch.nn.functional.softplus(torch.tensor(0.5))) + dpn._MIN_CONFIDENCE
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        out = net(td)
+    for t in range(3):
+        torch.testing.assert_close(out[keys.R_P][:, t], torch.stack(evidence[: t + 1]).mean(0))
+        torch.testing.assert_close(out[keys.NEXT, keys.MODEL_STATE][:, t, c:], torch.full((2, c, H // 2, W // 2),
+                                                                                         conf * (t + 1)))
+    torch.testing.assert_close(out[keys.R_M], out[keys.R_P])
+    # the same evidence at every step is held as it is
+    same = evidence[0]
+    monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: same)
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        out = net(td)
+    torch.testing.assert_close(out[keys.R_P][:, -1], same)
+    assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, memory="warp"), H, W) == (
+        3 * c * c * (H // 2) * (W // 2))
 
 
 def test_paper_memory_is_r_a():

@@ -40,6 +40,14 @@ Memory (``DensePhysNetConfig.memory``). The recurrent state ``keys.MODEL_STATE``
   every interaction, where the gate of the other modes can only keep or overwrite it: measured
   on ``"warp_both"``, a ridge read-out of R_p averaged over a sequence's steps decodes friction
   and mass better than R_p of its last step (docs/notebook.md, "More attempts").
+- ``"evidence"`` (not in the paper): R_p *is* the memory. The aggregator's output is this step's
+  evidence ``E_t``; a 1x1 conv gives its per-pixel, per-channel confidence
+  ``c_t = softplus(.) + 1e-3``; the memory is the confidence-weighted mean of the evidence so far,
+  ``W_t = W_{t-1} + c_t``, ``R_p,t = A_t = A_{t-1} + c_t (E_t - A_{t-1}) / W_t``, and the state is
+  ``[A_t, W_t]`` (``[2C, H', W']``) forward-warped with the objects; the aggregator reads
+  ``[A, log(1 + W)]`` through a 1x1 conv. So the flow of every step is predicted from the
+  accumulated state itself (the flow loss trains what the memory keeps), and the last step's R_p,
+  which the probe reads, holds every step's evidence rather than a rebuilt one.
 
 At the start of a sequence (``is_init`` True) the memory is zeros, whatever the state key holds.
 
@@ -104,7 +112,9 @@ __all__ = [
     "normalize_depth",
 ]
 
-MEMORY_MODES = ("paper", "warp", "warp_both", "warp_mean")
+MEMORY_MODES = ("paper", "warp", "warp_both", "warp_mean", "evidence")
+_MIN_CONFIDENCE = 1e-3
+"""Floor of the ``"evidence"`` memory's confidence, so its weight ``W`` never divides by zero."""
 NORMS = ("batch", "group")
 
 _SPLAT_MAX_IMPORTANCE = 20.0
@@ -138,7 +148,8 @@ class DensePhysNetConfig:
             a final 3x3 conv to 2 channels follows.
         memory: ``"paper"`` (R_a of the previous step as is), ``"warp"`` (R_a forward-warped
             by the previous step's predicted flow, detached), ``"warp_both"`` (R_p and R_a,
-            warped) or ``"warp_mean"`` (the running mean of R_p, R_a and the step count; module
+            warped), ``"warp_mean"`` (the running mean of R_p, R_a and the step count) or
+            ``"evidence"`` (R_p is the confidence-weighted mean of every step's evidence; module
             docs).
         depth_scale: metres per unit of the normalised depth (see :func:`normalize_depth`).
         image_size: ``(H, W)`` of the depth images, in pixels; used for the state's shape in
@@ -187,7 +198,7 @@ class DensePhysNetConfig:
     action_hidden: tuple[int, ...] = (64, 128, 256, 256, 256, 512)
     kernel_size: int = 5
     predictor_channels: tuple[int, ...] = (32, 32, 32)
-    memory: Literal["paper", "warp", "warp_both", "warp_mean"] = "paper"
+    memory: Literal["paper", "warp", "warp_both", "warp_mean", "evidence"] = "paper"
     depth_scale: float = 0.05
     image_size: tuple[int, int] = (160, 160)
     channels_last: bool = False
@@ -439,8 +450,10 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
         macs += c_in * c * k * k * hw
         c_in = c
     macs += 2 * c * c * hw  # gate: f and g, 1x1
-    if cfg.memory in ("warp_both", "warp_mean"):
+    if cfg.memory in ("warp_both", "warp_mean", "evidence"):
         macs += (2 * c + (cfg.memory == "warp_mean")) * c * hw  # the memory's 1x1 map from 2C (+ 1) to C
+    if cfg.memory == "evidence":
+        macs += c * c * hw  # the confidence's 1x1
     if cfg.gate_reads_memory:
         macs += c * c * hw  # the gate's 1x1 on the memory
     macs += cfg.num_res_blocks * 2 * c * c * 9 * hw  # residual blocks
@@ -675,6 +688,7 @@ class DensePhysNet(TensorDictModuleBase):
         )
         self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels,
                                      cfg.gate_reads_memory)
+        self.confidence = nn.Conv2d(c, c, 1) if cfg.memory == "evidence" else None
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
         widths = (c, *cfg.predictor_channels, 2)
         self.motion_predictor = _conv_stack(
@@ -753,8 +767,8 @@ class DensePhysNet(TensorDictModuleBase):
 
     @property
     def memory_channels(self) -> int:
-        """Channels of the memory part of the state: ``2C`` with ``memory="warp_both"``, ``2C + 1``
-        with ``"warp_mean"`` (the step count last), else ``C``."""
+        """Channels of the memory part of the state: ``2C`` with ``memory="warp_both"`` or
+        ``"evidence"``, ``2C + 1`` with ``"warp_mean"`` (the step count last), else ``C``."""
         memory = self.config.memory
         return self.config.channels * (1 if memory in ("paper", "warp") else 2) + (memory == "warp_mean")
 
@@ -826,6 +840,9 @@ class DensePhysNet(TensorDictModuleBase):
         elif self.config.memory == "warp_mean":
             r_m, count = self.running_mean(memory, r_p)
             next_state = torch.cat([forward_splat(torch.cat([r_m, r_a.to(r_p.dtype)], 1), flow_feat), count], 1)
+        elif self.config.memory == "evidence":  # ``memory`` is [A_t, W_t] here (see _physical); A_t is R_p
+            r_m = r_p
+            next_state = forward_splat(memory, flow_feat)
         else:
             next_state = r_a
         if self.config.previous_depth:  # this frame's depth, packed, for the next step's encoder
@@ -885,7 +902,7 @@ class DensePhysNet(TensorDictModuleBase):
     def _physical(self, depth, state, is_init, observed_flow=None) -> tuple[torch.Tensor, ...]:
         """``(R_v, R_p, normalised depth, memory)`` of a frame and the state (the
         action-independent half of a step; the memory is the state's memory part, reset where
-        ``is_init``)."""
+        ``is_init``; with ``memory="evidence"`` it is the updated ``[A_t, W_t]``, of which A_t is R_p)."""
         cfg = self.config
         p = self._param()
         depth = self._prepare_image(depth)
@@ -920,7 +937,15 @@ class DensePhysNet(TensorDictModuleBase):
             if cfg.channels_last:
                 encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
         r_v = self.image_encoder(encoder_in)  # [N, C, H', W']
-        return r_v, self.aggregator(r_v, memory), x, memory
+        if cfg.memory != "evidence":
+            return r_v, self.aggregator(r_v, memory), x, memory
+        c = cfg.channels
+        mean, weight = memory[:, :c], memory[:, c:2 * c].clamp_min(0)
+        evidence = self.aggregator(r_v, torch.cat([mean, torch.log1p(weight)], 1))
+        conf = F.softplus(self.confidence(evidence)) + _MIN_CONFIDENCE
+        weight = weight + conf
+        mean = mean + conf / weight * (evidence - mean)
+        return r_v, mean, x, torch.cat([mean, weight], 1)
 
     def _observed_motion(self, flow, reset, x) -> torch.Tensor:
         """The encoder's observed-flow channels ``[N, 2, H, W]`` in ``x``'s dtype (see
