@@ -541,3 +541,43 @@ def test_a_bad_curve_representation_is_refused_naming_the_field(reps):
 
     with pytest.raises(ConfigError, match="probe.curve_reps"):
         probe_config_from(_compose([*SMOKE, f"probe.curve_reps={reps}"]).probe)
+
+
+def test_a_diverging_run_stops_at_the_guard_naming_the_step(smoke_run):
+    """train.lr=1e9: the weights blow up; the first non-finite loss or gradient stops the run with
+    the guard's error (not an index error in the warp), naming the step and the checkpoint's state."""
+    proc = _cli(_overrides(smoke_run, "diverge", "train.epochs=3", "train.lr=1e9"), cwd=smoke_run["base"])
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "ERROR: non-finite" in proc.stderr and "at global step" in proc.stderr, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "out of bounds" not in proc.stderr
+    ckpt = smoke_run["run_dir"] / "diverge" / "checkpoint.pt"
+    assert ("left untouched" in proc.stderr) == ckpt.exists()
+    assert ckpt.exists() or "does not exist (no epoch finished)" in proc.stderr
+
+
+def test_forward_splat_of_a_non_finite_flow_keeps_indices_valid():
+    from densephys.models.densephysnet import forward_splat
+
+    feats = torch.ones(1, 3, 8, 8)
+    flow = torch.zeros(1, 2, 8, 8)
+    flow[0, 0, 0, 0], flow[0, 1, 1, 1], flow[0, 0, 2, 2] = float("nan"), float("inf"), 1e30
+    out = forward_splat(feats, flow)  # no index error
+    assert out.shape == feats.shape and torch.isfinite(out).all()
+    assert out[0, 0, 0, 0] == 1.0  # the NaN pixel stays where it is
+
+
+def test_a_damaged_checkpoint_is_refused_naming_the_file_and_the_previous_one(smoke_run):
+    from densephys.runs import CheckpointError, previous_checkpoint
+
+    torch.set_num_threads(2)
+    run(_compose(_overrides(smoke_run, "damaged", "train.epochs=2")))
+    ckpt = smoke_run["run_dir"] / "damaged" / "checkpoint.pt"
+    prev = previous_checkpoint(ckpt)
+    assert prev.is_file() and load_checkpoint(prev)["epoch"] < load_checkpoint(ckpt)["epoch"] == 2
+    ckpt.write_bytes(ckpt.read_bytes()[:1000])  # truncated
+    with pytest.raises(CheckpointError, match="checkpoint.pt") as e:
+        load_checkpoint(ckpt)
+    assert str(prev) in str(e.value)
+    proc = _cli(_overrides(smoke_run, "damaged", "train.epochs=3"), cwd=smoke_run["base"])
+    assert proc.returncode == 1 and "cannot read checkpoint" in proc.stderr and str(prev) in proc.stderr
+    assert "Traceback" not in proc.stderr

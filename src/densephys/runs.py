@@ -23,6 +23,7 @@ from densephys.config import ConfigError, TrainConfig, non_semantic_fields
 __all__ = [
     "CHECKPOINT", "METRICS", "HISTORY", "LOCK", "ConfigError", "RunInUseError", "NON_SEMANTIC_KEYS",
     "config_differences", "format_differences", "run_folder", "save_checkpoint", "load_checkpoint",
+    "CheckpointError", "previous_checkpoint",
     "write_json", "load_trained_model",
 ]
 
@@ -81,15 +82,43 @@ def run_folder(cfg: DictConfig) -> Path:
     return Path(cfg.run_dir) / str(cfg.run_name)
 
 
+class CheckpointError(RuntimeError):
+    """A checkpoint file cannot be read (truncated or damaged); the message says what to do."""
+
+
+def previous_checkpoint(path: Path) -> Path:
+    """Where :func:`save_checkpoint` keeps the checkpoint before the latest (``checkpoint.prev.pt``)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
 def save_checkpoint(path: Path, payload: dict) -> None:
-    """Write ``payload`` to ``path`` atomically (a temporary file, then ``os.replace``)."""
+    """Write ``payload`` to ``path`` atomically (a temporary file, then ``os.replace``), keeping the
+    checkpoint it replaces as :func:`previous_checkpoint`: a latest one damaged on disk then costs
+    at most one checkpoint interval of work."""
+    path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     torch.save(payload, tmp)
+    if path.exists():
+        os.replace(path, previous_checkpoint(path))
     os.replace(tmp, path)
 
 
 def load_checkpoint(path: Path) -> dict:
-    return torch.load(path, map_location="cpu", weights_only=False)
+    """Read a checkpoint on the CPU; a damaged file raises :class:`CheckpointError` naming it and
+    the way out (the previous checkpoint where one is kept)."""
+    path = Path(path)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # noqa: BLE001 - torch raises OSError, RuntimeError, EOFError, UnpicklingError ...
+        prev = previous_checkpoint(path)
+        way_out = (f"the checkpoint before it is intact at {prev}: move it to {path} to resume from there "
+                   f"(one checkpoint interval earlier)" if prev.exists() and prev != path else
+                   "delete it (and the run folder's other files) to train the run from the start")
+        raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {e}); the file is damaged or "
+                              f"truncated. {way_out[0].upper() + way_out[1:]}.") from None
 
 
 def write_json(path: Path, obj: Any) -> None:

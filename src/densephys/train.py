@@ -12,7 +12,7 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from densephys.runs import RunInUseError
+from densephys.runs import CheckpointError, RunInUseError
 from densephys.training import NonFiniteLossError, run
 
 
@@ -21,7 +21,7 @@ def main(cfg: DictConfig) -> None:
     """Entry point of ``python -m densephys.train`` (hydra overrides from the command line)."""
     try:
         run(cfg)
-    except (NonFiniteLossError, RunInUseError) as e:
+    except (NonFiniteLossError, RunInUseError, CheckpointError) as e:
         print(f"ERROR: {e}", file=sys.stderr, flush=True)
         sys.exit(1)
 

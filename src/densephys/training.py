@@ -448,16 +448,15 @@ def _train_epoch(job: Job, t_epoch: float) -> None:
             loss = loss * float("nan")  # test hook (see TrainConfig)
         value = float(loss.detach())
         if not math.isfinite(value):
-            ckpt_path = job.checkpoint
-            raise NonFiniteLossError(
-                f"non-finite training loss ({value}) at global step {job.global_step + 1} "
-                f"(epoch {job.epoch + 1}); stopping. The last good checkpoint "
-                + (f"({ckpt_path}, epoch {job.epoch}, step {_ckpt_step(ckpt_path)}) is left untouched."
-                   if ckpt_path.exists() else "does not exist (no epoch finished)."))
+            _stop_non_finite(job, f"training loss ({value})")
         job.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if tcfg.grad_clip is not None:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+        # the global gradient norm (clipped where train.grad_clip says): a non-finite one stops the run
+        # before the step, as a non-finite loss does
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(
+            model.parameters(), tcfg.grad_clip if tcfg.grad_clip is not None else math.inf))
+        if not math.isfinite(grad_norm):
+            _stop_non_finite(job, f"gradient norm ({grad_norm})")
         job.optimizer.step()
         job.global_step += 1
         job.epoch_batches = b + 1
@@ -484,6 +483,15 @@ def _train_epoch(job: Job, t_epoch: float) -> None:
         if every and job.epoch_batches % every == 0 and job.epoch_batches < steps_per_epoch:
             _save_checkpoint(job, train_seconds=job.train_seconds + time.perf_counter() - t_epoch)
     bar.close()
+
+
+def _stop_non_finite(job: Job, what: str) -> None:
+    """Raise :class:`NonFiniteLossError` for the step about to be taken, naming the last good checkpoint."""
+    ckpt_path = job.checkpoint
+    raise NonFiniteLossError(
+        f"non-finite {what} at global step {job.global_step + 1} (epoch {job.epoch + 1}); stopping. The last "
+        "good checkpoint " + (f"({ckpt_path}, epoch {job.epoch}, step {_ckpt_step(ckpt_path)}) is left untouched."
+                              if ckpt_path.exists() else "does not exist (no epoch finished)."))
 
 
 def _validate_epoch(job: Job, epoch_s: float) -> dict:

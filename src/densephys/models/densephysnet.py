@@ -399,7 +399,10 @@ def forward_splat(features: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     # positions and weights in float32 whatever the features' dtype: pixel indices up to H*W are
     # not exact in bfloat16 (8 bits of mantissa)
     features = features.float()
-    flow = flow.detach().float()
+    # a non-finite flow (a diverging model) moves nothing, and a huge one lands outside: either way
+    # the indices below stay valid, and the non-finite values reach the loss, whose guard stops the run
+    limit = float(2 * (h + w))
+    flow = torch.nan_to_num(flow.detach().float(), nan=0.0, posinf=limit, neginf=-limit).clamp(-limit, limit)
     rows = torch.arange(h, device=features.device, dtype=torch.float32).view(1, h, 1)
     cols = torch.arange(w, device=features.device, dtype=torch.float32).view(1, 1, w)
     tx = cols + flow[:, 0]  # [N, H, W] target column
