@@ -32,7 +32,9 @@ train:
   epochs: 10
   batch_size: 32          # whole sequences per batch (paper: 32)
   lr: 1.0e-3              # Adam (paper)
-  lr_decay: 0.9           # x per epoch (paper)
+  lr_decay: 0.9           # x per epoch (paper; lr_schedule=exponential)
+  lr_schedule: exponential # exponential (paper) | cosine: anneals to lr_min within train.epochs
+  lr_min: 0.0
   betas: [0.9, 0.95]      # (paper)
   weight_decay: 0.0
   grad_clip: null         # max gradient norm, null: off

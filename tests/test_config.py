@@ -78,3 +78,25 @@ def test_amp_modes():
     assert train_config_from(compose("config", ["train.amp=bf16", "train.device=cpu"]).train).amp == "bf16"
     with pytest.raises(ConfigError, match=r"train.amp must be one of \('off', 'bf16'\)"):
         train_config_from(compose("config", ["train.amp=fp8"]).train)
+
+
+def test_cosine_schedule_anneals_from_lr_to_lr_min_within_the_epochs():
+    from densephys.training import lr_factor
+    cfg = train_config_from({"lr": 1e-3, "epochs": 4, "lr_schedule": "cosine", "lr_min": 1e-5})
+    factors = [lr_factor(cfg, e) for e in range(6)]
+    assert factors[0] == pytest.approx(1.0)
+    assert factors[2] == pytest.approx(0.5 * (1 + 1e-2))  # half way: the mean of lr and lr_min
+    assert factors[4] == pytest.approx(1e-2) and factors[5] == pytest.approx(1e-2)  # held at the floor after
+    assert all(a > b for a, b in zip(factors[:4], factors[1:5]))
+    exp = train_config_from({"lr": 1e-3, "lr_decay": 0.9})
+    assert [lr_factor(exp, e) for e in range(3)] == pytest.approx([1.0, 0.9, 0.81])
+
+
+@pytest.mark.parametrize("node, message", [
+    ({"lr_schedule": "step"}, r"train\.lr_schedule must be one of \('exponential', 'cosine'\), got 'step'"),
+    ({"lr_min": -1e-5}, r"train\.lr_min must be in \[0, train\.lr"),
+    ({"lr": 1e-3, "lr_min": 1e-3}, r"train\.lr_min must be in \[0, train\.lr"),
+])
+def test_bad_schedule_values_name_the_field(node, message):
+    with pytest.raises(ConfigError, match=message):
+        train_config_from(node)

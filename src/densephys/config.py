@@ -27,6 +27,7 @@ class ConfigError(ValueError):
 
 DEVICES = ("auto", "cpu", "cuda")
 AMP_MODES = ("off", "bf16")
+LR_SCHEDULES = ("exponential", "cosine")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,7 +38,12 @@ class TrainConfig:
         epochs: passes over the train split.
         batch_size: whole sequences per batch (paper: 32).
         lr: Adam learning rate (paper: 1e-3).
-        lr_decay: multiplicative lr decay per epoch (paper: 0.9).
+        lr_decay: multiplicative lr decay per epoch (paper: 0.9); ``lr_schedule=exponential`` only.
+        lr_schedule: ``exponential`` (the paper: ``lr x lr_decay^epoch``) or ``cosine``
+            (``lr_min + (lr - lr_min) (1 + cos(pi e / epochs)) / 2`` at epoch ``e = 0..epochs-1``:
+            anneals to near ``lr_min`` within the run's ``epochs``, whatever their number; a
+            resumed run with a larger ``train.epochs`` follows the longer schedule from then on).
+        lr_min: the cosine schedule's floor.
         betas: Adam betas (paper: 0.9, 0.95).
         weight_decay: Adam weight decay.
         grad_clip: max global gradient norm (null: no clipping).
@@ -71,6 +77,8 @@ class TrainConfig:
     batch_size: int = 32
     lr: float = 1e-3
     lr_decay: float = 0.9
+    lr_schedule: str = "exponential"
+    lr_min: float = 0.0
     betas: tuple[float, float] = (0.9, 0.95)
     weight_decay: float = 0.0
     grad_clip: float | None = None
@@ -102,6 +110,10 @@ class TrainConfig:
             raise ConfigError(f"train.lr must be a positive number, got {self.lr!r}")
         if not 0 < self.lr_decay <= 1:
             raise ConfigError(f"train.lr_decay must be in (0, 1], got {self.lr_decay!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"train.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if not (0 <= self.lr_min < self.lr and math.isfinite(self.lr_min)):
+            raise ConfigError(f"train.lr_min must be in [0, train.lr={self.lr!r}), got {self.lr_min!r}")
         if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
             raise ConfigError(f"train.betas must be two numbers in [0, 1), got {list(self.betas)!r}")
         if self.grad_clip is not None and not self.grad_clip > 0:

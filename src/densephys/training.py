@@ -319,8 +319,23 @@ def stage_model(job: Job) -> None:
     job.model = model.to(job.device)
     job.optimizer = torch.optim.Adam(job.model.parameters(), lr=tcfg.lr, betas=tcfg.betas,
                                      weight_decay=tcfg.weight_decay)
-    job.scheduler = torch.optim.lr_scheduler.ExponentialLR(job.optimizer, gamma=tcfg.lr_decay)
+    job.scheduler = make_scheduler(job.optimizer, tcfg)
     job.run_id = new_run_id()
+
+
+def lr_factor(tcfg: TrainConfig, epoch: int) -> float:
+    """The learning rate of epoch ``epoch`` (0-based) as a multiple of ``train.lr``."""
+    if tcfg.lr_schedule == "exponential":
+        return tcfg.lr_decay ** epoch
+    floor = tcfg.lr_min / tcfg.lr
+    return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * min(epoch, tcfg.epochs) / max(tcfg.epochs, 1)))
+
+
+def make_scheduler(optimizer: torch.optim.Optimizer, tcfg: TrainConfig):
+    """The per-epoch schedule of ``train.lr_schedule`` (stepped at every epoch's end)."""
+    if tcfg.lr_schedule == "exponential":  # the paper's; the checkpoints of every earlier run hold its state
+        return torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg.lr_decay)
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: lr_factor(tcfg, epoch))
 
 
 def _with_defaults(stored: dict, config_cls) -> dict:
