@@ -657,8 +657,15 @@ class DensePhysTask(BaseEnv):
         return dict()  # no robot
 
     def get_state_dict(self):
-        """Simulation state (poses and velocities of every actor); there is no agent."""
-        return self.scene.get_sim_state()
+        """Simulation state (poses and velocities of every actor); there is no agent.
+
+        Always holds an ``articulations`` entry, empty here: ManiSkill's flat-state path
+        (``set_state(get_state())``) reads it from the state kept at reconfiguration, and the scene
+        drops it when it has no articulation.
+        """
+        state = self.scene.get_sim_state()
+        state.setdefault("articulations", {})
+        return state
 
     # ------------------------------------------------------------------ observations
     def evaluate(self) -> dict:

@@ -222,6 +222,28 @@ def test_gymnasium_make(env):
         g.close()
 
 
+@pytest.mark.parametrize("flat", [True, False])
+def test_a_state_set_back_replays_the_same_interaction(env, flat):
+    """ManiSkill's state round trip, flat (``set_state(get_state())``) and as a dict: an
+    interaction from a state set back gives the same poses as from the state itself, to 1 mm (PhysX
+    keeps contact caches outside the state: replays differ by ~0.05 mm, not bit for bit)."""
+    g = gym.make(ENV_ID, task_config=dict(SMALL), obs_mode="state_dict")
+    try:
+        g.reset(seed=0)
+        u = g.unwrapped
+        state = u.get_state() if flat else u.get_state_dict()
+        for action in (np.array([0, 0, 3, 2, 0]), np.array([1, 0, 5, 1, 1])):  # a slide, then a collision
+            g.step(action)
+            after = u.object_poses().copy()
+            u.set_state(state) if flat else u.set_state_dict(state)
+            np.testing.assert_allclose(u.get_state(), state if flat else u.get_state(), atol=0)
+            g.step(action)
+            np.testing.assert_allclose(u.object_poses(), after, atol=1e-3)
+            state = u.get_state() if flat else u.get_state_dict()
+    finally:
+        g.close()
+
+
 @pytest.mark.parametrize("interactions, start", [(("slide", "collide"), 0), (("collide",), 1), (("slow_push", "collide"), 1)])
 def test_every_sampled_gym_action_is_valid(env, interactions, start):
     g = gym.make(ENV_ID, task_config=dict(SMALL, interactions=interactions, num_objects=2), obs_mode="none")
