@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# The representation issue's levers on learning curves (issue 33): the cpu main job with the
+# per-epoch probe (probe.curve=true) for each lever at one seed, run after run; resumable (a run
+# that finished is skipped by the trainer, one stopped mid-epoch resumes where it stopped).
+#   bash scripts/levers.sh SEED [LEVER ...] [-- extra overrides]
+# LEVER is one of: default ev cos bn (all four when none is named). Two queues in parallel on the
+# 2-core machine: `bash scripts/levers.sh 0 -- train.num_threads=1 &` and the same with seed 1.
+# Runs: runs/slide_collide-cpu/densephysnet-<lever>-e7-s<SEED>; logs: runs/logs/<lever>-s<SEED>.log.
+# Compare with: .venv/bin/python scripts/curves.py runs/slide_collide-cpu/densephysnet-*-e7-s*
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${DENSEPHYS_PYTHON:-.venv/bin/python}
+seed=$1; shift
+levers=(); extra=()
+while [ $# -gt 0 ]; do
+  if [ "$1" = "--" ]; then shift; extra=("$@"); break; fi
+  levers+=("$1"); shift
+done
+[ ${#levers[@]} -gt 0 ] || levers=(default ev cos bn)
+mkdir -p runs/logs
+for lever in "${levers[@]}"; do
+  case $lever in
+    default) over=() ;;
+    bn) over=(model.norm=batch) ;;
+    ev) over=(model.memory=evidence) ;;
+    cos) over=(train.lr_schedule=cosine train.lr_min=1e-5) ;;
+    *) echo "unknown lever '$lever' (expected default, bn, ev or cos)" >&2; exit 2 ;;
+  esac
+  name=slide_collide-cpu/densephysnet-$lever-e7-s$seed
+  echo "[levers] $(date -u +%H:%M:%S) $name ${over[*]:-} ${extra[*]:-}"
+  "$PY" -m densephys.train env=slide_collide train.seed="$seed" probe.curve=true logger.mode=offline \
+    train.progress=false run_name="$name" "${over[@]}" "${extra[@]}" > "runs/logs/$lever-s$seed.log" 2>&1 \
+    || echo "[levers] $name failed: see runs/logs/$lever-s$seed.log"
+done
