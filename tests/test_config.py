@@ -3,7 +3,7 @@
 import pytest
 
 from densephys.config import ConfigError, TrainConfig, non_semantic_fields, probe_config_from, train_config_from
-from densephys.runs import NON_SEMANTIC_KEYS, config_differences
+from densephys.training.folders import NON_SEMANTIC_KEYS, config_differences
 
 
 @pytest.mark.parametrize("node, message", [
@@ -39,7 +39,7 @@ def test_non_semantic_keys_follow_the_field_metadata():
 
 def test_every_task_field_can_be_overridden_and_is_typed():
     """TaskConfig is the structured config of every env's task node (conf/__init__.py)."""
-    from densephys.cli import compose
+    from densephys.compose import compose
     from densephys.envs import TaskConfig, available_envs
 
     cfg = compose("config", ["env.task.striker_mass=0.1", "env.task.slide_speeds=[0.3,0.5,0.7,0.9]"])
@@ -55,7 +55,7 @@ def test_every_model_field_comes_from_its_dataclass_and_is_typed():
     """Each registered model's config dataclass is the schema of its model node (conf/__init__.py)."""
     import dataclasses
 
-    from densephys.cli import compose
+    from densephys.compose import compose
     from densephys.models import MODELS
 
     for name, spec in MODELS.items():
@@ -71,7 +71,7 @@ def test_every_model_field_comes_from_its_dataclass_and_is_typed():
 
 
 def test_amp_modes():
-    from densephys.cli import compose
+    from densephys.compose import compose
     from densephys.config import ConfigError, train_config_from
 
     assert train_config_from(compose("config", []).train).amp == "off"
@@ -81,7 +81,7 @@ def test_amp_modes():
 
 
 def test_cosine_schedule_anneals_from_lr_to_lr_min_within_the_epochs():
-    from densephys.training import lr_factor
+    from densephys.training.pipeline import lr_factor
     cfg = train_config_from({"lr": 1e-3, "epochs": 4, "lr_schedule": "cosine", "lr_min": 1e-5})
     factors = [lr_factor(cfg, e) for e in range(6)]
     assert factors[0] == pytest.approx(1.0)

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 import torch
 
-from densephys.runs import ConfigError, load_checkpoint, save_checkpoint
-from densephys.training import NonFiniteLossError, left_zero_flow_at, run
+from densephys.training.folders import ConfigError, load_checkpoint, save_checkpoint
+from densephys.training.pipeline import NonFiniteLossError, left_zero_flow_at, run
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ["scale=smoke", "logger.mode=disabled", "train.progress=false"]
@@ -186,7 +186,7 @@ def test_left_zero_flow_at_is_the_first_step_below_the_ratio():
 
 
 def test_config_differences_skip_non_semantic_and_unshared_keys():
-    from densephys.runs import config_differences
+    from densephys.training.folders import config_differences
 
     a = {"train": {"lr": 1e-3, "num_threads": 1, "epochs": 7}, "probe": {"pool": 4}, "run_dir": "/x", "old": 1}
     b = {"train": {"lr": 1e-3, "num_threads": 2, "epochs": 14}, "probe": {"pool": 2}, "run_dir": "y", "new": 2}
@@ -256,7 +256,7 @@ def test_overfits_a_batch_of_real_sequences(smoke_run):
 def test_extract_representations_shapes(smoke_run):
     from densephys.data.splits import dataset_path
     from densephys.data.sequences import load_sequences
-    from densephys.inference import extract_representations
+    from densephys.training.validation import extract_representations
     from densephys.models import DensePhysNet
     from densephys.config import model_config_from
 
@@ -380,7 +380,7 @@ def test_main_job_trains_the_baselines(smoke_run):
 def test_a_run_folder_in_use_is_refused(smoke_run):
     import fcntl
 
-    from densephys.runs import LOCK, RunInUseError
+    from densephys.training.folders import LOCK, RunInUseError
 
     folder = smoke_run["run_dir"] / "locked"
     folder.mkdir(parents=True, exist_ok=True)
@@ -396,7 +396,7 @@ def test_a_run_folder_in_use_is_refused(smoke_run):
 
 
 def test_bf16_on_the_cpu_trains_or_is_refused_naming_the_field(smoke_run, monkeypatch):
-    from densephys.training import check_amp
+    from densephys.training.pipeline import check_amp
 
     if torch.ops.mkldnn._is_mkldnn_bf16_supported():
         torch.set_num_threads(1)
@@ -446,8 +446,8 @@ def test_probe_c_sweep_reads_the_memory_mean_of_the_last_step(smoke_run):
     from densephys import keys
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
-    from densephys.probes import bbox_features
-    from densephys.runs import load_trained_model
+    from densephys.analysis.probes import bbox_features
+    from densephys.training.folders import load_trained_model
 
     spec = importlib.util.spec_from_file_location("probe_c_sweep", ROOT / "scripts" / "probe_c_sweep.py")
     sweep = importlib.util.module_from_spec(spec)
@@ -567,7 +567,7 @@ def test_forward_splat_of_a_non_finite_flow_keeps_indices_valid():
 
 
 def test_a_damaged_checkpoint_is_refused_naming_the_file_and_the_previous_one(smoke_run):
-    from densephys.runs import CheckpointError, previous_checkpoint
+    from densephys.training.folders import CheckpointError, previous_checkpoint
 
     torch.set_num_threads(2)
     run(_compose(_overrides(smoke_run, "damaged", "train.epochs=2")))

@@ -3,7 +3,7 @@
 
 Each field's default is written once, here (and ``conf/config.yaml`` sets the values of a run).
 A field whose value does not change what a run computes (threads, device, progress bars, logging)
-carries ``metadata={"semantic": False}``; :data:`densephys.runs.NON_SEMANTIC_KEYS` is derived
+carries ``metadata={"semantic": False}``; :data:`densephys.training.folders.NON_SEMANTIC_KEYS` is derived
 from that, so a resumed or reused run may change exactly those.
 """
 

@@ -2,7 +2,7 @@
 [sequences=200] [batch_size=50] [threads=2]``.
 
 Prints, and writes to ``<run folder>/diagnostics.json``, the three measurements of
-:mod:`densephys.diagnostics` on the first ``sequences`` sequences of the run's ``split``
+:mod:`densephys.analysis.diagnostics` on the first ``sequences`` sequences of the run's ``split``
 (``test``: novel shapes, the split the probe scores): the aggregator's gate on object and
 background cells per step, the change of the last step's flow when another sequence's memory is
 swapped in, and the validation loss split into the objects' interior, a 2-px ring and the
@@ -50,7 +50,7 @@ def parse(args: list[str]) -> DiagnoseConfig:
 def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
-    from densephys.cli import check_overrides
+    from densephys.compose import check_overrides
 
     args = list(sys.argv[1:] if argv is None else argv)
     if (code := check_overrides(args, __doc__)) is not None:
@@ -65,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
-    from densephys.diagnostics import gate_by_region, loss_split, memory_swap
-    from densephys.runs import load_checkpoint, load_trained_model, write_json
+    from densephys.analysis.diagnostics import gate_by_region, loss_split, memory_swap
+    from densephys.training.folders import load_checkpoint, load_trained_model, write_json
 
     folder = Path(dcfg.run)
     try:

@@ -50,7 +50,7 @@ __all__ = ["ExperimentError", "split_overrides", "run_experiment", "main", "mean
 def main(argv: list[str] | None = None) -> int:
     """``python -m densephys.evaluate experiment=<name> [overrides]``."""
     args = list(sys.argv[1:] if argv is None else argv)
-    from densephys.cli import check_overrides
+    from densephys.compose import check_overrides
 
     if (code := check_overrides(args, __doc__)) is not None:
         return code
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         from hydra.errors import HydraException
 
         from densephys.data import DatasetDamagedError, DatasetMismatchError
-        from densephys.runs import ConfigError
+        from densephys.training.folders import ConfigError
 
         if isinstance(e, (ConfigError, HydraException, ExperimentError, DatasetMismatchError, DatasetDamagedError)):
             print(f"error: {e}", file=sys.stderr)

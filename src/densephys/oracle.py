@@ -2,17 +2,17 @@
 
 ``python -m densephys.oracle env=slide_collide [scale=cpu] [data_dir=data]`` reads the collected
 train and test splits of an env (collect them first, e.g. with the main job) and prints what
-:mod:`densephys.motion` computes from them (its docstring says how):
+:mod:`densephys.analysis.motion` computes from them (its docstring says how):
 
 - the friction and mass bins of object 0 decoded from *exact* motion features instead of a
   learned representation, by the paper's linear classifier (D_err) and by boosted trees, on the
-  basic and the rich feature sets (:func:`densephys.motion.oracle_probe`);
+  basic and the rich feature sets (:func:`densephys.analysis.motion.oracle_probe`);
 - what the properties are worth to a predictor of the motions
-  (:func:`densephys.motion.property_value`): the error of each step's predicted centroid
+  (:func:`densephys.analysis.motion.property_value`): the error of each step's predicted centroid
   displacement from the action and the object's start pose and footprint, without and with the
   true friction and mass. The gap is what a flow loss can gain by inferring them;
 - the fraction of sequences the collector re-drew because an object left the workspace
-  (:func:`densephys.motion.redrawn_fraction`), a check that the kept data is not censored;
+  (:func:`densephys.analysis.motion.redrawn_fraction`), a check that the kept data is not censored;
 - on a dataset with material labels (``env=materials``), the material of each sequence
   classified from the same features: a reference for the materials experiment's pixel SVM.
 """
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import sys
 
-from densephys.motion import oracle_probe, property_value, redrawn_fraction
+from densephys.analysis.motion import oracle_probe, property_value, redrawn_fraction
 
 __all__ = ["main"]
 
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     from densephys.data.splits import dataset_path
 
     args = list(sys.argv[1:] if argv is None else argv)
-    from densephys.cli import check_overrides, compose
+    from densephys.compose import check_overrides, compose
 
     if (code := check_overrides(args, __doc__)) is not None:
         return code

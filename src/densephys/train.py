@@ -2,7 +2,7 @@
 
 Collects the env's datasets if missing, trains the model, validates, probes and reports, in the
 run folder ``runs/<env>-<scale>/<model>-e<epochs>-s<seed>/``; rerunning resumes. The pipeline
-and its stages are :mod:`densephys.training`; run folders and checkpoints :mod:`densephys.runs`.
+and its stages are :mod:`densephys.training.pipeline`; run folders and checkpoints :mod:`densephys.training.folders`.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from densephys.runs import CheckpointError, RunInUseError
-from densephys.training import NonFiniteLossError, run
+from densephys.training.folders import CheckpointError, RunInUseError
+from densephys.training.pipeline import NonFiniteLossError, run
 
 
 @hydra.main(version_base="1.3", config_path="pkg://densephys.conf", config_name="config")

@@ -222,7 +222,7 @@ def test_a_flipped_byte_is_found_and_named(reference, tmp_path):
 def test_collect_verify_command_names_the_damage(reference, tmp_path, capsys):
     import shutil
 
-    from densephys.cli import compose
+    from densephys.compose import compose
     from densephys.collect import verify_splits
 
     cfg = compose("config", ["scale=smoke", f"data_dir={tmp_path}", "verify=true"])

@@ -11,7 +11,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from densephys import keys
-from densephys.runs import load_trained_model
+from densephys.training.folders import load_trained_model
 from densephys.experiments import Analysis, register_experiment
 from densephys.experiments.suite import (
     ExperimentError, RunResult, depth_silhouettes, fmt, keep_product, last_step_maps, log, mean_std, paper_value,
@@ -24,7 +24,7 @@ def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) ->
     the exact-motion oracle of one trained materials run (JSON-ready: kept in its run record)."""
     from densephys.data.splits import dataset_path
     from densephys.data.sequences import load_sequences
-    from densephys.probes import MaterialClassifier, mask_to_rep_resolution, pixel_features
+    from densephys.analysis.probes import MaterialClassifier, mask_to_rep_resolution, pixel_features
 
     model = load_trained_model(res.folder)
     sets = {}
@@ -135,7 +135,7 @@ def _material_oracle(exp: DictConfig, res: RunResult) -> dict | None:
     same train / test sequences (:mod:`densephys.oracle`): what the motions allow a linear read-out."""
     from densephys.data import load_dataset
     from densephys.data.splits import dataset_path
-    from densephys.motion import oracle_probe
+    from densephys.analysis.motion import oracle_probe
 
     t0 = time.perf_counter()
     tr = load_dataset(dataset_path(res.cfg, "train"))[: int(exp.train_sequences)]
@@ -198,7 +198,7 @@ register_experiment("materials", analyse)
 
 def _plot_tsne(folder: Path, name: str, t: dict) -> Path | None:
     from densephys.envs.properties import MATERIAL_NAMES
-    from densephys.report import pyplot
+    from densephys.training.report import pyplot
 
     emb = t["tsne"]
     if not emb:

@@ -65,11 +65,11 @@ def fit_decoders(run: RunResult, step: int) -> dict:
     the probe's number of sequences and C), as in the decoding experiment."""
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
-    from densephys.inference import extract_representations
+    from densephys.training.validation import extract_representations
     import torch
 
-    from densephys.probes import fit_property_decoders
-    from densephys.runs import load_trained_model
+    from densephys.analysis.probes import fit_property_decoders
+    from densephys.training.folders import load_trained_model
 
     model = load_trained_model(run.folder)
     n = run.cfg.probe.train_sequences
@@ -87,7 +87,7 @@ def decode(fitted: dict, rollout, step: int) -> dict:
     """Expected and argmax friction / mass of one explored sequence (``[T]`` rollout)."""
     from densephys.data.sequences import Sequences
     from densephys.envs.properties import FRICTION_GRID, MASS_GRID
-    from densephys.inference import extract_representations
+    from densephys.training.validation import extract_representations
 
     seq = Sequences.from_tensordict(rollout[None])
     x = extract_representations(fitted["model"], seq, pool=fitted["pool"])["R_p"][:, step]
@@ -228,7 +228,7 @@ def _tables(res: dict, seeds: list[int]) -> tuple[list[dict], dict]:
 def _plot(out_dir: Path, name: str, rows: list[dict], decoded: list[dict]) -> Path:
     """Left: distance to the target per method (mean ± std over seeds; references hatched).
     Right: the decoded (expected) against the true friction and mass of each trial, per method."""
-    from densephys.report import pyplot
+    from densephys.training.report import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), gridspec_kw={"width_ratios": [1.4, 1, 1]})

@@ -46,7 +46,7 @@ def test_dataset(run: RunResult, objects: int) -> Path:
 def object_features(model, data, objects: int, pool: int) -> dict:
     """R_p bounding-box features at the last step of every object: ``{"x": [N*objects, D],
     "friction_bin", "mass_bin": [N*objects]}`` (objects in slot order within each sequence)."""
-    from densephys.inference import extract_representations
+    from densephys.training.validation import extract_representations
 
     xs, fb, mb = [], [], []
     for slot in range(objects):
@@ -122,8 +122,8 @@ def _object_d_err(r: RunResult, counts: list[int]) -> dict[str, dict[str, float]
 
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
-    from densephys.probes import fit_property_decoders
-    from densephys.runs import load_trained_model
+    from densephys.analysis.probes import fit_property_decoders
+    from densephys.training.folders import load_trained_model
 
     trained = int(r.cfg.env.task.num_objects)
     model = load_trained_model(r.folder)
@@ -152,7 +152,7 @@ def _single_object_row(out_dir: Path) -> dict | None:
 
 
 def _plot(out_dir: Path, name: str, rows: list[dict], single: dict | None) -> Path:
-    from densephys.report import pyplot
+    from densephys.training.report import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))

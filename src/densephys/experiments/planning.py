@@ -89,7 +89,7 @@ def measure_radius(env, trials: int, seed: int) -> dict:
 
 def _planners(results: list[RunResult], env) -> dict[tuple[str, int], object]:
     from densephys.policies.planners import SimulatedPlanner, make_planner
-    from densephys.runs import load_trained_model
+    from densephys.training.folders import load_trained_model
 
     camera = Camera.from_info(env.base_env.camera_info())
     k = env.base_env.config.max_objects
@@ -286,7 +286,7 @@ def _table(rows: list[dict], families: list[str], steps: list[int], seeds: int) 
 
 
 def _plot(out_dir: Path, name: str, rows: list[dict], families: list[str], steps: list[int]) -> Path:
-    from densephys.report import pyplot
+    from densephys.training.report import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(1, len(families), figsize=(5 * len(families), 3.8), squeeze=False)
@@ -314,7 +314,7 @@ def _plot(out_dir: Path, name: str, rows: list[dict], families: list[str], steps
 
 def _demo_strip(path: Path, demo: dict, camera, planner: tuple[str, int], family: str) -> Path:
     """The depth frames of one trial, the target, the planned and the reached position (last step count)."""
-    from densephys.report import pyplot
+    from densephys.training.report import pyplot
 
     plt = pyplot()
     frames = demo["frames"]

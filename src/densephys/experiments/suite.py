@@ -99,7 +99,7 @@ def split_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
 
 def _scale_of(run_overrides: list[str]) -> str:
     """The name of the scale the runs use (``conf/config.yaml``'s default unless overridden)."""
-    from densephys.cli import compose
+    from densephys.compose import compose
 
     return str(compose("config", run_overrides).scale.name)
 
@@ -217,7 +217,7 @@ def trial_cache(exp: DictConfig, results: list["RunResult"], part: str, settings
 
 
 def _compose_run(env: str, model: str, seed: int, overrides: list[str]) -> DictConfig:
-    from densephys.cli import compose
+    from densephys.compose import compose
 
     return compose("config", [*overrides, f"env={env}", f"model={model}", f"train.seed={seed}"])
 
@@ -228,11 +228,11 @@ def _finished(folder: Path, cfg: DictConfig) -> dict | None:
     A run is finished when its ``metrics.json`` and checkpoint exist, it has the requested
     epochs and a probe, and its stored config (``metrics.json``'s, or the checkpoint's for
     runs written before metrics kept it) agrees with ``cfg`` on every key that changes what it
-    computes (:func:`densephys.runs.config_differences`). A run that differs only in
+    computes (:func:`densephys.training.folders.config_differences`). A run that differs only in
     ``probe.*`` is not finished: training it again re-runs the probe alone. One that differs in
     anything else raises :class:`ExperimentError` naming the keys (train would refuse to resume it).
     """
-    from densephys.runs import config_differences, format_differences, load_checkpoint
+    from densephys.training.folders import config_differences, format_differences, load_checkpoint
 
     path = folder / "metrics.json"
     if not path.exists() or not (folder / "checkpoint.pt").exists():
@@ -312,7 +312,7 @@ def keep_product(exp: DictConfig, r: RunResult, value: Any) -> Any:
 
 def _record_products(records: Path, cfg: DictConfig) -> dict:
     """The products kept in the run record of ``cfg`` if it is of exactly this config, else ``{}``."""
-    from densephys.runs import config_differences
+    from densephys.training.folders import config_differences
 
     try:
         m = json.loads(record_path(records, cfg).read_text())["metrics"]
@@ -328,7 +328,7 @@ def read_record(records: Path, cfg: DictConfig, product: dict | None = None) -> 
     semantic key, ``train.epochs`` and ``probe.*`` included) with a probe, and (where ``product``,
     a :func:`product_key`, is given) with that experiment's product for those settings; else None
     (logged)."""
-    from densephys.runs import config_differences, format_differences
+    from densephys.training.folders import config_differences, format_differences
 
     path = record_path(records, cfg)
     if not path.exists():
@@ -360,8 +360,8 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
                     records: Path | None = None, product: dict | None = None) -> RunResult | None:
     """The run's results: reused if finished, else taken from its run record (where ``records``
     is given), else trained (or None when ``train`` is False)."""
-    from densephys.runs import run_folder
-    from densephys.training import run
+    from densephys.training.folders import run_folder
+    from densephys.training.pipeline import run
 
     cfg = _compose_run(env, model, seed, overrides)
     folder = run_folder(cfg)
@@ -396,7 +396,7 @@ def _train_in_parallel(plan: list[tuple[str, str, int]], overrides: list[str], j
     from concurrent.futures import ThreadPoolExecutor
 
     from densephys.data.splits import collect_splits, dataset_path
-    from densephys.runs import run_folder
+    from densephys.training.folders import run_folder
 
     todo, collected = [], set()
     for env, model, seed in plan:
@@ -440,7 +440,7 @@ def d_err_of(metrics: dict, rep: str, prop: str) -> float | None:
 
 def ridge_of(metrics: dict, rep: str, prop: str) -> float | None:
     """The probe's ridge read-out of the same last-step features, mean |bin error|
-    (:func:`densephys.probes.ridge_bin_error`), or None for a run probed before it existed."""
+    (:func:`densephys.analysis.probes.ridge_bin_error`), or None for a run probed before it existed."""
     ls = (metrics.get("probe") or {}).get("last_step", {})
     return ls.get(rep, {}).get(prop, {}).get("ridge_abs_bin_error")
 
@@ -462,7 +462,7 @@ def motion_oracle(res: RunResult) -> dict[str, float]:
     needs no datasets for it."""
     from densephys.data import load_dataset
     from densephys.data.splits import collect_splits, dataset_path
-    from densephys.motion import oracle_probe
+    from densephys.analysis.motion import oracle_probe
 
     got = (res.metrics.get("products") or {}).get(ORACLE_PRODUCT["experiment"])
     if got is not None and got.get("key") == ORACLE_PRODUCT:
@@ -539,15 +539,15 @@ def last_step_maps(model, data, batch_size: int = 25) -> dict[str, torch.Tensor]
 
 
 def depth_silhouettes(depth: torch.Tensor) -> torch.Tensor:
-    """``[N, H, W]`` bool object masks of ``[N, 1, H, W]`` depth images (OpenCV, :mod:`densephys.silhouettes`)."""
-    from densephys.silhouettes import silhouette_mask
+    """``[N, H, W]`` bool object masks of ``[N, 1, H, W]`` depth images (OpenCV, :mod:`densephys.analysis.silhouettes`)."""
+    from densephys.analysis.silhouettes import silhouette_mask
 
     return torch.from_numpy(np.stack([silhouette_mask(d) for d in depth.numpy()]))
 
 
 def run_experiment(overrides: list[str]) -> dict:
     """Run the experiment the overrides name (see the module docs); returns its results."""
-    from densephys.cli import compose
+    from densephys.compose import compose
 
     exp_over, run_over = split_overrides(list(overrides))
     exp = compose("evaluate", exp_over).experiment
@@ -564,7 +564,7 @@ def run_experiment(overrides: list[str]) -> dict:
     out_dir = Path(exp.results_dir) / scale
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    from densephys.training import thread_limits
+    from densephys.training.pipeline import thread_limits
 
     with thread_limits(results[0].cfg.train.num_threads):  # the runs' thread count (train.num_threads=1 beside others)
         analysis = analyse(exp, results, out_dir, seeds)
@@ -690,7 +690,7 @@ def json_default(o: Any) -> Any:
 
 
 def _log_wandb(logger_cfg, run_dir: Path, exp, scale: str, result: dict, lines: list[str], figures: dict) -> None:
-    from densephys.runlog import make_logger, new_run_id
+    from densephys.training.logger import make_logger, new_run_id
 
     folder = run_dir / "experiments" / f"{exp.name}-{scale}"
     logger = make_logger(logger_cfg, folder, new_run_id(), {"experiment": OmegaConf.to_container(exp, resolve=True),

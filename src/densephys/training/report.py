@@ -74,7 +74,7 @@ def _plot_flow(folder: Path, examples: list[dict]) -> Path | None:
     """One block of three rows (depth, ground truth, prediction) per sequence, steps as columns."""
     if not examples:
         return None
-    from densephys.runlog import flow_to_rgb
+    from densephys.training.logger import flow_to_rgb
 
     plt = pyplot()
     seqs: dict[int, list[dict]] = {}

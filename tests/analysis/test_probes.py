@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from densephys.probes import (
+from densephys.analysis.probes import (
     MaterialClassifier,
     PropertyDecoder,
     bbox_features,
@@ -292,10 +292,10 @@ def test_decode_properties_end_to_end():
 
 
 def test_probe_driver_reads_an_exact_representation_and_not_noise():
-    """The main job's probe (densephys.probes.probe_properties) on a synthetic R_p whose
+    """The main job's probe (densephys.analysis.probes.probe_properties) on a synthetic R_p whose
     last step encodes both labels one-hot and whose earlier steps are noise: D_err ~0 at the last
     step and ~chance (9.99) before it; R_v, noise throughout, stays at chance."""
-    from densephys.probes import probe_properties
+    from densephys.analysis.probes import probe_properties
 
     rng = np.random.default_rng(0)
 
@@ -321,7 +321,7 @@ def test_probe_driver_reads_an_exact_representation_and_not_noise():
 def test_steps_mean_ridge_sees_what_the_last_step_lost():
     """Every step carries the bin with independent noise: averaging the steps' features reads it
     better than the last step alone (the memory check); with the last step exact, no better."""
-    from densephys.probes import probe_properties
+    from densephys.analysis.probes import probe_properties
 
     rng = np.random.default_rng(1)
 
@@ -345,7 +345,7 @@ def test_steps_mean_ridge_sees_what_the_last_step_lost():
 
 
 def test_ridge_bin_error_sees_a_weak_signal_that_the_argmax_d_err_hides():
-    from densephys.probes import decode_properties, ridge_bin_error
+    from densephys.analysis.probes import decode_properties, ridge_bin_error
 
     rng = np.random.default_rng(0)
     ytr, yte = rng.integers(0, 30, 1000), rng.integers(0, 30, 400)
@@ -370,7 +370,7 @@ def test_probe_results_do_not_depend_on_workers_and_the_thread_limit_comes_back(
     serial results, and the process's BLAS pool is as wide afterwards as before."""
     from threadpoolctl import threadpool_info
 
-    from densephys.probes import probe_properties
+    from densephys.analysis.probes import probe_properties
 
     rng = np.random.default_rng(2)
 
@@ -396,7 +396,7 @@ def test_probe_results_do_not_depend_on_workers_and_the_thread_limit_comes_back(
 def test_fit_property_decoders_in_threads_equals_one_decoder_at_a_time():
     """The experiments' decoders (novel task, more objects) fitted two at a time on one BLAS thread
     each predict exactly what one PropertyDecoder per property fitted alone predicts."""
-    from densephys.probes import PropertyDecoder, fit_property_decoders
+    from densephys.analysis.probes import PropertyDecoder, fit_property_decoders
 
     rng = np.random.default_rng(3)
     n = 500

@@ -6,7 +6,7 @@ from tensordict import TensorDict
 
 from densephys import keys
 from densephys.envs import actions as A
-from densephys.motion import motion_features, oracle_probe, property_value
+from densephys.analysis.motion import motion_features, oracle_probe, property_value
 
 
 def _fake(n, rng, informative=True):

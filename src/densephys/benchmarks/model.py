@@ -1,4 +1,4 @@
-"""Training-speed benchmark of DensePhysNet: ``python -m densephys.bench_model`` (or
+"""Training-speed benchmark of DensePhysNet: ``python -m densephys.benchmarks.model`` (or
 ``python -m densephys.bench model``).
 
 For each scale (default ``cpu`` and ``paper``; the model, resolution, batch size and sequence
@@ -26,11 +26,11 @@ The last line is the summary of the first scale in its configured memory format,
 
 Usage::
 
-    python -m densephys.bench_model                       # cpu and paper scales
-    python -m densephys.bench_model --scales cpu --iters 5
-    python -m densephys.bench_model --threads 1 2 --amp off --json out.json
-    python -m densephys.bench_model --profile --scales cpu   # where one training step's time goes
-    python -m densephys.bench_model --layers --scales cpu    # GFLOP/s of each conv layer alone
+    python -m densephys.benchmarks.model                       # cpu and paper scales
+    python -m densephys.benchmarks.model --scales cpu --iters 5
+    python -m densephys.benchmarks.model --threads 1 2 --amp off --json out.json
+    python -m densephys.benchmarks.model --profile --scales cpu   # where one training step's time goes
+    python -m densephys.benchmarks.model --layers --scales cpu    # GFLOP/s of each conv layer alone
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ __all__ = ["main", "time_train_step", "conv_gflops", "compose_scale"]
 
 def compose_scale(scale: str, overrides: list[str] | None = None):
     """The composed main-job config of ``scale``."""
-    from densephys.cli import compose
+    from densephys.compose import compose
 
     return compose("config", [f"scale={scale}", *(overrides or [])])
 
@@ -384,7 +384,7 @@ def summary_line(row: dict[str, Any], threads: int) -> str:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    p = argparse.ArgumentParser(prog="python -m densephys.bench_model", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m densephys.benchmarks.model", description=__doc__.split("\n\n")[0])
     p.add_argument("--scales", nargs="+", default=["cpu", "paper"], help="scale configs to benchmark")
     p.add_argument("--threads", nargs="+", type=int, default=None,
                    help="torch thread counts to try (default: torch's current)")

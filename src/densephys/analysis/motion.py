@@ -8,7 +8,7 @@ the training mean), with their squares and pairwise products. The *rich* feature
 kind, the mean displacement along and across the push (the slide direction, or +-x for a
 collision) and the mean absolute yaw change. Two decoders on each:
 
-- the paper's 30-way linear classifier (:func:`densephys.probes.decode_properties`, D_err), fit on
+- the paper's 30-way linear classifier (:func:`densephys.analysis.probes.decode_properties`, D_err), fit on
   the same number of train-split sequences as the main job's probe (``probe.train_sequences``);
 - gradient-boosted regression trees, scored as the mean absolute bin error of the rounded
   prediction (a non-linear reference).
@@ -217,7 +217,7 @@ def _oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.
     """
     from sklearn.ensemble import HistGradientBoostingRegressor
 
-    from densephys.probes import decode_properties
+    from densephys.analysis.probes import decode_properties
 
     if features not in ("centroid", "rich"):
         raise ValueError(f"features must be 'centroid' or 'rich', got {features!r}")

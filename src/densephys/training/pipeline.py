@@ -28,7 +28,7 @@ Stages, each timed (``metrics.json["timings_s"]``):
    supervision; 30-way linear decoders of friction and mass on features of R_p and, where the
    model has one, R_v (bounding-box features of slot 0, segmentation of that step, for feature
    maps; vector representations such as Push-Net's as they are) give D_err at the last step
-   and per step (:func:`densephys.probes.probe_properties`). Where the decoders are trained is
+   and per step (:func:`densephys.analysis.probes.probe_properties`). Where the decoders are trained is
    ``probe.train_split``: ``train`` (default, as the paper): on the first
    ``probe.train_sequences`` train-split sequences (seen by the model in training, their
    labels never), scored on the test split (novel shapes); ``test``: on a
@@ -56,7 +56,7 @@ Extending a finished run to more epochs: the default run name holds the epoch co
 the old folder, ``run_name=slide_collide-cpu/densephysnet-e7-s0 train.epochs=10`` (a plain
 ``train.epochs=10`` starts a new run ``...-e10-s0``). Offline wandb cannot append to an earlier
 offline run, so a resumed job starts a new offline run under the *same* run id (kept in the
-checkpoint) and logs from the step where the last one stopped (see :mod:`densephys.runlog`).
+checkpoint) and logs from the step where the last one stopped (see :mod:`densephys.training.logger`).
 
 A non-finite loss stops the run (exit status 1) with a message naming the step, before any
 optimizer step or checkpoint write, so the last good checkpoint stays as it was.
@@ -91,7 +91,7 @@ from densephys import keys
 from densephys.config import (ConfigError, ProbeConfig, TrainConfig, model_config_from, model_name_from,
                               probe_config_from, resolve_device, train_config_from)
 from densephys.models import DensePhysNetConfig, build_model, flops_per_frame
-from densephys.runs import (CHECKPOINT, HISTORY, LOCK, METRICS, RunInUseError, config_differences,
+from densephys.training.folders import (CHECKPOINT, HISTORY, LOCK, METRICS, RunInUseError, config_differences,
                             format_differences, load_checkpoint, run_folder, save_checkpoint, write_json)
 
 __all__ = [
@@ -218,7 +218,7 @@ class Job:
 
 
 def _run(cfg: DictConfig) -> dict:
-    from densephys.runlog import make_logger
+    from densephys.training.logger import make_logger
 
     t_start = time.perf_counter()
     job = setup_job(cfg)
@@ -311,7 +311,7 @@ def stage_datasets(job: Job) -> None:
 
 def stage_model(job: Job) -> None:
     """The model (seeded by ``train.seed``), Adam and the per-epoch lr decay."""
-    from densephys.runlog import new_run_id
+    from densephys.training.logger import new_run_id
 
     tcfg = job.train
     torch.manual_seed(tcfg.seed)
@@ -512,8 +512,8 @@ def _stop_non_finite(job: Job, what: str) -> None:
 def _validate_epoch(job: Job, epoch_s: float) -> dict:
     """The per-epoch validation entry of ``history.json`` (flow EPE, or the loss of a model without
     flow), with the learning curve's probe record where ``probe.curve`` is on (:func:`curve_probe`)."""
-    from densephys.inference import evaluate_loss, extract_representations
-    from densephys.runlog import flow_strip
+    from densephys.training.validation import evaluate_loss, extract_representations
+    from densephys.training.logger import flow_strip
 
     tcfg, model, val_data, logger, step = job.train, job.model, job.val_data, job.logger, job.global_step
     curve = job.probe.enabled and job.probe.curve
@@ -558,8 +558,8 @@ def curve_probe(job: Job, val_out: dict) -> dict:
     "steps_mean_d_err", "steps_mean_ridge", "per_step_d_err" [T], "per_step_ridge" [T]}},
     "middle": {prop: predict-the-middle's D_err on the scored labels}, "seconds": float}``.
     """
-    from densephys.inference import extract_representations
-    from densephys.probes import d_err_middle, probe_properties
+    from densephys.training.validation import extract_representations
+    from densephys.analysis.probes import d_err_middle, probe_properties
 
     t0 = time.perf_counter()
     pcfg, tcfg = job.probe, job.train
@@ -619,7 +619,7 @@ def _save_checkpoint(job: Job, train_seconds: float | None = None) -> None:
 def stage_validate(job: Job) -> tuple[dict, dict, list[dict]]:
     """The final pass over the whole test split: flow metrics (or the loss), representations for
     the probe, example flows for the report. Returns ``(representations, val metrics, examples)``."""
-    from densephys.inference import evaluate_loss, extract_representations
+    from densephys.training.validation import evaluate_loss, extract_representations
 
     tcfg, pcfg, test_data = job.train, job.probe, job.test_data
     t0 = time.perf_counter()
@@ -644,8 +644,8 @@ def stage_validate(job: Job) -> tuple[dict, dict, list[dict]]:
 
 def stage_probe(job: Job, final: dict) -> dict | None:
     """4. The 30-way decoders of friction and mass on R_p (and R_v), last step and per step."""
-    from densephys.inference import extract_representations
-    from densephys.probes import probe_properties
+    from densephys.training.validation import extract_representations
+    from densephys.analysis.probes import probe_properties
 
     if not job.probe.enabled:
         return None
@@ -678,7 +678,7 @@ def stage_probe(job: Job, final: dict) -> dict | None:
 
 def stage_report(job: Job, flow: dict, probe: dict | None, examples: list[dict]) -> dict:
     """5. ``metrics.json``, ``report.md`` with its plots, and the final wandb entries."""
-    from densephys import report as report_mod
+    from densephys.training import report as report_mod
 
     cfg, timings, model = job.cfg, job.timings, job.model
     train_fps = job.frames / timings["train"] if job.frames else None

@@ -19,7 +19,7 @@ default) with 1 and with 2 worker processes, and ends with the summary line
 slide-to-target planner at the cpu scale, and of the simulated reference (64 SAPIEN slides).
 
 ``model``: training throughput of the model against this machine's convolution ceiling
-(:mod:`densephys.bench_model`).
+(:mod:`densephys.benchmarks.model`).
 """
 
 from __future__ import annotations
@@ -218,11 +218,11 @@ def bench_planner(repeats: int = 20, threads: int = 2, run: str | None = None) -
     from torchrl.envs import TransformedEnv
 
     from densephys.camera import Camera
-    from densephys.cli import compose
+    from densephys.compose import compose
     from densephys.envs import DensePhysEnv, SlideTarget, TaskConfig
     from densephys.models import build_model
     from densephys.policies.planners import FlowPlanner, SimulatedPlanner
-    from densephys.runs import load_trained_model
+    from densephys.training.folders import load_trained_model
 
     cfg = compose("config", ["env=slide_collide", "scale=cpu"])
     torch.set_num_threads(threads)
@@ -383,7 +383,7 @@ def main(argv=None) -> None:
         bench_physics(a.shapes, a.grid)
         return None
     if argv[0] == "model":
-        from densephys.bench_model import main as model_main
+        from densephys.benchmarks.model import main as model_main
 
         return model_main(argv[1:])
     p = argparse.ArgumentParser(prog="python -m densephys.bench env")

@@ -625,9 +625,9 @@ def probe_properties(
     is required, ``R_v`` optional (a model without it, e.g. Push-Net, has none).
 
     Args:
-        train_reps / test_reps: outputs of :func:`densephys.inference.extract_representations` (the decoders are fit
+        train_reps / test_reps: outputs of :func:`densephys.training.validation.extract_representations` (the decoders are fit
             on ``train_reps`` and scored on ``test_reps``).
-        num_bins, C, max_iter: see :func:`densephys.probes.decode_properties`.
+        num_bins, C, max_iter: see :func:`densephys.analysis.probes.decode_properties`.
         per_step: also decode at every step ``0..T-1`` (one decoder per step).
         per_step_reps: which representations to decode per step (those not present are skipped).
         workers: decoders fitted at once, in threads. Every fit runs with one BLAS / OpenMP thread

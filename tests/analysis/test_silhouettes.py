@@ -3,7 +3,7 @@ import torch
 
 from densephys import keys
 from densephys.policies import BalancedRandomPolicy
-from densephys.silhouettes import silhouette_mask, silhouettes
+from densephys.analysis.silhouettes import silhouette_mask, silhouettes
 
 
 def test_synthetic_boxes_are_found():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from densephys.bench import bench_workers, collection_summary
+from densephys.benchmarks.env import bench_workers, collection_summary
 
 
 def test_collection_summary_line():

@@ -7,9 +7,9 @@ and the representations its probe reads.
 - :func:`extract_representations`: roll a model over sequences in eval mode
   (:meth:`~densephys.data.sequences.Sequences.model_input` has no flow to predict) and return features of
   whichever of ``R_p`` and ``R_v`` it writes at every step (bounding-box features,
-  :func:`densephys.probes.bbox_features`, of feature maps; vectors as they are), with the labels
+  :func:`densephys.analysis.probes.bbox_features`, of feature maps; vectors as they are), with the labels
   and, for models that predict flow, the flow metrics of the same pass. The decoders on them are
-  :func:`densephys.probes.probe_properties`.
+  :func:`densephys.analysis.probes.probe_properties`.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 
 from densephys import keys
 from densephys.data.sequences import Sequences, iterate_batches
-from densephys.probes import bbox_features
+from densephys.analysis.probes import bbox_features
 
 __all__ = ["FlowStats", "evaluate_loss", "REPS", "extract_representations"]
 
@@ -122,7 +122,7 @@ def evaluate_loss(model, data: Sequences, batch_size: int = 32, progress: bool =
     return total / max(n, 1)
 
 
-REPS = {"R_p": keys.R_P, "R_v": keys.R_V, "R_m": keys.R_M}  # the names of densephys.probes.REP_NAMES
+REPS = {"R_p": keys.R_P, "R_v": keys.R_V, "R_m": keys.R_M}  # the names of densephys.analysis.probes.REP_NAMES
 """Representation names (as in the probe results) and the tensordict keys they are read from."""
 
 

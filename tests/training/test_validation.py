@@ -1,9 +1,9 @@
-"""densephys.inference: the flow statistics of a validation pass."""
+"""densephys.training.validation: the flow statistics of a validation pass."""
 
 import pytest
 import torch
 
-from densephys.inference import FlowStats
+from densephys.training.validation import FlowStats
 
 
 def test_flow_stats_pixel_and_object_motion_errors():

@@ -7,7 +7,7 @@ import re
 import pytest
 import torch
 
-from densephys.bench_model import conv_gflops, main
+from densephys.benchmarks.model import conv_gflops, main
 
 
 def test_bench_model_main_prints_table(capsys):
@@ -42,7 +42,7 @@ def test_conv_gflops_positive():
 def test_profile_attributes_the_step_to_the_models_parts():
     import torch
 
-    from densephys.bench_model import profile_train_step
+    from densephys.benchmarks.model import profile_train_step
 
     torch.set_num_threads(1)
     out = profile_train_step("smoke", iters=1)
@@ -56,7 +56,7 @@ def test_profile_attributes_the_step_to_the_models_parts():
 
 
 def test_layers_cover_every_conv_shape_of_the_model():
-    from densephys.bench_model import bench_layers, layer_shapes, compose_scale
+    from densephys.benchmarks.model import bench_layers, layer_shapes, compose_scale
     from densephys.config import model_config_from
     from densephys.models import flops_per_frame
 

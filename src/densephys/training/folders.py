@@ -3,7 +3,7 @@
 A *run* is one training of one model on one env at one scale, in its own folder
 ``<run_dir>/<run_name>/`` (default ``runs/<env>-<scale>/<model>-e<epochs>-s<seed>/``): its
 ``checkpoint.pt``, ``metrics.json``, ``history.json``, report and logs. The training pipeline
-(:mod:`densephys.training`) writes runs; the evaluation suite, the benchmarks and the oracle read
+(:mod:`densephys.training.pipeline`) writes runs; the evaluation suite, the benchmarks and the oracle read
 them through this module, so that no app imports another.
 """
 

@@ -1,4 +1,4 @@
-"""densephys.diagnostics and the ``densephys.diagnose`` app: gate, memory swap, loss split."""
+"""densephys.analysis.diagnostics and the ``densephys.diagnose`` app: gate, memory swap, loss split."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import torch
 
 from densephys.data.sequences import Sequences
 from densephys.diagnose import main, parse
-from densephys.diagnostics import _mean_replaced, gate_by_region, loss_split, memory_swap, region_masks
+from densephys.analysis.diagnostics import _mean_replaced, gate_by_region, loss_split, memory_swap, region_masks
 from densephys.models import DensePhysNet, DensePhysNetConfig
 
 H = W = 16
