@@ -12,8 +12,7 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from densephys.training.folders import CheckpointError, RunInUseError
-from densephys.training.pipeline import NonFiniteLossError, run
+from densephys.training import CheckpointError, NonFiniteLossError, RunInUseError, run
 
 
 @hydra.main(version_base="1.3", config_path="pkg://densephys.conf", config_name="config")

@@ -38,10 +38,9 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from densephys import keys
-from densephys.data.integrity import check_sizes, file_sizes, verify_dataset, write_chunk_checksums
+from densephys.data.integrity import file_sizes, write_chunk_checksums
+from densephys.data.reader import DONE_DIR, META_FILE, finished
 
-META_FILE = "densephys_dataset.json"
-DONE_DIR = "done"
 FLOAT16_KEYS = (keys.DEPTH, keys.FLOW)
 MAX_ATTEMPTS = 20
 
@@ -211,14 +210,6 @@ def _worker(path: str, task_config_dict: dict, steps: int, seed: int, todo, resu
         raise
 
 
-def finished(path: str | Path) -> np.ndarray:
-    """Indices of the finished sequences of the dataset at ``path``."""
-    d = Path(path) / DONE_DIR
-    if not d.exists():
-        return np.zeros(0, dtype=np.int64)
-    return np.array(sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()), dtype=np.int64)
-
-
 def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed: int = 0, workers: int = 1,
             progress: bool = True, min_interactions_per_worker: int = 300, chunk_size: int = 64) -> Path:
     """Collect (or finish collecting) a dataset at ``path``; see the module docs.
@@ -349,41 +340,3 @@ def _collect(path, task_config, steps, num_sequences, seed, workers, progress, m
         raise RuntimeError(f"collection of {path} ended with {left} of {num_sequences} sequences unfinished; "
                            "run it again to resume")
     return path
-
-
-def load_dataset(path: str | Path, complete: bool = True, verify: bool = False) -> TensorDict:
-    """Load a dataset as a ``[num_sequences, steps]`` TensorDict (memory-mapped read-only,
-    copy-on-write; float16 kept).
-
-    The memmap files must have the sizes the collector recorded (else
-    :class:`~densephys.data.integrity.DatasetDamagedError`, naming them, before anything is
-    mapped); ``verify`` also recomputes every chunk's checksum.
-
-    Args:
-        path: dataset folder.
-        complete: raise if some sequences are not finished (else return only finished ones).
-        verify: check the checksums too (reads every byte once: ~1 s per GB).
-    """
-    path = Path(path)
-    if not (path / META_FILE).exists():
-        raise FileNotFoundError(f"no densephys dataset at {path} (missing {META_FILE})")
-    meta = dataset_meta(path)
-    check_sizes(path, meta)
-    if verify:
-        problems = [p for p in verify_dataset(path, meta) if "have no checksum" not in p]
-        if problems:
-            from densephys.data.integrity import DatasetDamagedError
-
-            raise DatasetDamagedError(f"dataset {path} is damaged: {'; '.join(problems)}; collect it again")
-    td = TensorDict.load_memmap(path, mode="r")
-    idx = finished(path)
-    if len(idx) < td.shape[0]:
-        if complete:
-            raise ValueError(f"dataset {path} is incomplete: {len(idx)} of {td.shape[0]} sequences; rerun the collection")
-        td = td[torch.as_tensor(idx)]
-    return td
-
-
-def dataset_meta(path: str | Path) -> dict:
-    """The metadata (``densephys_dataset.json``) of the dataset at ``path``."""
-    return json.loads((Path(path) / META_FILE).read_text())

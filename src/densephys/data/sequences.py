@@ -213,7 +213,7 @@ def load_sequences(path: str | Path, max_sequences: int | None = None, start: in
         stream: keep the per-step fields on disk (:class:`StreamedField`): RAM then holds one batch
             at a time instead of the split in float32 (~16 GB per 1000 sequences of 9 steps at 160x160).
     """
-    from densephys.data import load_dataset
+    from densephys.data.reader import load_dataset
 
     td = load_dataset(path, verify=verify)
     n = td.shape[0]

@@ -85,7 +85,7 @@ def _decoding_targets(t: dict) -> list[str]:
 def _plot_decoding(folder: Path, name: str, t: dict) -> Path | None:
     if not t["curves"]:
         return None
-    from densephys.training.report import pyplot
+    from densephys.training.pictures import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))

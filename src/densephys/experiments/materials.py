@@ -198,7 +198,7 @@ register_experiment("materials", analyse)
 
 def _plot_tsne(folder: Path, name: str, t: dict) -> Path | None:
     from densephys.envs.properties import MATERIAL_NAMES
-    from densephys.training.report import pyplot
+    from densephys.training.pictures import pyplot
 
     emb = t["tsne"]
     if not emb:

@@ -228,7 +228,7 @@ def _tables(res: dict, seeds: list[int]) -> tuple[list[dict], dict]:
 def _plot(out_dir: Path, name: str, rows: list[dict], decoded: list[dict]) -> Path:
     """Left: distance to the target per method (mean ± std over seeds; references hatched).
     Right: the decoded (expected) against the true friction and mass of each trial, per method."""
-    from densephys.training.report import pyplot
+    from densephys.training.pictures import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), gridspec_kw={"width_ratios": [1.4, 1, 1]})

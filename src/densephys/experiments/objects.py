@@ -152,7 +152,7 @@ def _single_object_row(out_dir: Path) -> dict | None:
 
 
 def _plot(out_dir: Path, name: str, rows: list[dict], single: dict | None) -> Path:
-    from densephys.training.report import pyplot
+    from densephys.training.pictures import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))

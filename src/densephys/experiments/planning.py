@@ -286,7 +286,7 @@ def _table(rows: list[dict], families: list[str], steps: list[int], seeds: int) 
 
 
 def _plot(out_dir: Path, name: str, rows: list[dict], families: list[str], steps: list[int]) -> Path:
-    from densephys.training.report import pyplot
+    from densephys.training.pictures import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(1, len(families), figsize=(5 * len(families), 3.8), squeeze=False)
@@ -314,7 +314,7 @@ def _plot(out_dir: Path, name: str, rows: list[dict], families: list[str], steps
 
 def _demo_strip(path: Path, demo: dict, camera, planner: tuple[str, int], family: str) -> Path:
     """The depth frames of one trial, the target, the planned and the reached position (last step count)."""
-    from densephys.training.report import pyplot
+    from densephys.training.pictures import pyplot
 
     plt = pyplot()
     frames = demo["frames"]

@@ -361,7 +361,7 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
     """The run's results: reused if finished, else taken from its run record (where ``records``
     is given), else trained (or None when ``train`` is False)."""
     from densephys.training.folders import run_folder
-    from densephys.training.pipeline import run
+    from densephys.training import run
 
     cfg = _compose_run(env, model, seed, overrides)
     folder = run_folder(cfg)
@@ -564,7 +564,7 @@ def run_experiment(overrides: list[str]) -> dict:
     out_dir = Path(exp.results_dir) / scale
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    from densephys.training.pipeline import thread_limits
+    from densephys.training import thread_limits
 
     with thread_limits(results[0].cfg.train.num_threads):  # the runs' thread count (train.num_threads=1 beside others)
         analysis = analyse(exp, results, out_dir, seeds)

@@ -513,7 +513,7 @@ def _validate_epoch(job: Job, epoch_s: float) -> dict:
     """The per-epoch validation entry of ``history.json`` (flow EPE, or the loss of a model without
     flow), with the learning curve's probe record where ``probe.curve`` is on (:func:`curve_probe`)."""
     from densephys.training.validation import evaluate_loss, extract_representations
-    from densephys.training.logger import flow_strip
+    from densephys.training.pictures import flow_strip
 
     tcfg, model, val_data, logger, step = job.train, job.model, job.val_data, job.logger, job.global_step
     curve = job.probe.enabled and job.probe.curve

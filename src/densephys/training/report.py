@@ -24,16 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from densephys.training.pictures import flow_to_rgb, pyplot
+
 __all__ = ["write_report", "plot_learning_curves", "curve_rows"]
-
-
-def pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _plot_loss(folder: Path, history: dict, flow: bool = True) -> Path | None:
@@ -74,8 +67,6 @@ def _plot_flow(folder: Path, examples: list[dict]) -> Path | None:
     """One block of three rows (depth, ground truth, prediction) per sequence, steps as columns."""
     if not examples:
         return None
-    from densephys.training.logger import flow_to_rgb
-
     plt = pyplot()
     seqs: dict[int, list[dict]] = {}
     for ex in examples:
