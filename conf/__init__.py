@@ -1,7 +1,7 @@
 """Hydra configs of densephys, shipped as package data (``pkg://densephys.conf``).
 
 Importing this package (hydra does, to read the configs) registers the schema of every env's
-``task`` node: :class:`densephys.envs.task.TaskConfig` as the structured config
+``task`` node: :class:`densephys.envs.config.TaskConfig` as the structured config
 ``densephys_schema/task``, which each ``conf/env/*.yaml`` lists first in its defaults. So each
 ``TaskConfig`` default is written once (in the dataclass), every field can be overridden as
 ``env.task.<field>=...`` without ``+``, and a value of the wrong type is refused with the field
@@ -14,7 +14,7 @@ from hydra.core.config_store import ConfigStore
 
 def _register() -> None:
     from densephys.config import schema_of
-    from densephys.envs.task import TaskConfig
+    from densephys.envs.config import TaskConfig
     from densephys.models import MODELS
 
     store = ConfigStore.instance()

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from densephys.envs import actions as A
+from densephys import actions as A
 
 __all__ = ["run_trials", "summarise"]
 

@@ -34,7 +34,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from densephys import keys
-from densephys.envs import actions as A
+from densephys import actions as A
 from densephys.envs.flow import ground_truth_flow
 from densephys.envs.task import DensePhysTask, TaskConfig
 
@@ -55,7 +55,7 @@ class DensePhysEnv(EnvBase):
     Observations (see :mod:`densephys.keys`): ``depth``, ``segmentation``, ``flow`` (zero at
     reset; at ``("next", "flow")`` the flow of the step), ``object_pose``, ``physics``,
     ``is_init`` and ``out_of_workspace``. The action is the composite ``("action", field)``
-    of :mod:`densephys.envs.actions`; the type spec is masked to the interactions this env
+    of :mod:`densephys.actions`; the type spec is masked to the interactions this env
     offers and the object spec ranges over ``num_objects``.
 
     Attributes:

@@ -20,7 +20,7 @@ further, so :func:`densephys.data.collect` also rejects (and deterministically r
 sequence in which an object left the workspace.
 
 The policy writes ``("action", field)`` and the encoded ``action_vector``
-(:func:`densephys.envs.actions.encode_action`).
+(:func:`densephys.actions.encode_action`).
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from densephys import actions as A
 from densephys import keys
-from densephys.envs import actions as A
+from densephys.envs.config import TaskConfig
 from densephys.envs.properties import FRICTION_MIN
-from densephys.envs.task import TaskConfig
 
 G = 9.81
 

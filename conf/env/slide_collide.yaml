@@ -1,4 +1,4 @@
-# Interactions: [slide, collide]. Fields under task: are densephys.envs.task.TaskConfig fields (defaults there).
+# Interactions: [slide, collide]. Fields under task: are densephys.envs.config.TaskConfig fields (defaults there).
 defaults:
   - /densephys_schema/task@task   # TaskConfig: every field, its default, its type
   - _self_

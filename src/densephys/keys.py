@@ -33,12 +33,12 @@ Slide-to-target (written by :class:`densephys.envs.SlideTarget`, a transform of 
                      (the inverse and Push-Net-style planners read it; zeros while none is set).
 - ``GOAL_SEGMENTATION`` ``[H, W]`` uint8, the segmentation of that image.
 
-Action (the env's action spec is the composite ``ACTION``; see :mod:`densephys.envs.actions`):
+Action (the env's action spec is the composite ``ACTION``; see :mod:`densephys.actions`):
 
 - ``ACTION_TYPE``, ``ACTION_OBJECT``, ``ACTION_DIRECTION``, ``ACTION_SPEED``, ``ACTION_SIDE``:
   int64 scalars.
 - ``ACTION_VECTOR``  ``[ACTION_VECTOR_DIM]`` float32, the encoded action the model reads; written
-  by policies with :func:`densephys.envs.actions.encode_action`.
+  by policies with :func:`densephys.actions.encode_action`.
 
 Model outputs (:mod:`densephys.models`): ``PRED_FLOW`` ``[2, H, W]``, ``ACTION_LOGITS`` (inverse
 model), ``R_V`` / ``R_P`` / ``R_A`` / ``R_M`` (the memory's own state)

@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from densephys import keys
-from densephys.envs import actions as A
+from densephys import actions as A
 from densephys.analysis.motion import motion_features, oracle_probe, property_value
 
 

@@ -1,7 +1,7 @@
 import torch
 from tensordict import TensorDict
 
-from densephys.envs import actions as A
+from densephys import actions as A
 
 
 def _action(**kw):

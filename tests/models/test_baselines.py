@@ -3,7 +3,7 @@ import torch
 from tensordict import TensorDict
 
 from densephys import keys
-from densephys.envs import actions as A
+from densephys import actions as A
 from densephys.models import DensePhysNet
 from densephys.models.baselines import ForwardModel, InverseModel, PushNetModel, action_targets
 

@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 
 from densephys import keys
-from densephys.envs.actions import ACTION_VECTOR_DIM
+from densephys.actions import ACTION_VECTOR_DIM
 from densephys.models import (
     DensePhysNet,
     DensePhysNetConfig,

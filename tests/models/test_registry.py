@@ -12,7 +12,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from densephys import keys
-from densephys.envs import actions as A
+from densephys import actions as A
 from densephys.models import (
     MODELS,
     BaselineConfig,

@@ -5,7 +5,7 @@ from tensordict import TensorDict
 
 from densephys import keys
 from densephys.envs import TaskConfig
-from densephys.envs import actions as A
+from densephys import actions as A
 from densephys.policies import BalancedRandomPolicy
 
 

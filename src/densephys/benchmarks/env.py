@@ -37,7 +37,7 @@ def bare_step_seconds(n: int = 2000) -> float:
     import sapien
 
     from densephys.envs.shapes import make_shape, mesh_file
-    from densephys.envs.task import TaskConfig
+    from densephys.envs.config import TaskConfig
 
     scene = sapien.Scene()
     scene.set_timestep(1 / TaskConfig().sim_freq)

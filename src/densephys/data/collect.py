@@ -189,7 +189,7 @@ def _worker(path: str, task_config_dict: dict, steps: int, seed: int, todo, resu
     sequence written, ``("chunk", chunk)`` per chunk finished, ``("error", text)`` on failure.
     It stops by itself when its parent is gone (killed, say), instead of writing on as an orphan."""
     torch.set_num_threads(threads)
-    from densephys.envs.task import TaskConfig
+    from densephys.envs.config import TaskConfig
 
     cfg = TaskConfig.from_dict(task_config_dict)
     parent = os.getppid()
@@ -216,7 +216,7 @@ def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed:
 
     Args:
         path: dataset folder (created if missing).
-        task_config: :class:`~densephys.envs.task.TaskConfig` of the env.
+        task_config: :class:`~densephys.envs.config.TaskConfig` of the env.
         steps: interactions per sequence (> 0).
         num_sequences: number of sequences (> 0).
         seed: dataset seed; sequence ``i`` uses :func:`sequence_seed` ``(seed, i, attempt)``.
@@ -230,7 +230,7 @@ def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed:
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
     """
-    from densephys.envs.task import TaskConfig
+    from densephys.envs.config import TaskConfig
 
     if isinstance(task_config, dict):
         task_config = TaskConfig.from_dict(task_config)

@@ -7,7 +7,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from densephys.data.collect import collect
-from densephys.envs.task import TaskConfig
+from densephys.envs.config import TaskConfig
 
 SPLITS = ("train", "test")
 
