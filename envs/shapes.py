@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from densephys.io import atomic_write
+
 FAMILIES = ("box", "cylinder", "prism", "hull")
 SPLITS = ("train", "test")
 
@@ -106,7 +108,5 @@ def mesh_file(shape: Shape) -> str:
     path = root / f"{shape.family}_{shape.shape_id}_{digest}.obj"
     if not path.exists():
         hull = trimesh.Trimesh(vertices=shape.vertices).convex_hull
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        hull.export(tmp, file_type="obj")
-        os.replace(tmp, path)
+        atomic_write(path, lambda tmp: hull.export(tmp, file_type="obj"))
     return str(path)

@@ -40,6 +40,7 @@ from tqdm.auto import tqdm
 from densephys import keys
 from densephys.data.integrity import file_sizes, write_chunk_checksums
 from densephys.data.reader import DONE_DIR, META_FILE, finished
+from densephys.io import write_json
 
 FLOAT16_KEYS = (keys.DEPTH, keys.FLOW)
 MAX_ATTEMPTS = 20
@@ -97,12 +98,6 @@ def _versions() -> dict:
 def _identity(task_config: dict, steps: int, num_sequences: int, seed: int, chunk_size: int) -> dict:
     return {"task": task_config, "steps_per_sequence": steps, "num_sequences": num_sequences, "seed": seed,
             "chunk_size": chunk_size}
-
-
-def _write_json_atomic(path: Path, obj: dict) -> None:
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)
 
 
 def _check_existing(path: Path, ident: dict) -> bool:
@@ -271,7 +266,7 @@ def _collect(path, task_config, steps, num_sequences, seed, workers, progress, m
         (tmp / DONE_DIR).mkdir()
         meta = dict(ident, float16_keys=list(FLOAT16_KEYS), camera=camera, versions=_versions(),
                     created=time.strftime("%Y-%m-%d %H:%M:%S"), files=file_sizes(tmp))
-        _write_json_atomic(tmp / META_FILE, meta)
+        write_json(tmp / META_FILE, meta)
         if path.exists():
             path.rmdir()  # empty, checked above
         os.replace(tmp, path)

@@ -15,6 +15,8 @@ import json
 import os
 from pathlib import Path
 
+from densephys.io import write_json
+
 CHECKSUM_DIR = "checksums"
 
 __all__ = ["DatasetDamagedError", "CHECKSUM_DIR", "memmap_files", "file_sizes", "check_sizes",
@@ -81,9 +83,7 @@ def write_chunk_checksums(path: Path, num_sequences: int, chunk: list[int]) -> N
     target = _checksum_file(path, first, last)
     target.parent.mkdir(exist_ok=True)
     digests = _chunk_digests(path, num_sequences, first, last, memmap_files(path))
-    tmp = target.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps({"first": first, "last": last, "sha256": digests}, indent=1))
-    os.replace(tmp, target)
+    write_json(target, {"first": first, "last": last, "sha256": digests}, indent=1)
 
 
 def verify_dataset(path: Path, meta: dict) -> list[str]:

@@ -9,22 +9,19 @@ them through this module, so that no app imports another.
 
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from omegaconf import DictConfig
 
 from densephys.config import ConfigError, TrainConfig, non_semantic_fields
+from densephys.io import atomic_write
 
 __all__ = [
     "CHECKPOINT", "METRICS", "HISTORY", "LOCK", "ConfigError", "RunInUseError", "NON_SEMANTIC_KEYS",
     "config_differences", "format_differences", "run_folder", "save_checkpoint", "load_checkpoint",
-    "CheckpointError", "previous_checkpoint",
-    "write_json", "load_trained_model",
+    "CheckpointError", "previous_checkpoint", "load_trained_model",
 ]
 
 CHECKPOINT = "checkpoint.pt"
@@ -97,11 +94,7 @@ def save_checkpoint(path: Path, payload: dict) -> None:
     checkpoint it replaces as :func:`previous_checkpoint`: a latest one damaged on disk then costs
     at most one checkpoint interval of work."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(payload, tmp)
-    if path.exists():
-        os.replace(path, previous_checkpoint(path))
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: torch.save(payload, tmp), keep=previous_checkpoint(path))
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -119,24 +112,6 @@ def load_checkpoint(path: Path) -> dict:
                    "delete it (and the run folder's other files) to train the run from the start")
         raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {e}); the file is damaged or "
                               f"truncated. {way_out[0].upper() + way_out[1:]}.") from None
-
-
-def write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
-    os.replace(tmp, path)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, torch.Tensor):
-        return o.tolist()
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def load_trained_model(folder: str | Path, device: str | torch.device = "cpu") -> torch.nn.Module:

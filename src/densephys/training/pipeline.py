@@ -92,7 +92,8 @@ from densephys.config import (ConfigError, ProbeConfig, TrainConfig, model_confi
                               probe_config_from, resolve_device, train_config_from)
 from densephys.models import DensePhysNetConfig, build_model, flops_per_frame
 from densephys.training.folders import (CHECKPOINT, HISTORY, LOCK, METRICS, RunInUseError, config_differences,
-                            format_differences, load_checkpoint, run_folder, save_checkpoint, write_json)
+                            format_differences, load_checkpoint, run_folder, save_checkpoint)
+from densephys.io import console, write_json
 
 __all__ = [
     "PLATEAU_RATIO",
@@ -134,8 +135,7 @@ def _set_rng_state(state: dict) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _log(msg: str) -> None:
-    print(f"[densephys.train] {msg}", flush=True)
+_log = console("densephys.train")
 
 
 def _flow_images(data, pred: torch.Tensor, count: int) -> list[dict]:
