@@ -116,11 +116,11 @@ def test_each_run_record_is_written_as_its_run_finishes(smoke_dirs, monkeypatch)
     # a stop (or a failure) in a later run or in the analysis must not lose the runs finished before it
     import shutil
 
-    from densephys.experiments import suite
+    from densephys.experiments import runner
 
     records = smoke_dirs["base"] / "results" / "smoke" / "runs"
     shutil.rmtree(records, ignore_errors=True)
-    real, calls = suite._train_or_reuse, []
+    real, calls = runner._train_or_reuse, []
 
     def stops_at_the_third(*args, **kwargs):
         calls.append(args[:3])
@@ -128,7 +128,7 @@ def test_each_run_record_is_written_as_its_run_finishes(smoke_dirs, monkeypatch)
             raise RuntimeError("stopped")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(suite, "_train_or_reuse", stops_at_the_third)
+    monkeypatch.setattr(runner, "_train_or_reuse", stops_at_the_third)
     with pytest.raises(RuntimeError, match="stopped"):
         run_experiment(["experiment=decoding", "experiment.seeds=[0]", *smoke_dirs["common"]])
     written = sorted(p.name for p in (records / "slide_collide-smoke").glob("*.json"))
@@ -137,7 +137,7 @@ def test_each_run_record_is_written_as_its_run_finishes(smoke_dirs, monkeypatch)
 
 
 def test_trial_cache_round_trip_and_key(tmp_path):
-    from densephys.experiments.suite import TrialCache
+    from densephys.experiments.runner import TrialCache
 
     path = tmp_path / "trials.pt"
     c = TrialCache(path, {"a": 1})
@@ -354,7 +354,7 @@ def test_materials_end_to_end(smoke_dirs):
 
 
 def test_separation_of_means():
-    from densephys.experiments.suite import separation as _separation
+    from densephys.experiments.runner import separation as _separation
 
     a = {"mean": 5.0, "std": 0.1, "n": 3}
     assert "below by more than 2 standard errors" in _separation(a, {"mean": 6.0, "std": 0.1, "n": 3})

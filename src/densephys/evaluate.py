@@ -35,14 +35,14 @@ Outputs in ``<results_dir>/<scale>/``: ``<experiment>.md`` (tables in the paper'
 mean +- standard deviation over seeds beside the paper's numbers, and a check of the issue's
 targets), ``<experiment>.json`` (every per-seed number), PNG figures; the same tables and
 figures in an offline wandb run in ``<run_dir>/experiments/<experiment>-<scale>/``.
-The runner is :func:`densephys.experiments.suite.run_experiment`.
+The runner is :func:`densephys.experiments.runner.run_experiment`.
 """
 
 from __future__ import annotations
 
 import sys
 
-from densephys.experiments.suite import ExperimentError, mean_std, run_experiment, split_overrides
+from densephys.experiments.runner import ExperimentError, mean_std, run_experiment, split_overrides
 
 __all__ = ["ExperimentError", "split_overrides", "run_experiment", "main", "mean_std"]
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from densephys.experiments.novel_task import _paired_verdict, paired_gap
-from densephys.experiments.suite import ExperimentError
+from densephys.experiments.runner import ExperimentError
 
 
 def test_paired_gap_pairs_trials_and_seeds():

@@ -6,7 +6,7 @@ import numpy as np
 
 from omegaconf import OmegaConf
 
-from densephys.experiments.suite import (
+from densephys.experiments.runner import (
     ExperimentError, RunResult, _compose_run, _train_or_reuse, keep_product, product_key, read_record, record_path,
     run_product, write_record,
 )

@@ -3,7 +3,7 @@
 import pytest
 
 from densephys.experiments import Analysis, available_experiments, get_experiment, register_experiment
-from densephys.experiments.suite import ExperimentError
+from densephys.experiments.runner import ExperimentError
 
 
 def test_builtin_experiments_are_registered():

@@ -6,11 +6,11 @@ plus one module here that registers an ``analyse`` function::
     from densephys.experiments import Analysis, register_experiment
 
     def analyse(exp, results, out_dir, seeds) -> Analysis:
-        ...  # tables from the finished runs (densephys.experiments.suite.RunResult)
+        ...  # tables from the finished runs (densephys.experiments.runner.RunResult)
 
     register_experiment("mine", analyse)
 
-The runner (:func:`densephys.experiments.suite.run_experiment`) trains or reuses the runs and
+The runner (:func:`densephys.experiments.runner.run_experiment`) trains or reuses the runs and
 writes ``<experiment>.md`` / ``.json`` and the figures from the :class:`Analysis`.
 """
 
@@ -44,7 +44,7 @@ class Analysis:
 
 
 _REGISTRY: dict[str, Callable[..., Analysis]] = {}
-_NOT_EXPERIMENTS = ("suite",)  # modules of this package that are not experiments
+_NOT_EXPERIMENTS = ("runner",)  # modules of this package that are not experiments
 
 
 def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:
@@ -72,7 +72,7 @@ def available_experiments() -> list[str]:
 def get_experiment(name: str) -> Callable[..., Analysis]:
     _load_builtin()
     if name not in _REGISTRY:
-        from densephys.experiments.suite import ExperimentError
+        from densephys.experiments.runner import ExperimentError
 
         raise ExperimentError(f"experiment.name {name!r}: expected one of {sorted(_REGISTRY)}")
     return _REGISTRY[name]

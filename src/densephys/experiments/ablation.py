@@ -8,7 +8,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
 from densephys.experiments.decoding import ORACLE_NOTE, RIDGE_NOTE
-from densephys.experiments.suite import (
+from densephys.experiments.runner import (
     PROPS, RunResult, d_err_of, d_err_table, mean_std, motion_oracle, ridge_of, separation,
 )
 

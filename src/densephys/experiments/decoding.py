@@ -14,7 +14,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import (
+from densephys.experiments.runner import (
     PROPS, RunResult, d_err_of, d_err_table, mean_std, motion_oracle, per_step_of, ridge_of, separation,
 )
 

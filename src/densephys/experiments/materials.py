@@ -13,7 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 from densephys import keys
 from densephys.training.folders import load_trained_model
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import (
+from densephys.experiments.runner import (
     ExperimentError, RunResult, depth_silhouettes, fmt, keep_product, last_step_maps, log, mean_std, paper_value,
     run_product,
 )

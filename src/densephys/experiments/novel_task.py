@@ -26,7 +26,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import (
+from densephys.experiments.runner import (
     ExperimentError, RunResult, fmt, keep_product, log, mean_std, run_product, separation, trial_cache,
 )
 
@@ -160,7 +160,7 @@ class _Trial:
 
 def run_trials(fitted: dict, envs: dict, hit_task, trials: int, step: int, seed0: int, trange, cache=None) -> dict:
     """Explore, decode, search and score every trial; ``{"errors": {name: {seed: [m]}}, "decoded":
-    [...], "search_s": [...]}``. ``cache`` (a :class:`~densephys.experiments.suite.TrialCache`)
+    [...], "search_s": [...]}``. ``cache`` (a :class:`~densephys.experiments.runner.TrialCache`)
     keeps each trial's record as it finishes and supplies those already kept."""
     from densephys.policies.exploration import BalancedRandomPolicy
 

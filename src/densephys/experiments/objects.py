@@ -18,7 +18,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import (
+from densephys.experiments.runner import (
     ExperimentError, RunResult, fmt, keep_product, log, mean_std, paper_value, run_product,
 )
 

@@ -31,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 from densephys import keys
 from densephys.camera import Camera
 from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.suite import ExperimentError, RunResult, fmt, log, mean_std, separation, trial_cache
+from densephys.experiments.runner import ExperimentError, RunResult, fmt, log, mean_std, separation, trial_cache
 
 REFERENCES = {"true_physics": "true", "prior": "prior"}
 LABELS = {"densephysnet": "DensePhysNet", "forward": "forward model", "inverse": "inverse model",
@@ -112,7 +112,7 @@ def run_trials(env, planners: dict, steps: list[int], trials: int, radius: float
     ``demo_trials`` trials: their depth frames, and the frame after ``demo_planner``'s slide at
     the last step count, executed for real).
 
-    ``cache`` (a :class:`~densephys.experiments.suite.TrialCache`) keeps each trial's record as it
+    ``cache`` (a :class:`~densephys.experiments.runner.TrialCache`) keeps each trial's record as it
     finishes and supplies those already kept: trial ``i`` depends on ``seed + i`` alone."""
     from tqdm.auto import tqdm
 
