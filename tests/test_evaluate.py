@@ -137,7 +137,7 @@ def test_each_run_record_is_written_as_its_run_finishes(smoke_dirs, monkeypatch)
 
 
 def test_trial_cache_round_trip_and_key(tmp_path):
-    from densephys.experiments.runner import TrialCache
+    from densephys.experiments.records import TrialCache
 
     path = tmp_path / "trials.pt"
     c = TrialCache(path, {"a": 1})
@@ -354,7 +354,7 @@ def test_materials_end_to_end(smoke_dirs):
 
 
 def test_separation_of_means():
-    from densephys.experiments.runner import separation as _separation
+    from densephys.experiments.tables import separation as _separation
 
     a = {"mean": 5.0, "std": 0.1, "n": 3}
     assert "below by more than 2 standard errors" in _separation(a, {"mean": 6.0, "std": 0.1, "n": 3})

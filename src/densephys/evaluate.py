@@ -42,7 +42,9 @@ from __future__ import annotations
 
 import sys
 
-from densephys.experiments.runner import ExperimentError, mean_std, run_experiment, split_overrides
+from densephys.experiments import ExperimentError
+from densephys.experiments.runner import run_experiment, split_overrides
+from densephys.experiments.tables import mean_std
 
 __all__ = ["ExperimentError", "split_overrides", "run_experiment", "main", "mean_std"]
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from densephys.experiments.novel_task import _paired_verdict, paired_gap
-from densephys.experiments.runner import ExperimentError
+from densephys.experiments import ExperimentError
+from densephys.experiments.novel_task import paired_gap, _paired_verdict
 
 
 def test_paired_gap_pairs_trials_and_seeds():

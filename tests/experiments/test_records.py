@@ -6,10 +6,9 @@ import numpy as np
 
 from omegaconf import OmegaConf
 
-from densephys.experiments.runner import (
-    ExperimentError, RunResult, _compose_run, _train_or_reuse, keep_product, product_key, read_record, record_path,
-    run_product, write_record,
-)
+from densephys.experiments import ExperimentError, RunResult
+from densephys.experiments.records import keep_product, product_key, read_record, record_path, run_product, write_record
+from densephys.experiments.runner import _compose_run, _train_or_reuse
 
 
 def _fake_run(tmp_path, seed=0):

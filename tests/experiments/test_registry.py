@@ -2,8 +2,7 @@
 
 import pytest
 
-from densephys.experiments import Analysis, available_experiments, get_experiment, register_experiment
-from densephys.experiments.runner import ExperimentError
+from densephys.experiments import Analysis, ExperimentError, available_experiments, get_experiment, register_experiment
 
 
 def test_builtin_experiments_are_registered():

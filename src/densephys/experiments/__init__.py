@@ -19,9 +19,38 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
-__all__ = ["Analysis", "register_experiment", "get_experiment", "available_experiments"]
+from densephys.io import console
+
+if TYPE_CHECKING:
+    from omegaconf import DictConfig
+
+__all__ = ["Analysis", "ExperimentError", "RunResult", "log", "register_experiment", "get_experiment",
+           "available_experiments"]
+
+log = console("densephys.evaluate")
+"""The runner's and the experiments' console lines: ``[densephys.evaluate] <message>``."""
+
+
+class ExperimentError(ValueError):
+    """A bad experiment config or command line (the message names the field and value)."""
+
+
+@dataclass
+class RunResult:
+    """One finished (run, seed) of an experiment, as the runner hands it to the analysis: its metrics
+    (``metrics.json``, or its run record's), composed config and run folder."""
+
+    env: str
+    model: str
+    seed: int
+    folder: Path
+    metrics: dict
+    cfg: DictConfig
+    seconds: float
+    reused: bool
+    record: Path | None = None  # the run record the metrics came from (its folder is gone), else None
 
 
 @dataclass
@@ -44,7 +73,7 @@ class Analysis:
 
 
 _REGISTRY: dict[str, Callable[..., Analysis]] = {}
-_NOT_EXPERIMENTS = ("runner",)  # modules of this package that are not experiments
+_NOT_EXPERIMENTS = ("runner", "records", "tables", "measures")  # modules of this package that are not experiments
 
 
 def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:
@@ -72,7 +101,5 @@ def available_experiments() -> list[str]:
 def get_experiment(name: str) -> Callable[..., Analysis]:
     _load_builtin()
     if name not in _REGISTRY:
-        from densephys.experiments.runner import ExperimentError
-
         raise ExperimentError(f"experiment.name {name!r}: expected one of {sorted(_REGISTRY)}")
     return _REGISTRY[name]

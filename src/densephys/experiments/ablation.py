@@ -6,11 +6,10 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from densephys.experiments import Analysis, register_experiment
+from densephys.experiments import Analysis, RunResult, register_experiment
 from densephys.experiments.decoding import ORACLE_NOTE, RIDGE_NOTE
-from densephys.experiments.runner import (
-    PROPS, RunResult, d_err_of, d_err_table, mean_std, motion_oracle, ridge_of, separation,
-)
+from densephys.experiments.measures import motion_oracle
+from densephys.experiments.tables import PROPS, d_err_of, d_err_table, mean_std, ridge_of, separation
 
 
 def _ablation_tables(exp: DictConfig, results: list[RunResult]) -> dict:

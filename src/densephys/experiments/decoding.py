@@ -13,10 +13,9 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.runner import (
-    PROPS, RunResult, d_err_of, d_err_table, mean_std, motion_oracle, per_step_of, ridge_of, separation,
-)
+from densephys.experiments import Analysis, RunResult, register_experiment
+from densephys.experiments.measures import motion_oracle
+from densephys.experiments.tables import PROPS, d_err_of, d_err_table, mean_std, per_step_of, ridge_of, separation
 
 
 def _decoding_tables(exp: DictConfig, results: list[RunResult]) -> dict:

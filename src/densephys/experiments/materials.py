@@ -12,11 +12,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from densephys import keys
 from densephys.training.folders import load_trained_model
-from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.runner import (
-    ExperimentError, RunResult, depth_silhouettes, fmt, keep_product, last_step_maps, log, mean_std, paper_value,
-    run_product,
-)
+from densephys.experiments import Analysis, ExperimentError, RunResult, log, register_experiment
+from densephys.experiments.measures import depth_silhouettes, last_step_maps
+from densephys.experiments.records import keep_product, run_product
+from densephys.experiments.tables import fmt, mean_std, paper_value
 
 
 def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) -> dict:

@@ -25,10 +25,9 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.runner import (
-    ExperimentError, RunResult, fmt, keep_product, log, mean_std, run_product, separation, trial_cache,
-)
+from densephys.experiments import Analysis, ExperimentError, RunResult, log, register_experiment
+from densephys.experiments.records import keep_product, run_product, trial_cache
+from densephys.experiments.tables import fmt, mean_std, separation
 
 LABELS = {"densephysnet": "DensePhysNet, slide + collide (expected value)",
           "densephysnet_argmax": "DensePhysNet, slide + collide (argmax)",

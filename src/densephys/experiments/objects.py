@@ -17,10 +17,9 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.runner import (
-    ExperimentError, RunResult, fmt, keep_product, log, mean_std, paper_value, run_product,
-)
+from densephys.experiments import Analysis, ExperimentError, RunResult, log, register_experiment
+from densephys.experiments.records import keep_product, run_product
+from densephys.experiments.tables import fmt, mean_std, paper_value
 
 PROPS = ("friction", "mass")
 

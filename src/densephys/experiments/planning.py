@@ -30,8 +30,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from densephys import keys
 from densephys.camera import Camera
-from densephys.experiments import Analysis, register_experiment
-from densephys.experiments.runner import ExperimentError, RunResult, fmt, log, mean_std, separation, trial_cache
+from densephys.experiments import Analysis, ExperimentError, RunResult, log, register_experiment
+from densephys.experiments.records import trial_cache
+from densephys.experiments.tables import fmt, mean_std, separation
 
 REFERENCES = {"true_physics": "true", "prior": "prior"}
 LABELS = {"densephysnet": "DensePhysNet", "forward": "forward model", "inverse": "inverse model",
