@@ -7,6 +7,6 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 PY=.venv/bin/python
 "$PY" -c "import torch; assert torch.cuda.is_available(), 'no CUDA device'; print(torch.cuda.get_device_name(0))"
-"$PY" -m densephys.benchmarks.model --scales paper cpu --device cuda --iters 5 --json "${OUT:-.}/gpu_bench_model.json"
+"$PY" -m densephys.bench model "scales=[paper,cpu]" device=cuda iters=5 "json=${OUT:-.}/gpu_bench_model.json"
 "$PY" -m densephys.train env=slide_collide scale=smoke train.device=cuda train.amp=bf16 logger.mode=disabled \
   run_dir="${OUT:-/tmp}/gpu_check_runs" data_dir="${OUT:-/tmp}/gpu_check_data" train.progress=false

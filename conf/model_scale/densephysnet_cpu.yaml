@@ -15,4 +15,4 @@ memory: warp_mean          # the running mean of R_p over the sequence's steps a
                            # object, and the step count, as the next step's memory
 observed_flow: true        # the last interaction's observed motion (the env's flow) as two encoder channels
 norm: group                # BatchNorm's eval mode lagged train mode by ~35% EPE here
-channels_last: true        # ~10-20% faster on this CPU (python -m densephys.benchmarks.model)
+channels_last: true        # ~10-20% faster on this CPU (python -m densephys.bench model)

@@ -6,4 +6,4 @@ downsample: 2              # features 32x32
 memory: paper              # no effect on the outputs (the memory is zero at every step); paper skips
                            # the warp of the unused next state that warp would compute
 norm: group                # BatchNorm's eval mode lagged train mode by ~35% EPE (DensePhysNet) here
-channels_last: true        # ~10-20% faster on this CPU (python -m densephys.benchmarks.model)
+channels_last: true        # ~10-20% faster on this CPU (python -m densephys.bench model)

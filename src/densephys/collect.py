@@ -45,5 +45,15 @@ def main(cfg: DictConfig) -> None:
         print(f"{split}: {path}")
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """``python -m densephys.collect`` / ``densephys-collect``: a bad override ends it with one line
+    naming it (:func:`densephys.overrides.refuse_bad_overrides`), before hydra starts."""
+    from densephys.overrides import refuse_bad_overrides
+
+    if (code := refuse_bad_overrides(sys.argv[1:])) is not None:
+        sys.exit(code)
     main()
+
+
+if __name__ == "__main__":
+    cli()

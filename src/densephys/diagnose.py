@@ -12,7 +12,6 @@ background, also with each object's mean flow made exact.
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 
 __all__ = ["DiagnoseConfig", "main"]
@@ -30,15 +29,9 @@ class DiagnoseConfig:
 def parse(args: list[str]) -> DiagnoseConfig:
     """``key=value`` arguments -> a validated :class:`DiagnoseConfig` (a bad key or value raises
     ``ValueError`` naming it)."""
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
+    from densephys.overrides import parse_options
 
-    try:
-        cfg = OmegaConf.merge(OmegaConf.structured(DiagnoseConfig), OmegaConf.from_dotlist(args))
-        out = DiagnoseConfig(**OmegaConf.to_container(cfg, throw_on_missing=True))
-    except OmegaConfBaseException as e:
-        raise ValueError(str(e).splitlines()[0] + " (expected run=<run folder> and some of split, sequences, "
-                         "batch_size, threads)") from None
+    out = parse_options(DiagnoseConfig, args)
     if out.split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {out.split!r}")
     for name in ("sequences", "batch_size", "threads"):
@@ -50,7 +43,7 @@ def parse(args: list[str]) -> DiagnoseConfig:
 def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
-    from densephys.compose import check_overrides
+    from densephys.overrides import check_overrides
 
     args = list(sys.argv[1:] if argv is None else argv)
     if (code := check_overrides(args, __doc__)) is not None:

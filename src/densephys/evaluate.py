@@ -52,7 +52,7 @@ __all__ = ["ExperimentError", "split_overrides", "run_experiment", "main", "mean
 def main(argv: list[str] | None = None) -> int:
     """``python -m densephys.evaluate experiment=<name> [overrides]``."""
     args = list(sys.argv[1:] if argv is None else argv)
-    from densephys.compose import check_overrides
+    from densephys.overrides import check_overrides, describe
 
     if (code := check_overrides(args, __doc__)) is not None:
         return code
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         from densephys.training.folders import ConfigError
 
         if isinstance(e, (ConfigError, HydraException, ExperimentError, DatasetMismatchError, DatasetDamagedError)):
-            print(f"error: {e}", file=sys.stderr)
+            print(f"error: {describe(e)}", file=sys.stderr)
             return 2
         raise
     return 0

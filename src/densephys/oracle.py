@@ -31,7 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     from densephys.data.splits import dataset_path
 
     args = list(sys.argv[1:] if argv is None else argv)
-    from densephys.compose import check_overrides, compose
+    from densephys.compose import compose
+    from densephys.overrides import check_overrides, describe
 
     if (code := check_overrides(args, __doc__)) is not None:
         return code
@@ -40,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = compose("config", args)
     except HydraException as e:  # a typo in an override: one line naming it, no traceback
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {describe(e)}", file=sys.stderr)
         return 2
     paths = {s: dataset_path(cfg, s) for s in ("train", "test")}
     for s, p in paths.items():

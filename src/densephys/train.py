@@ -12,6 +12,7 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
+from densephys.config import ConfigError
 from densephys.training import CheckpointError, NonFiniteLossError, RunInUseError, run
 
 
@@ -20,10 +21,20 @@ def main(cfg: DictConfig) -> None:
     """Entry point of ``python -m densephys.train`` (hydra overrides from the command line)."""
     try:
         run(cfg)
-    except (NonFiniteLossError, RunInUseError, CheckpointError) as e:
+    except (ConfigError, NonFiniteLossError, RunInUseError, CheckpointError) as e:  # one line, no traceback
         print(f"ERROR: {e}", file=sys.stderr, flush=True)
         sys.exit(1)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """``python -m densephys.train`` / ``densephys-train``: a bad override ends it with one line naming it
+    (:func:`densephys.overrides.refuse_bad_overrides`), before hydra starts the job."""
+    from densephys.overrides import refuse_bad_overrides
+
+    if (code := refuse_bad_overrides(sys.argv[1:])) is not None:
+        sys.exit(code)
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,4 +1,4 @@
-"""Tests of the benchmarks' summaries (:mod:`densephys.bench`), on tiny workloads."""
+"""densephys.benchmarks.env: the benchmarks' summaries, on tiny workloads."""
 
 from __future__ import annotations
 

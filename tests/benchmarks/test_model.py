@@ -1,4 +1,4 @@
-"""Tests of the training-speed benchmark (tiny: the smoke scale, one timed iteration)."""
+"""densephys.benchmarks.model: the training-speed benchmark, on the smoke scale."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import re
 import pytest
 import torch
 
-from densephys.benchmarks.model import conv_gflops, main
+from densephys.benchmarks.model import ModelOptions, conv_gflops, model_benchmark
 
 
-def test_bench_model_main_prints_table(capsys):
+def test_model_benchmark_prints_table(capsys):
     threads = torch.get_num_threads()
     try:
-        out = main(["--scales", "smoke", "--iters", "1", "--ref-batch", "2", "--device", "cpu"])
+        out = model_benchmark(ModelOptions(scales=["smoke"], iters=1, ref_batch=2, device="cpu"))
     finally:
         torch.set_num_threads(threads)
     text = capsys.readouterr().out

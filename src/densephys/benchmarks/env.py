@@ -1,4 +1,6 @@
-"""Benchmarks that print figures: ``python -m densephys.bench env``, ``... model``, ``... physics``, ``... planner``.
+"""The simulator and data benchmarks of ``python -m densephys.bench`` (``env``, ``physics``,
+``planner``, ``data``): each a function that prints its figures and returns them, and the
+options of its command line (``EnvOptions`` ...).
 
 ``physics``: what the interactions reveal (:mod:`densephys.envs.calibration`): launch speeds,
 distances and their slopes on friction and mass, over the training shapes.
@@ -18,14 +20,12 @@ default) with 1 and with 2 worker processes, and ends with the summary line
 ``planner``: milliseconds per planned slide (64 candidates in one batched step) of DensePhysNet's
 slide-to-target planner at the cpu scale, and of the simulated reference (64 SAPIEN slides).
 
-``model``: training throughput of the model against this machine's convolution ceiling
-(:mod:`densephys.benchmarks.model`).
+``data``: peak memory of one epoch of the streamed data path (:func:`bench_data`).
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
+import dataclasses
 import time
 
 import numpy as np
@@ -36,8 +36,8 @@ def bare_step_seconds(n: int = 2000) -> float:
     one of our convex-mesh objects sliding on it (same timestep and solver iterations as the task)."""
     import sapien
 
-    from densephys.envs.shapes import make_shape, mesh_file
     from densephys.envs.config import TaskConfig
+    from densephys.envs.shapes import make_shape, mesh_file
 
     scene = sapien.Scene()
     scene.set_timestep(1 / TaskConfig().sim_freq)
@@ -353,52 +353,63 @@ def bench_data(sequences: int = 8000, steps: int = 9, resolution: int = 160, bat
     return out
 
 
-def main(argv=None) -> None:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv or argv[0] not in ("env", "model", "physics", "planner", "data"):
-        sys.exit("usage: python -m densephys.bench {env,model,physics,planner,data} [options]")
-    if argv[0] == "data":
-        p = argparse.ArgumentParser(prog="python -m densephys.bench data")
-        p.add_argument("--sequences", type=int, default=8000)
-        p.add_argument("--steps", type=int, default=9)
-        p.add_argument("--resolution", type=int, default=160)
-        p.add_argument("--batch-size", type=int, default=32)
-        p.add_argument("--folder", default=None, help="where to write the synthetic dataset (default: a temp folder, removed)")
-        a = p.parse_args(argv[1:])
-        bench_data(a.sequences, a.steps, a.resolution, a.batch_size, a.folder)
-        return None
-    if argv[0] == "planner":
-        p = argparse.ArgumentParser(prog="python -m densephys.bench planner")
-        p.add_argument("--repeats", type=int, default=20)
-        p.add_argument("--threads", type=int, default=2)
-        p.add_argument("--run", default=None, help="a run folder whose trained model plans (default: a fresh model)")
-        a = p.parse_args(argv[1:])
-        bench_planner(a.repeats, a.threads, a.run)
-        return None
-    if argv[0] == "physics":
-        p = argparse.ArgumentParser(prog="python -m densephys.bench physics")
-        p.add_argument("--shapes", type=int, default=24)
-        p.add_argument("--grid", type=int, default=6)
-        a = p.parse_args(argv[1:])
-        bench_physics(a.shapes, a.grid)
-        return None
-    if argv[0] == "model":
-        from densephys.benchmarks.model import main as model_main
+@dataclasses.dataclass
+class EnvOptions:
+    """Options of ``python -m densephys.bench env``."""
 
-        return model_main(argv[1:])
-    p = argparse.ArgumentParser(prog="python -m densephys.bench env")
-    p.add_argument("--resolutions", type=int, nargs="+", default=[64, 160])
-    p.add_argument("--sequences", type=int, default=20)
-    p.add_argument("--steps", type=int, default=9)
-    p.add_argument("--worker-sequences", type=int, default=2000,
-                   help="sequences of the 1-vs-2-worker collection (0: skip it)")
-    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    a = p.parse_args(argv[1:])
-    rows = bench_env(a.resolutions, a.sequences, a.steps)
-    ws = bench_workers(a.worker_sequences, a.workers, a.resolutions[0], a.steps) if a.worker_sequences else None
+    resolutions: list[int] = dataclasses.field(default_factory=lambda: [64, 160])
+    sequences: int = 20
+    steps: int = 9
+    worker_sequences: int = dataclasses.field(default=2000, metadata={
+        "help": "sequences of the 1-vs-2-worker collection (0: skip it)"})
+    workers: list[int] = dataclasses.field(default_factory=lambda: [1, 2])
+
+
+def env_benchmark(o: EnvOptions) -> dict:
+    """The env table, the timed collections and the summary line (module docs)."""
+    rows = bench_env(o.resolutions, o.sequences, o.steps)
+    ws = bench_workers(o.worker_sequences, o.workers, o.resolutions[0], o.steps) if o.worker_sequences else None
     print(collection_summary(rows[0], ws))
     return {"rows": rows, "worker_seconds": ws}
 
 
-if __name__ == "__main__":
-    main()
+@dataclasses.dataclass
+class PhysicsOptions:
+    """Options of ``python -m densephys.bench physics``."""
+
+    shapes: int = 24
+    grid: int = 6
+
+
+def physics_benchmark(o: PhysicsOptions) -> dict:
+    return bench_physics(o.shapes, o.grid)
+
+
+@dataclasses.dataclass
+class PlannerOptions:
+    """Options of ``python -m densephys.bench planner``."""
+
+    repeats: int = 20
+    threads: int = 2
+    run: str | None = dataclasses.field(default=None, metadata={
+        "help": "a run folder whose trained model plans (default: a fresh model)"})
+
+
+def planner_benchmark(o: PlannerOptions) -> dict:
+    return bench_planner(o.repeats, o.threads, o.run)
+
+
+@dataclasses.dataclass
+class DataOptions:
+    """Options of ``python -m densephys.bench data``."""
+
+    sequences: int = 8000
+    steps: int = 9
+    resolution: int = 160
+    batch_size: int = 32
+    folder: str | None = dataclasses.field(default=None, metadata={
+        "help": "where to write the synthetic dataset (default: a temp folder, removed)"})
+
+
+def data_benchmark(o: DataOptions) -> dict:
+    return bench_data(o.sequences, o.steps, o.resolution, o.batch_size, o.folder)

@@ -1,10 +1,9 @@
-"""Training-speed benchmark of DensePhysNet: ``python -m densephys.benchmarks.model`` (or
-``python -m densephys.bench model``).
+"""Training-speed benchmark of DensePhysNet: ``python -m densephys.bench model [key=value ...]``.
 
 For each scale (default ``cpu`` and ``paper``; the model, resolution, batch size and sequence
 length come from that scale's composed config) it times the main job's training step
 (``training_loss`` on a batch of whole sequences, the memory carried between steps, then
-backward and Adam; train mode), in float32 and under bfloat16 autocast (``--amp``), in both
+backward and Adam; train mode), in float32 and under bfloat16 autocast (``amp=``), in both
 memory formats, and prints frames/s beside this machine's ceiling for the same work:
 
     ceiling frames/s = conv GFLOP/s / (3 x 2 x MACs per frame)
@@ -18,7 +17,7 @@ in the row's memory format. A bfloat16 row's ratio is against that float32 ceili
 
 The paper's model (160x160, 50 blocks, ~50 GMAC per frame) is timed on 1-step sequences (its
 9-step activations would need ~190 GB at batch 32); on a CPU, where it takes seconds per frame,
-its batch is capped too (``--max-batch-cpu``, default 2); on a GPU the config's batch is used.
+its batch is capped too (``max_batch_cpu=``, default 2); on a GPU the config's batch is used.
 
 The last line is the summary of the first scale in its configured memory format, float32::
 
@@ -26,27 +25,27 @@ The last line is the summary of the first scale in its configured memory format,
 
 Usage::
 
-    python -m densephys.benchmarks.model                       # cpu and paper scales
-    python -m densephys.benchmarks.model --scales cpu --iters 5
-    python -m densephys.benchmarks.model --threads 1 2 --amp off --json out.json
-    python -m densephys.benchmarks.model --profile --scales cpu   # where one training step's time goes
-    python -m densephys.benchmarks.model --layers --scales cpu    # GFLOP/s of each conv layer alone
+    python -m densephys.bench model                               # cpu and paper scales
+    python -m densephys.bench model scales=cpu iters=5
+    python -m densephys.bench model threads=[1,2] amp=off json=out.json
+    python -m densephys.bench model profile=true scales=cpu   # where one training step's time goes
+    python -m densephys.bench model layers=true scales=cpu    # GFLOP/s of each conv layer alone
+
+Every option is a field of :class:`ModelOptions` (``python -m densephys.bench model --help``).
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import json
-import sys
 import time
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 
-__all__ = ["main", "time_train_step", "conv_gflops", "compose_scale"]
+__all__ = ["ModelOptions", "model_benchmark", "time_train_step", "conv_gflops", "compose_scale", "profile_train_step",
+           "bench_layers", "layer_shapes", "bench_scale", "summary_line"]
 
 
 def compose_scale(scale: str, overrides: list[str] | None = None):
@@ -383,87 +382,116 @@ def summary_line(row: dict[str, Any], threads: int) -> str:
             f"{row['fraction_of_ceiling']:.2f} of the conv ceiling ({row['scale']} scale, {threads} threads{amp})")
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    p = argparse.ArgumentParser(prog="python -m densephys.benchmarks.model", description=__doc__.split("\n\n")[0])
-    p.add_argument("--scales", nargs="+", default=["cpu", "paper"], help="scale configs to benchmark")
-    p.add_argument("--threads", nargs="+", type=int, default=None,
-                   help="torch thread counts to try (default: torch's current)")
-    p.add_argument("--iters", type=int, default=5, help="timed iterations (median)")
-    p.add_argument("--batch-size", type=int, default=None, help="override the configs' batch size")
-    p.add_argument("--max-batch-cpu", type=int, default=2, help="cap of the paper model's batch on a CPU")
-    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--ref-batch", type=int, default=16, help="batch of the big reference conv")
-    p.add_argument("--json", default=None, help="also write the results to this JSON file")
-    p.add_argument("--amp", nargs="+", default=["off", "bf16"], choices=["off", "bf16"],
-                   help="float32 (off) and/or bfloat16 autocast (bf16; skipped on a CPU without it)")
-    p.add_argument("--layers", action="store_true",
-                   help="time each conv layer of the first scale's model alone instead (GFLOP/s per layer)")
-    p.add_argument("--profile", action="store_true",
-                   help="profile one training step of the first scale's main job (torch.profiler) instead")
-    args = p.parse_args(argv)
-    if args.profile:
-        if args.threads:
-            torch.set_num_threads(args.threads[0])
-        res = profile_train_step(args.scales[0], iters=max(1, min(args.iters, 3)), batch=args.batch_size)
-        if args.json:
-            with open(args.json, "w") as f:
-                json.dump(res, f, indent=2)
-        return res
-    device = torch.device("cuda" if (args.device == "auto" and torch.cuda.is_available()) else
-                          ("cpu" if args.device == "auto" else args.device))
-    if args.layers:
-        if args.threads:
-            torch.set_num_threads(args.threads[0])
-        res = {}
-        for a in args.amp:
-            rows = bench_layers(args.scales[0], device, iters=args.iters, batch=args.batch_size, amp=a == "bf16")
-            print(f"\nconv layers of the {args.scales[0]} model alone, {torch.get_num_threads()} threads, {a}:")
-            for r in rows:
-                print(f"  {r['layer']:28} x{r['count']:<3} {r['ms']:7.2f} ms each  {r['gflops']:6.1f} GFLOP/s  "
-                      f"({r['mmac_per_frame']:.1f} MMAC/frame each)")
-            res[a] = rows
-        if args.json:
-            with open(args.json, "w") as f:
-                json.dump(res, f, indent=2)
-        return res
-    amps = tuple(a == "bf16" for a in args.amp)
+@dataclasses.dataclass
+class ModelOptions:
+    """Options of ``python -m densephys.bench model`` (``key=value``; lists as ``key=[a,b]`` or one value)."""
+
+    scales: list[str] = dataclasses.field(default_factory=lambda: ["cpu", "paper"],
+                                          metadata={"help": "scale configs to benchmark"})
+    threads: list[int] | None = dataclasses.field(default=None, metadata={
+        "help": "torch thread counts to try (default: torch's current)"})
+    iters: int = dataclasses.field(default=5, metadata={"help": "timed iterations (median)"})
+    batch_size: int | None = dataclasses.field(default=None, metadata={"help": "override the configs' batch size"})
+    max_batch_cpu: int = dataclasses.field(default=2, metadata={"help": "cap of the paper model's batch on a CPU"})
+    device: str = dataclasses.field(default="auto", metadata={"choices": ("auto", "cpu", "cuda")})
+    ref_batch: int = dataclasses.field(default=16, metadata={"help": "batch of the big reference conv"})
+    json: str | None = dataclasses.field(default=None, metadata={"help": "also write the results to this JSON file"})
+    amp: list[str] = dataclasses.field(default_factory=lambda: ["off", "bf16"], metadata={
+        "choices": ("off", "bf16"),
+        "help": "float32 (off) and/or bfloat16 autocast (bf16; skipped on a CPU without it)"})
+    layers: bool = dataclasses.field(default=False, metadata={
+        "help": "time each conv layer of the first scale's model alone instead (GFLOP/s per layer)"})
+    profile: bool = dataclasses.field(default=False, metadata={
+        "help": "profile one training step of the first scale's main job (torch.profiler) instead"})
+
+
+def _write_json(path: str | None, res: Any) -> None:
+    if path:
+        with open(path, "w") as f:
+            json.dump(res, f, indent=2)
+
+
+def _bench_device(o: ModelOptions) -> torch.device:
+    return torch.device("cuda" if (o.device == "auto" and torch.cuda.is_available()) else
+                        ("cpu" if o.device == "auto" else o.device))
+
+
+def _profile(o: ModelOptions) -> dict[str, Any]:
+    """``profile=true``: where one training step of the first scale goes."""
+    if o.threads:
+        torch.set_num_threads(o.threads[0])
+    res = profile_train_step(o.scales[0], iters=max(1, min(o.iters, 3)), batch=o.batch_size)
+    _write_json(o.json, res)
+    return res
+
+
+def _layers(o: ModelOptions, device: torch.device) -> dict[str, Any]:
+    """``layers=true``: GFLOP/s of each conv layer of the first scale's model alone, per ``amp``."""
+    if o.threads:
+        torch.set_num_threads(o.threads[0])
+    res = {}
+    for a in o.amp:
+        rows = bench_layers(o.scales[0], device, iters=o.iters, batch=o.batch_size, amp=a == "bf16")
+        print(f"\nconv layers of the {o.scales[0]} model alone, {torch.get_num_threads()} threads, {a}:")
+        for r in rows:
+            print(f"  {r['layer']:28} x{r['count']:<3} {r['ms']:7.2f} ms each  {r['gflops']:6.1f} GFLOP/s  "
+                  f"({r['mmac_per_frame']:.1f} MMAC/frame each)")
+        res[a] = rows
+    _write_json(o.json, res)
+    return res
+
+
+def _print_rows(rows: list[dict[str, Any]]) -> None:
+    hdr = (f"{'scale':6} {'res':>4} {'feat':>7} {'C':>3} {'blk':>3} {'batch':>5} {'T':>2} {'fmt':>6} {'amp':>4} "
+           f"{'GMAC/fr':>8} {'frames/s':>9} {'GFLOP/s':>8} {'ceil fr/s':>9} {'of ceil':>7}")
+    print(hdr)
+    for r in rows:
+        print(f"{r['scale']:6} {r['resolution']:>4} {r['features']:>7} {r['channels']:>3} {r['res_blocks']:>3} "
+              f"{r['batch']:>5} {r['steps']:>2} {'cl' if r['channels_last'] else 'nchw':>6} {r['amp']:>4} "
+              f"{r['gmac_per_frame']:>8.3f} {r['frames_per_s']:>9.2f} {r['achieved_gflops']:>8.1f} "
+              f"{r['ceiling_frames_per_s']:>9.2f} {r['fraction_of_ceiling']:>7.2f} {r['note']}", flush=True)
+
+
+def _bench_threads(o: ModelOptions, device: torch.device, threads: int,
+                   amps: tuple[bool, ...]) -> tuple[dict, list[str]]:
+    """The reference conv and every scale's rows at ``threads`` torch threads; returns the run's
+    record and its summary lines (of the first scale in its configured memory format)."""
+    torch.set_num_threads(threads)
+    ref = {cl: conv_gflops(o.ref_batch, 64, 64, 64, device, cl, iters=o.iters) for cl in (False, True)}
+    print(f"\n{device}, {threads} threads: big 3x3 conv fwd+bwd ({o.ref_batch}x64x64x64): "
+          f"{ref[False]:.1f} GFLOP/s contiguous, {ref[True]:.1f} GFLOP/s channels_last", flush=True)
+    rows = []
+    for scale in o.scales:
+        rows += bench_scale(scale, device, o.iters, o.max_batch_cpu, o.batch_size, ref, amps)
+    _print_rows(rows)
+    run = {"threads": threads, "conv_gflops": {"contiguous": ref[False], "channels_last": ref[True]}, "rows": rows}
+    first = [r for r in rows if r["scale"] == o.scales[0] and r["default_format"]]
+    return run, [summary_line(r, threads) for r in sorted(first, key=lambda r: r["amp"] == "off")]
+
+
+def model_benchmark(o: ModelOptions) -> dict[str, Any]:
+    """``python -m densephys.bench model``: the table of each scale at each thread count and the
+    summary lines (see the module docs), or the profile / the conv layers (``profile``, ``layers``)."""
+    if o.profile:
+        return _profile(o)
+    device = _bench_device(o)
+    if o.layers:
+        return _layers(o, device)
+    amps = tuple(a == "bf16" for a in o.amp)
     if True in amps and device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
-        print("note: this CPU has no bfloat16 in oneDNN; --amp bf16 skipped")
+        print("note: this CPU has no bfloat16 in oneDNN; amp=bf16 skipped")
         amps = tuple(a for a in amps if not a) or (False,)
-    thread_counts = args.threads or [torch.get_num_threads()]
     results: dict[str, Any] = {"device": str(device), "torch": torch.__version__, "runs": []}
     summaries = []
-    for threads in thread_counts:
-        torch.set_num_threads(threads)
-        ref = {cl: conv_gflops(args.ref_batch, 64, 64, 64, device, cl, iters=args.iters) for cl in (False, True)}
-        print(f"\n{device}, {threads} threads: big 3x3 conv fwd+bwd ({args.ref_batch}x64x64x64): "
-              f"{ref[False]:.1f} GFLOP/s contiguous, {ref[True]:.1f} GFLOP/s channels_last", flush=True)
-        rows = []
-        for scale in args.scales:
-            rows += bench_scale(scale, device, args.iters, args.max_batch_cpu, args.batch_size, ref, amps)
-        hdr = (f"{'scale':6} {'res':>4} {'feat':>7} {'C':>3} {'blk':>3} {'batch':>5} {'T':>2} {'fmt':>6} {'amp':>4} "
-               f"{'GMAC/fr':>8} {'frames/s':>9} {'GFLOP/s':>8} {'ceil fr/s':>9} {'of ceil':>7}")
-        print(hdr)
-        for r in rows:
-            print(f"{r['scale']:6} {r['resolution']:>4} {r['features']:>7} {r['channels']:>3} {r['res_blocks']:>3} "
-                  f"{r['batch']:>5} {r['steps']:>2} {'cl' if r['channels_last'] else 'nchw':>6} {r['amp']:>4} "
-                  f"{r['gmac_per_frame']:>8.3f} {r['frames_per_s']:>9.2f} {r['achieved_gflops']:>8.1f} "
-                  f"{r['ceiling_frames_per_s']:>9.2f} {r['fraction_of_ceiling']:>7.2f} {r['note']}", flush=True)
-        results["runs"].append({"threads": threads, "conv_gflops": {"contiguous": ref[False], "channels_last": ref[True]},
-                                "rows": rows})
-        first = [r for r in rows if r["scale"] == args.scales[0] and r["default_format"]]
-        summaries += [summary_line(r, threads) for r in sorted(first, key=lambda r: r["amp"] == "off")]
+    for threads in o.threads or [torch.get_num_threads()]:
+        run, lines = _bench_threads(o, device, threads, amps)
+        results["runs"].append(run)
+        summaries += lines
     print("\nframes/s: the main job's training step (whole sequences, the memory carried, loss, backward, Adam) "
           "per frame; ceiling = the big conv's GFLOP/s (float32, same memory format) / (6 x MACs per frame)."
           " The summary is of the first scale in its configured memory format; the last line is float32.")
     for line in summaries:
         print(line)
     results["summary"] = summaries
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+    _write_json(o.json, results)
     return results
-
-
-if __name__ == "__main__":
-    main(sys.argv[1:])
