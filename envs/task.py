@@ -152,17 +152,28 @@ class DensePhysTask(BaseEnv):
 
     # ------------------------------------------------------------------ scene
     def _load_scene(self, options: dict):
-        c = self.cfg
-        scene = self.scene
-        self._materials = []
-        # table: an infinite plane at z = 0
+        # built in this order, as always: the order of creation fixes the actors' ids (segmentation)
+        self._build_table()
+        self._build_objects()
+        self._build_pusher()
+        self._build_striker()
+        self._build_ramps()
+        self._seg_lut = None
+
+    def _build_table(self) -> None:
+        """The table: an infinite plane at z = 0."""
+        c, scene = self.cfg, self.scene
         b = scene.create_actor_builder()
         table_mat = sapien.physx.PhysxMaterial(c.table_friction, c.table_friction, 0.0)
         b.add_plane_collision(sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]), material=table_mat)
         b.add_plane_visual(sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]), scale=[4, 4, 4])
         b.initial_pose = sapien.Pose()  # the default, set explicitly (else ManiSkill warns at every build)
         self.table = b.build_static("table")
-        # objects: one actor per shape (its own material), parked off camera when unused
+
+    def _build_objects(self) -> None:
+        """One actor per shape (its own material), parked off camera when unused."""
+        c, scene = self.cfg, self.scene
+        self._materials = []
         self.shapes = [make_shape(k) for k in range(c.num_shapes)]
         self.objects = []
         for k, shape in enumerate(self.shapes):
@@ -177,7 +188,10 @@ class DensePhysTask(BaseEnv):
             self._materials.append(mat)
         self._base_mass = [o._bodies[0].mass for o in self.objects]
         self._base_inertia = [np.array(o._bodies[0].inertia) for o in self.objects]
-        # pusher (kinematic sphere or paddle; a paddle's face normal is its local +x)
+
+    def _build_pusher(self) -> None:
+        """The pusher: a kinematic sphere or paddle (a paddle's face normal is its local +x)."""
+        c, scene = self.cfg, self.scene
         b = scene.create_actor_builder()
         pusher_mat = sapien.physx.PhysxMaterial(0.3, 0.3, 0.0)
         if c.pusher_shape == "sphere":
@@ -189,11 +203,14 @@ class DensePhysTask(BaseEnv):
             b.add_box_visual(half_size=half)
         b.initial_pose = sapien.Pose(_PARK + [0, -1, c.pusher_radius])
         self.pusher = b.build_kinematic("pusher")
-        # striker (dynamic cylinder, axis along world y)
+
+    def _build_striker(self) -> None:
+        """The striker: a dynamic cylinder, its axis along world y."""
         # PhysX's cylinder is a faceted convex mesh that loses ~60% of its speed in 0.5 s of
         # rolling; an analytic capsule of the same radius rolls without loss. The striker's
         # collision shape is therefore a capsule (a sphere for the paper's 4 cm x r 2 cm) with the
         # mass and inertia of the solid cylinder, and it renders as the cylinder.
+        c, scene = self.cfg, self.scene
         b = scene.create_actor_builder()
         r, L, m = c.striker_radius, c.striker_length, c.striker_mass
         self._striker_material = sapien.physx.PhysxMaterial(0.8, 0.8, c.collision_restitution)
@@ -204,7 +221,10 @@ class DensePhysTask(BaseEnv):
         sb = self.striker._bodies[0]
         sb.set_mass(m)
         sb.set_inertia([0.5 * m * r * r, m * (3 * r * r + L * L) / 12, m * (3 * r * r + L * L) / 12])
-        # ramps (static, beyond the camera's view)
+
+    def _build_ramps(self) -> None:
+        """The two ramps (static, beyond the camera's view)."""
+        c, scene = self.cfg, self.scene
         th = math.radians(c.ramp_angle_deg)
         run = c.ramp_height / math.tan(th)
         half_len = 0.5 * math.hypot(run, c.ramp_height) + 0.02
@@ -223,7 +243,6 @@ class DensePhysTask(BaseEnv):
             b.initial_pose = sapien.Pose(centre, q)
             b.build_static(f"ramp_{'left' if d < 0 else 'right'}")
             self._ramp_geom.append((mid, up_dir, normal, run))
-        self._seg_lut = None
 
     def _park_position(self, k: int) -> np.ndarray:
         return _PARK + np.array([0.15 * (k % 10), 0.15 * (k // 10), 0.0])

@@ -29,11 +29,11 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from densephys.analysis.probes import PropertyDecoder, d_err_middle, ridge_bin_error, ridge_bin_errors
 from densephys.data.sequences import load_sequences
 from densephys.data.splits import dataset_path
-from densephys.training.validation import extract_representations
-from densephys.analysis.probes import PropertyDecoder, d_err_middle, ridge_bin_error, ridge_bin_errors
 from densephys.training.folders import load_trained_model
+from densephys.training.validation import extract_representations
 
 KEEP = ("R_p", "R_v", "mass_bin", "friction_bin")
 
@@ -131,9 +131,9 @@ def memory_mean_features(model, data, pool: int, batch_size: int) -> dict[str, n
     import torch.nn.functional as F
 
     from densephys import keys
+    from densephys.analysis.probes import bbox_features
     from densephys.data.sequences import iterate_batches
     from densephys.models.densephysnet import forward_splat
-    from densephys.analysis.probes import bbox_features
 
     if getattr(getattr(model, "config", None), "memory", None) != "warp_mean" or data.steps < 2:
         raise SystemExit("--memory-mean needs a DensePhysNet with model.memory=warp_mean and sequences of >= 2 steps")

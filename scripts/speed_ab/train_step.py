@@ -29,7 +29,10 @@ from tensordict import TensorDict  # noqa: E402
 
 from densephys import keys  # noqa: E402
 from densephys.actions import ACTION_VECTOR_DIM  # noqa: E402
-from densephys.benchmarks.model import compose_scale  # noqa: E402
+try:  # noqa: E402
+    from densephys.benchmarks.model import compose_scale
+except ImportError:  # a version from before the benchmarks package
+    from densephys.bench_model import compose_scale
 from densephys.config import model_config_from  # noqa: E402
 from densephys.models import DensePhysNet  # noqa: E402
 

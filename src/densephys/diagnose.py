@@ -56,9 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from omegaconf import OmegaConf
 
+    from densephys.analysis.diagnostics import gate_by_region, loss_split, memory_swap
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
-    from densephys.analysis.diagnostics import gate_by_region, loss_split, memory_swap
     from densephys.io import write_json
     from densephys.training.folders import load_checkpoint, load_trained_model
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from densephys.analysis.diagnostics import _mean_replaced, gate_by_region, loss_split, memory_swap, region_masks
 from densephys.data.sequences import Sequences
 from densephys.diagnose import main, parse
-from densephys.analysis.diagnostics import _mean_replaced, gate_by_region, loss_split, memory_swap, region_masks
 from densephys.models import DensePhysNet, DensePhysNetConfig
 
 H = W = 16

@@ -2,8 +2,8 @@ import numpy as np
 import torch
 
 from densephys import keys
-from densephys.policies import BalancedRandomPolicy
 from densephys.analysis.silhouettes import silhouette_mask, silhouettes
+from densephys.policies import BalancedRandomPolicy
 
 
 def test_synthetic_boxes_are_found():

@@ -222,8 +222,8 @@ def test_a_flipped_byte_is_found_and_named(reference, tmp_path):
 def test_collect_verify_command_names_the_damage(reference, tmp_path, capsys):
     import shutil
 
-    from densephys.compose import compose
     from densephys.collect import verify_splits
+    from densephys.compose import compose
 
     cfg = compose("config", ["scale=smoke", f"data_dir={tmp_path}", "verify=true"])
     root = tmp_path / f"{cfg.env.name}-{cfg.scale.name}"

@@ -7,9 +7,9 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
+from densephys import actions as A
 from densephys import keys
 from densephys.envs import ENV_ID, OUT_OF_WORKSPACE, TaskConfig, available_envs, make_env
-from densephys import actions as A
 from densephys.policies import BalancedRandomPolicy
 
 from ..conftest import SMALL

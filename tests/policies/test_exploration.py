@@ -3,9 +3,9 @@ import math
 import torch
 from tensordict import TensorDict
 
+from densephys import actions as A
 from densephys import keys
 from densephys.envs import TaskConfig
-from densephys import actions as A
 from densephys.policies import BalancedRandomPolicy
 
 

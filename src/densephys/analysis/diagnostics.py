@@ -27,8 +27,8 @@ import torch
 import torch.nn.functional as F
 
 from densephys import keys
-from densephys.data.sequences import Sequences, iterate_batches
 from densephys.analysis.probes import mask_to_rep_resolution
+from densephys.data.sequences import Sequences, iterate_batches
 
 __all__ = ["gate_by_region", "memory_swap", "loss_split", "region_masks", "RING_PX"]
 

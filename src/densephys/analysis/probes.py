@@ -244,38 +244,13 @@ def bbox_features(
     """
     rep = _check_rep(rep)
     n, c, h, w = rep.shape
-    seg = segmentation if isinstance(segmentation, torch.Tensor) else torch.as_tensor(
-        np.asarray(segmentation)
-    )
-    if seg.ndim != 3:
-        raise ValueError(f"segmentation must be 3-D [N, H_s, W_s], got shape {tuple(seg.shape)}")
-    if seg.shape[0] != n:
-        raise ValueError(
-            f"segmentation must have the same batch size as rep ({n}), got shape "
-            f"{tuple(seg.shape)}"
-        )
+    seg = _check_segmentation(segmentation, n)
     hs, ws = int(seg.shape[1]), int(seg.shape[2])
-    if hs == 0 or ws == 0:
-        raise ValueError(f"segmentation must be non-empty, got shape {tuple(seg.shape)}")
     if isinstance(pool, bool) or not isinstance(pool, (int, np.integer)) or pool < 1:
         raise ValueError(f"pool must be a positive int, got {pool!r}")
     if on_empty not in ("raise", "full"):
         raise ValueError(f"on_empty must be 'raise' or 'full', got {on_empty!r}")
-
-    if isinstance(slot, torch.Tensor) or isinstance(slot, np.ndarray):
-        slots = _to_numpy(slot)
-        if slots.ndim == 0:
-            slots = np.full(n, int(slots))
-        else:
-            slots = _check_labels(slots, "slot")
-            if slots.shape[0] != n:
-                raise ValueError(f"slot must have length N={n}, got shape {tuple(slots.shape)}")
-    elif isinstance(slot, (int, np.integer)) and not isinstance(slot, bool):
-        slots = np.full(n, int(slot))
-    else:
-        raise ValueError(f"slot must be an int or an int tensor [N], got {type(slot).__name__}")
-    if slots.size and slots.min() < 0:
-        raise ValueError(f"slot must be >= 0, got {int(slots.min())}")
+    slots = _check_slots(slot, n)
 
     seg_cpu = seg.detach().cpu()
     rep_f = rep.detach().float()
@@ -290,16 +265,59 @@ def bbox_features(
                 )
             crop = rep_f[i]
         else:
-            r0, r1 = int(ys.min()), int(ys.max())
-            c0, c1 = int(xs.min()), int(xs.max())
-            y0 = min(math.floor(r0 * h / hs), h - 1)
-            y1 = max(min(math.ceil((r1 + 1) * h / hs), h), y0 + 1)
-            x0 = min(math.floor(c0 * w / ws), w - 1)
-            x1 = max(min(math.ceil((c1 + 1) * w / ws), w), x0 + 1)
-            crop = rep_f[i, :, y0:y1, x0:x1]
+            crop = _box_crop(rep_f[i], ys, xs, hs, ws)
         pooled = F.adaptive_avg_pool2d(crop.unsqueeze(0), (pool, pool))
         out.append(pooled.flatten(1))
     return torch.cat(out, 0).cpu().numpy().astype(np.float32)
+
+
+def _check_segmentation(segmentation, n: int) -> torch.Tensor:
+    """``segmentation`` as a tensor, checked: ``[N, H_s, W_s]`` with ``N = n``, non-empty."""
+    seg = segmentation if isinstance(segmentation, torch.Tensor) else torch.as_tensor(
+        np.asarray(segmentation)
+    )
+    if seg.ndim != 3:
+        raise ValueError(f"segmentation must be 3-D [N, H_s, W_s], got shape {tuple(seg.shape)}")
+    if seg.shape[0] != n:
+        raise ValueError(
+            f"segmentation must have the same batch size as rep ({n}), got shape "
+            f"{tuple(seg.shape)}"
+        )
+    if int(seg.shape[1]) == 0 or int(seg.shape[2]) == 0:
+        raise ValueError(f"segmentation must be non-empty, got shape {tuple(seg.shape)}")
+    return seg
+
+
+def _check_slots(slot: int | torch.Tensor, n: int) -> np.ndarray:
+    """``[n]`` int slots of :func:`bbox_features`' ``slot`` (one int for all, or one per sample)."""
+    if isinstance(slot, torch.Tensor) or isinstance(slot, np.ndarray):
+        slots = _to_numpy(slot)
+        if slots.ndim == 0:
+            slots = np.full(n, int(slots))
+        else:
+            slots = _check_labels(slots, "slot")
+            if slots.shape[0] != n:
+                raise ValueError(f"slot must have length N={n}, got shape {tuple(slots.shape)}")
+    elif isinstance(slot, (int, np.integer)) and not isinstance(slot, bool):
+        slots = np.full(n, int(slot))
+    else:
+        raise ValueError(f"slot must be an int or an int tensor [N], got {type(slot).__name__}")
+    if slots.size and slots.min() < 0:
+        raise ValueError(f"slot must be >= 0, got {int(slots.min())}")
+    return slots
+
+
+def _box_crop(rep: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, hs: int, ws: int) -> torch.Tensor:
+    """``rep`` ``[C, H, W]`` cropped to the bounding box of the pixels ``(ys, xs)`` of an
+    ``[H_s, W_s]`` segmentation, rescaled to ``[H, W]`` (see :func:`bbox_features`)."""
+    h, w = rep.shape[1], rep.shape[2]
+    r0, r1 = int(ys.min()), int(ys.max())
+    c0, c1 = int(xs.min()), int(xs.max())
+    y0 = min(math.floor(r0 * h / hs), h - 1)
+    y1 = max(min(math.ceil((r1 + 1) * h / hs), h), y0 + 1)
+    x0 = min(math.floor(c0 * w / ws), w - 1)
+    x1 = max(min(math.ceil((c1 + 1) * w / ws), w), x0 + 1)
+    return rep[:, y0:y1, x0:x1]
 
 
 def mask_to_rep_resolution(masks: torch.Tensor, h: int, w: int) -> torch.Tensor:
@@ -336,6 +354,21 @@ def pixel_features(
     """
     rep = _check_rep(rep)
     n, c, h, w = rep.shape
+    m = _check_pixel_args(masks, n, num_pixels_per_sample, total)
+    gen = _as_generator(rng)
+
+    small = mask_to_rep_resolution(m.detach().cpu(), h, w).reshape(n, h * w).numpy()
+    flat_rep = rep.detach().float().cpu().reshape(n, c, h * w)
+    if num_pixels_per_sample is not None:
+        sample_index, pixel_index = _pick_per_sample(small, int(num_pixels_per_sample), gen)
+    else:
+        sample_index, pixel_index = _pick_total(small, total, gen, h, w)
+    feats = flat_rep[torch.from_numpy(sample_index), :, torch.from_numpy(pixel_index)]
+    return feats.numpy().astype(np.float32).reshape(-1, c), sample_index
+
+
+def _check_pixel_args(masks, n: int, num_pixels_per_sample: int | None, total: int | None) -> torch.Tensor:
+    """:func:`pixel_features`' masks as a bool tensor ``[n, H_s, W_s]``, and its counts, checked."""
     m = masks if isinstance(masks, torch.Tensor) else torch.as_tensor(np.asarray(masks))
     if m.ndim != 3:
         raise ValueError(f"masks must be 3-D [N, H_s, W_s], got shape {tuple(m.shape)}")
@@ -355,36 +388,38 @@ def pixel_features(
             isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1
         ):
             raise ValueError(f"{name} must be a positive int, got {val!r}")
-    gen = _as_generator(rng)
+    return m
 
-    small = mask_to_rep_resolution(m.detach().cpu(), h, w).reshape(n, h * w).numpy()
-    flat_rep = rep.detach().float().cpu().reshape(n, c, h * w)
 
-    if num_pixels_per_sample is not None:
-        idx_s, idx_p = [], []
-        for i in range(n):
-            cand = np.flatnonzero(small[i])
-            if cand.size == 0:
-                continue
-            k = min(int(num_pixels_per_sample), cand.size)
-            pick = np.sort(gen.choice(cand, size=k, replace=False))
-            idx_s.append(np.full(k, i, dtype=np.int64))
-            idx_p.append(pick.astype(np.int64))
-        sample_index = np.concatenate(idx_s) if idx_s else np.zeros(0, np.int64)
-        pixel_index = np.concatenate(idx_p) if idx_p else np.zeros(0, np.int64)
-    else:
-        all_s, all_p = np.nonzero(small)
-        if all_s.size < total:
-            raise ValueError(
-                f"total={total} exceeds the {all_s.size} silhouette pixels available at rep "
-                f"resolution {h}x{w}"
-            )
-        pick = np.sort(gen.choice(all_s.size, size=int(total), replace=False))
-        sample_index = all_s[pick].astype(np.int64)
-        pixel_index = all_p[pick].astype(np.int64)
+def _pick_per_sample(small: np.ndarray, per_sample: int, gen: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``(sample index, pixel index)`` of up to ``per_sample`` distinct silhouette pixels of each
+    sample of ``small`` ``[N, h * w]`` (bool, in sample order, pixels sorted)."""
+    idx_s, idx_p = [], []
+    for i in range(small.shape[0]):
+        cand = np.flatnonzero(small[i])
+        if cand.size == 0:
+            continue
+        k = min(per_sample, cand.size)
+        pick = np.sort(gen.choice(cand, size=k, replace=False))
+        idx_s.append(np.full(k, i, dtype=np.int64))
+        idx_p.append(pick.astype(np.int64))
+    sample_index = np.concatenate(idx_s) if idx_s else np.zeros(0, np.int64)
+    pixel_index = np.concatenate(idx_p) if idx_p else np.zeros(0, np.int64)
+    return sample_index, pixel_index
 
-    feats = flat_rep[torch.from_numpy(sample_index), :, torch.from_numpy(pixel_index)]
-    return feats.numpy().astype(np.float32).reshape(-1, c), sample_index
+
+def _pick_total(small: np.ndarray, total: int, gen: np.random.Generator, h: int,
+                w: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(sample index, pixel index)`` of ``total`` distinct pixels drawn from all the silhouette
+    pixels of ``small`` ``[N, h * w]`` (bool) together."""
+    all_s, all_p = np.nonzero(small)
+    if all_s.size < total:
+        raise ValueError(
+            f"total={total} exceeds the {all_s.size} silhouette pixels available at rep "
+            f"resolution {h}x{w}"
+        )
+    pick = np.sort(gen.choice(all_s.size, size=int(total), replace=False))
+    return all_s[pick].astype(np.int64), all_p[pick].astype(np.int64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -625,7 +660,8 @@ def probe_properties(
     is required, ``R_v`` optional (a model without it, e.g. Push-Net, has none).
 
     Args:
-        train_reps / test_reps: outputs of :func:`densephys.training.validation.extract_representations` (the decoders are fit
+        train_reps / test_reps: outputs of
+            :func:`densephys.training.validation.extract_representations` (the decoders are fit
             on ``train_reps`` and scored on ``test_reps``).
         num_bins, C, max_iter: see :func:`densephys.analysis.probes.decode_properties`.
         per_step: also decode at every step ``0..T-1`` (one decoder per step).
@@ -647,6 +683,20 @@ def probe_properties(
         "random": 9.989, "middle": 7.5, "num_train": int, "num_test": int}`` (no ``per_step*``
         keys' entries without ``per_step``).
     """
+    present = _probed_reps(train_reps, test_reps, workers)
+    steps = train_reps["R_p"].shape[1]
+    step_reps = [r for r in per_step_reps if r in present] if per_step else []
+    # every fit is independent: list them, run them (in threads), then assemble the results
+    jobs = _probe_jobs(train_reps, test_reps, present, step_reps, steps, num_bins, C, max_iter)
+    out = _probe_results(_run_fits(jobs, workers), present, step_reps, steps, per_step)
+    out["num_train"] = int(train_reps["R_p"].shape[0])
+    out["num_test"] = int(test_reps["R_p"].shape[0])
+    return out
+
+
+def _probed_reps(train_reps: dict[str, Any], test_reps: dict[str, Any], workers: int) -> list[str]:
+    """The representations :func:`probe_properties` decodes (checked: ``R_p`` in both, each other in
+    both or neither, ``workers`` a positive int)."""
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be a positive int, got {workers!r}")
     for name, reps in (("train_reps", train_reps), ("test_reps", test_reps)):
@@ -657,39 +707,57 @@ def probe_properties(
     for r in REP_NAMES:
         if (r in train_reps) != (r in test_reps):
             raise ValueError(f"{r!r} features are in only one of train_reps and test_reps")
-    steps = train_reps["R_p"].shape[1]
+    return present
+
+
+def _features_at(train_reps: dict, test_reps: dict, rep: str, t: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Train and test features of ``rep`` at step ``t`` (``None``: averaged over the steps)."""
+    tr, te = train_reps[rep], test_reps[rep]
+    return (tr.mean(1), te.mean(1)) if t is None else (tr[:, t], te[:, t])
+
+
+def _decode_at(train_reps: dict, test_reps: dict, rep: str, t: int | None, num_bins: int, C: float,
+               max_iter: int) -> dict[str, Any]:
+    """:func:`decode_properties` of ``rep``'s features at step ``t`` (``None``: averaged over the steps)."""
+    xtr, xte = _features_at(train_reps, test_reps, rep, t)
+    return decode_properties(
+        xtr, train_reps["mass_bin"], train_reps["friction_bin"],
+        xte, test_reps["mass_bin"], test_reps["friction_bin"],
+        num_bins=num_bins, C=C, max_iter=max_iter,
+    )
+
+
+def _ridge_at(train_reps: dict, test_reps: dict, rep: str, t: int | None, prop: str, num_bins: int) -> float:
+    """:func:`ridge_bin_error` of ``prop`` on ``rep``'s features at step ``t`` (``None``: averaged)."""
+    xtr, xte = _features_at(train_reps, test_reps, rep, t)
+    return ridge_bin_error(xtr, train_reps[f"{prop}_bin"], xte, test_reps[f"{prop}_bin"], num_bins)
+
+
+def _probe_jobs(train_reps: dict, test_reps: dict, present: list[str], step_reps: list[str], steps: int,
+                num_bins: int, C: float, max_iter: int) -> dict[tuple, tuple]:
+    """The fits of :func:`probe_properties`, as ``{key: (fn, *args)}`` for :func:`_run_fits`: per
+    representation the last step and the steps averaged (``t`` None), and every step of ``step_reps``."""
     last = steps - 1
-
-    def decode(rep: str, t: int | None) -> dict[str, Any]:  # t None: the features averaged over steps
-        tr, te = train_reps[rep], test_reps[rep]
-        xtr, xte = (tr.mean(1), te.mean(1)) if t is None else (tr[:, t], te[:, t])
-        return decode_properties(
-            xtr, train_reps["mass_bin"], train_reps["friction_bin"],
-            xte, test_reps["mass_bin"], test_reps["friction_bin"],
-            num_bins=num_bins, C=C, max_iter=max_iter,
-        )
-
-    def ridge(rep: str, t: int | None, prop: str) -> float:  # t None: the features averaged over steps
-        tr, te = train_reps[rep], test_reps[rep]
-        xtr, xte = (tr.mean(1), te.mean(1)) if t is None else (tr[:, t], te[:, t])
-        return ridge_bin_error(xtr, train_reps[f"{prop}_bin"], xte, test_reps[f"{prop}_bin"], num_bins)
-
-    # every fit is independent: list them, run them (in threads), then assemble the results
+    reps = (train_reps, test_reps)
     jobs: dict[tuple, Any] = {}
     for rep in present:
-        jobs[("decode", rep, last)] = (decode, rep, last)
-        jobs[("decode", rep, None)] = (decode, rep, None)
+        jobs[("decode", rep, last)] = (_decode_at, *reps, rep, last, num_bins, C, max_iter)
+        jobs[("decode", rep, None)] = (_decode_at, *reps, rep, None, num_bins, C, max_iter)
         for prop in ("friction", "mass"):
-            jobs[("ridge", rep, last, prop)] = (ridge, rep, last, prop)
-            jobs[("ridge", rep, None, prop)] = (ridge, rep, None, prop)
-    step_reps = [r for r in per_step_reps if r in present] if per_step else []
+            jobs[("ridge", rep, last, prop)] = (_ridge_at, *reps, rep, last, prop, num_bins)
+            jobs[("ridge", rep, None, prop)] = (_ridge_at, *reps, rep, None, prop, num_bins)
     for rep in step_reps:
         for t in range(last):
-            jobs[("decode", rep, t)] = (decode, rep, t)
+            jobs[("decode", rep, t)] = (_decode_at, *reps, rep, t, num_bins, C, max_iter)
             for prop in ("friction", "mass"):
-                jobs[("ridge", rep, t, prop)] = (ridge, rep, t, prop)
-    done = _run_fits(jobs, workers)
+                jobs[("ridge", rep, t, prop)] = (_ridge_at, *reps, rep, t, prop, num_bins)
+    return jobs
 
+
+def _probe_results(done: dict[tuple, Any], present: list[str], step_reps: list[str], steps: int,
+                   per_step: bool) -> dict[str, Any]:
+    """:func:`probe_properties`'s results (less the counts) from the finished fits ``done``."""
+    last = steps - 1
     out: dict[str, Any] = {"last_step": {}, "per_step": {}}
     for rep in present:
         res = done[("decode", rep, last)]
@@ -709,8 +777,6 @@ def probe_properties(
                                     for prop in ("friction", "mass")}
             out["per_step_ridge"][rep] = {prop: [float(done[("ridge", rep, t, prop)]) for t in range(steps)]
                                           for prop in ("friction", "mass")}
-    out["num_train"] = int(train_reps["R_p"].shape[0])
-    out["num_test"] = int(test_reps["R_p"].shape[0])
     return out
 
 

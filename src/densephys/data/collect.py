@@ -256,20 +256,7 @@ def collect(path: str | Path, task_config, steps: int, num_sequences: int, seed:
 def _collect(path, task_config, steps, num_sequences, seed, workers, progress, min_interactions_per_worker,
              chunk_size, ident, keeper) -> Path:
     if not _check_existing(path, ident):
-        # allocate in a hidden sibling folder, then move it into place in one rename
-        path.parent.mkdir(parents=True, exist_ok=True)
-        for stale in path.parent.glob(f".{path.name}.alloc-*"):
-            shutil.rmtree(stale, ignore_errors=True)
-        tmp = path.parent / f".{path.name}.alloc-{os.getpid()}"
-        tmp.mkdir()
-        camera = _allocate(tmp, keeper(), steps, num_sequences)
-        (tmp / DONE_DIR).mkdir()
-        meta = dict(ident, float16_keys=list(FLOAT16_KEYS), camera=camera, versions=_versions(),
-                    created=time.strftime("%Y-%m-%d %H:%M:%S"), files=file_sizes(tmp))
-        write_json(tmp / META_FILE, meta)
-        if path.exists():
-            path.rmdir()  # empty, checked above
-        os.replace(tmp, path)
+        _create(path, ident, keeper, steps, num_sequences)
     (path / DONE_DIR).mkdir(exist_ok=True)
     done = set(finished(path).tolist())
     todo = [i for i in range(num_sequences) if i not in done]
@@ -293,41 +280,7 @@ def _collect(path, task_config, steps, num_sequences, seed, workers, progress, m
             keeper()
             _collect_chunks(path, task_config, steps, seed, todo_chunks, lambda i, n: tick(n))
         else:
-            ctx = mp.get_context("spawn")
-            todo_q, res_q = ctx.Queue(), ctx.Queue()
-            for chunk in todo_chunks:
-                todo_q.put(chunk)
-            for _ in range(workers):
-                todo_q.put(None)
-            procs = [ctx.Process(target=_worker, args=(str(path), task_config.to_dict(), steps, seed, todo_q, res_q),
-                                 daemon=True) for _ in range(workers)]
-            for p in procs:
-                p.start()
-            # wait for every chunk (not every sequence: another process may have marked some of
-            # them meanwhile), and never on a worker that died without a word (a crash, the OOM killer)
-            remaining = len(todo_chunks)
-            try:
-                while remaining:
-                    try:
-                        msg = res_q.get(timeout=5.0)
-                    except queue.Empty:
-                        if not any(p.is_alive() for p in procs) and res_q.empty():
-                            codes = [p.exitcode for p in procs]
-                            raise RuntimeError(f"every collection worker exited (exit codes {codes}) with "
-                                               f"{remaining} chunk(s) of {path} left; run the collection again "
-                                               "to resume") from None
-                        continue
-                    if msg[0] == "error":
-                        raise RuntimeError(f"a collection worker failed: {msg[1]}")
-                    if msg[0] == "chunk":
-                        remaining -= 1
-                    else:
-                        tick(msg[2])
-            finally:
-                for p in procs:
-                    p.join(timeout=10)
-                    if p.is_alive():
-                        p.terminate()
+            _collect_in_processes(path, task_config, steps, seed, todo_chunks, workers, tick)
     finally:
         bar.close()
     left = num_sequences - len(finished(path))
@@ -335,3 +288,62 @@ def _collect(path, task_config, steps, num_sequences, seed, workers, progress, m
         raise RuntimeError(f"collection of {path} ended with {left} of {num_sequences} sequences unfinished; "
                            "run it again to resume")
     return path
+
+
+def _create(path: Path, ident: dict, keeper, steps: int, num_sequences: int) -> None:
+    """A new dataset's pre-allocated storage and metadata at ``path`` (``keeper()``: the env whose
+    rollout gives the layout): allocated in a hidden sibling folder, then moved into place in one rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for stale in path.parent.glob(f".{path.name}.alloc-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = path.parent / f".{path.name}.alloc-{os.getpid()}"
+    tmp.mkdir()
+    camera = _allocate(tmp, keeper(), steps, num_sequences)
+    (tmp / DONE_DIR).mkdir()
+    meta = dict(ident, float16_keys=list(FLOAT16_KEYS), camera=camera, versions=_versions(),
+                created=time.strftime("%Y-%m-%d %H:%M:%S"), files=file_sizes(tmp))
+    write_json(tmp / META_FILE, meta)
+    if path.exists():
+        path.rmdir()  # empty, checked above
+    os.replace(tmp, path)
+
+
+def _collect_in_processes(path: Path, task_config, steps: int, seed: int, todo_chunks: list[list[int]], workers: int,
+                          tick) -> None:
+    """The chunks ``todo_chunks`` collected by ``workers`` spawned processes (:func:`_worker`);
+    ``tick(steps)`` after each sequence."""
+    ctx = mp.get_context("spawn")
+    todo_q, res_q = ctx.Queue(), ctx.Queue()
+    for chunk in todo_chunks:
+        todo_q.put(chunk)
+    for _ in range(workers):
+        todo_q.put(None)
+    procs = [ctx.Process(target=_worker, args=(str(path), task_config.to_dict(), steps, seed, todo_q, res_q),
+                         daemon=True) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    # wait for every chunk (not every sequence: another process may have marked some of
+    # them meanwhile), and never on a worker that died without a word (a crash, the OOM killer)
+    remaining = len(todo_chunks)
+    try:
+        while remaining:
+            try:
+                msg = res_q.get(timeout=5.0)
+            except queue.Empty:
+                if not any(p.is_alive() for p in procs) and res_q.empty():
+                    codes = [p.exitcode for p in procs]
+                    raise RuntimeError(f"every collection worker exited (exit codes {codes}) with "
+                                       f"{remaining} chunk(s) of {path} left; run the collection again "
+                                       "to resume") from None
+                continue
+            if msg[0] == "error":
+                raise RuntimeError(f"a collection worker failed: {msg[1]}")
+            if msg[0] == "chunk":
+                remaining -= 1
+            else:
+                tick(msg[2])
+    finally:
+        for p in procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()

@@ -11,19 +11,19 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from densephys import keys
-from densephys.training.folders import load_trained_model
 from densephys.experiments import Analysis, ExperimentError, RunResult, log, register_experiment
 from densephys.experiments.measures import depth_silhouettes, last_step_maps
 from densephys.experiments.records import keep_product, run_product
 from densephys.experiments.tables import fmt, mean_std, paper_value
+from densephys.training.folders import load_trained_model
 
 
 def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) -> dict:
     """SVM accuracies, the t-SNE embedding of ``tsne_pixels`` test pixels per representation and
     the exact-motion oracle of one trained materials run (JSON-ready: kept in its run record)."""
-    from densephys.data.splits import dataset_path
-    from densephys.data.sequences import load_sequences
     from densephys.analysis.probes import MaterialClassifier, mask_to_rep_resolution, pixel_features
+    from densephys.data.sequences import load_sequences
+    from densephys.data.splits import dataset_path
 
     model = load_trained_model(res.folder)
     sets = {}
@@ -132,9 +132,9 @@ def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
 def _material_oracle(exp: DictConfig, res: RunResult) -> dict | None:
     """Per-sequence material accuracy of a linear SVM on the *exact* centroid motions of the
     same train / test sequences (:mod:`densephys.oracle`): what the motions allow a linear read-out."""
+    from densephys.analysis.motion import oracle_probe
     from densephys.data import load_dataset
     from densephys.data.splits import dataset_path
-    from densephys.analysis.motion import oracle_probe
 
     t0 = time.perf_counter()
     tr = load_dataset(dataset_path(res.cfg, "train"))[: int(exp.train_sequences)]

@@ -26,9 +26,9 @@ def motion_oracle(res: RunResult) -> dict[str, float]:
     It depends on the run's config alone (its datasets and probe settings), so it is kept in the
     run's metrics, hence in its run record (product ``motion_oracle``): a run taken from its record
     needs no datasets for it."""
+    from densephys.analysis.motion import oracle_probe
     from densephys.data import load_dataset
     from densephys.data.splits import collect_splits, dataset_path
-    from densephys.analysis.motion import oracle_probe
 
     got = (res.metrics.get("products") or {}).get(ORACLE_PRODUCT["experiment"])
     if got is not None and got.get("key") == ORACLE_PRODUCT:

@@ -119,9 +119,9 @@ def _object_d_err(r: RunResult, counts: list[int]) -> dict[str, dict[str, float]
     train split (both objects pooled), scored on test scenes of each count."""
     import torch
 
+    from densephys.analysis.probes import fit_property_decoders
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
-    from densephys.analysis.probes import fit_property_decoders
     from densephys.training.folders import load_trained_model
 
     trained = int(r.cfg.env.task.num_objects)

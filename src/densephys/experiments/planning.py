@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -149,10 +150,8 @@ def _trial(env, planners: dict, steps: list[int], radius: float, seed: int, demo
     depth frames with the planned and reached positions."""
     from torchrl.envs.utils import step_mdp
 
-    from densephys.envs import sample_target
     from densephys.policies.exploration import BalancedRandomPolicy
 
-    task = env.base_env.task
     cfg = env.base_env.config
     errors = {name: {} for name in planners}
     distances, times = {}, {name: [] for name in planners}
@@ -167,41 +166,15 @@ def _trial(env, planners: dict, steps: list[int], radius: float, seed: int, demo
     last = max(steps)
     for step in range(last + 1):
         if step in steps:
-            xy = td[keys.OBJECT_POSE][0, :2].double().numpy()
-            target = sample_target(rng, xy, radius, cfg.workspace_half)
-            env.transform.set_target(target)
-            obs = env.transform.observe(td.clone())
-            distances[step] = float(np.linalg.norm(target - xy))
-            record = {"target": target, "start": xy, "planned": {}, "reached": {}}
-            for name, planner in planners.items():
-                ptd = obs.clone()
-                if states[name] is not None:
-                    ptd.update(states[name])
-                t0 = time.perf_counter()
-                planner(ptd)
-                times[name].append(time.perf_counter() - t0)
-                action = {n: int(ptd["action", n]) for n in ("type", "object", "direction", "speed", "side")}
-                reached = task.what_if(action)[0, :2].astype(np.float64)
-                errors[name][step] = float(np.linalg.norm(reached - target))
-                record["planned"][name] = ptd[keys.PLANNED_POSITION].double().numpy()
-                record["reached"][name] = reached
-                if name == demo_planner and step == last and demo:
-                    shown = ptd.select(*(k for k in ptd.keys() if k not in (keys.NEXT,)))
-            records[step] = record
-            env.transform.clear_target()
+            keep = demo_planner if (step == last and demo) else None
+            records[step], distances[step], shown = _plan_at(env, planners, states, td, rng, radius, step, errors,
+                                                             times, keep)
         if step == last:
             if demo and demo_planner in planners:
                 frames.append(step_mdp(env.step(shown))[keys.DEPTH][0].clone())  # the end of the trial
             break
         td = explore(td)
-        for name, planner in planners.items():
-            ptd = td.clone()
-            if states[name] is not None:
-                ptd.update(states[name])
-            with torch.no_grad():
-                planner.advance(ptd)
-            nxt = ptd.get("next", None)
-            states[name] = nxt.select(*_state_keys(nxt)) if nxt is not None and _state_keys(nxt) else None
+        _advance(planners, states, td)
         td = step_mdp(env.step(td))
         frames.append(td[keys.DEPTH][0].clone())
         if bool(td[keys.OUT_OF_WORKSPACE].any()):
@@ -209,6 +182,51 @@ def _trial(env, planners: dict, steps: list[int], radius: float, seed: int, demo
             break
     return {"errors": errors, "distances": distances, "times": times, "skipped": skipped,
             "demo": {"frames": frames, "steps": records} if demo else None}
+
+
+def _plan_at(env, planners: dict, states: dict, td, rng: np.random.Generator, radius: float, step: int,
+             errors: dict, times: dict, keep) -> tuple[dict, float, Any]:
+    """At step count ``step``: a target drawn around the object, every planner's slide planned
+    (its time into ``times``) and simulated (its error into ``errors``). Returns ``(record, target
+    distance, the planned tensordict of planner ``keep`` or None)``."""
+    from densephys.envs import sample_target
+
+    task, cfg = env.base_env.task, env.base_env.config
+    xy = td[keys.OBJECT_POSE][0, :2].double().numpy()
+    target = sample_target(rng, xy, radius, cfg.workspace_half)
+    env.transform.set_target(target)
+    obs = env.transform.observe(td.clone())
+    distance = float(np.linalg.norm(target - xy))
+    record = {"target": target, "start": xy, "planned": {}, "reached": {}}
+    shown = None
+    for name, planner in planners.items():
+        ptd = obs.clone()
+        if states[name] is not None:
+            ptd.update(states[name])
+        t0 = time.perf_counter()
+        planner(ptd)
+        times[name].append(time.perf_counter() - t0)
+        action = {n: int(ptd["action", n]) for n in ("type", "object", "direction", "speed", "side")}
+        reached = task.what_if(action)[0, :2].astype(np.float64)
+        errors[name][step] = float(np.linalg.norm(reached - target))
+        record["planned"][name] = ptd[keys.PLANNED_POSITION].double().numpy()
+        record["reached"][name] = reached
+        if name == keep:
+            shown = ptd.select(*(k for k in ptd.keys() if k not in (keys.NEXT,)))
+    env.transform.clear_target()
+    return record, distance, shown
+
+
+def _advance(planners: dict, states: dict, td) -> None:
+    """Every planner's history advanced by the exploration step in ``td`` (into ``states``)."""
+    for name, planner in planners.items():
+        ptd = td.clone()
+        if states[name] is not None:
+            ptd.update(states[name])
+        with torch.no_grad():
+            planner.advance(ptd)
+        nxt = ptd.get("next", None)
+        states[name] = nxt.select(*_state_keys(nxt)) if nxt is not None and _state_keys(nxt) else None
 
 
 def _rows(per_seed: dict, families: list[str], steps: list[int]) -> list[dict]:
@@ -353,41 +371,63 @@ def _demo_strip(path: Path, demo: dict, camera, planner: tuple[str, int], family
     return path
 
 
+def _family_trials(exp: DictConfig, results: list[RunResult], p: dict, fam: str, steps: list[int], seeds: list[int],
+                   radius: float | None, radius_info: dict) -> tuple[dict, dict, Camera, float, dict]:
+    """Every planner's trials on family ``fam`` (the target radius measured first where the config
+    gives none); returns ``(trial results, planners, camera, radius, radius_info)``."""
+    env = _make_env(results[0], fam)
+    try:
+        if radius is None:
+            common = _make_env(results[0], "common")
+            try:
+                radius_info = measure_radius(common, int(p["radius_trials"]), int(p["seed"]))
+            finally:
+                common.close()
+            radius = radius_info["mean"]
+            log(f"planning: target radius {radius:.3f} m (fastest slide on common objects, "
+                f"{radius_info['n']} episodes, sd {radius_info['std']:.3f})")
+        planners = _planners(results, env)
+        log(f"planning: {fam} objects, {p['trials']} trials, steps {steps}, {len(planners)} planners")
+        demo_planner = ("densephysnet", seeds[0])
+        cache = trial_cache(exp, results, fam, {**p, "family": fam, "radius": float(radius), "steps": steps,
+                                                "planners": sorted(map(list, planners)),
+                                                "demo_planner": list(demo_planner)})
+        res = run_trials(env, planners, steps, int(p["trials"]), float(radius), int(p["seed"]),
+                         demo_trials=int(p["demo_trials"]), demo_planner=demo_planner,
+                         progress=bool(results[0].cfg.train.progress), cache=cache)
+        camera = Camera.from_info(env.base_env.camera_info())
+    finally:
+        env.close()
+    return res, planners, camera, radius, radius_info
+
+
+def _notes(p: dict, radius: float, radius_info: dict, mean_d: dict, skipped: dict) -> list[str]:
+    notes = [f"Distance (m) of the object from the target after one planned slide, mean ± std over seeds of the mean over "
+             f"{p['trials']} trials per family (in brackets: relative to the mean target distance of the same trials). "
+             f"Targets uniform in a disc of radius {radius:.3f} m around the object, inside the workspace"
+             + (f" (the radius is the mean distance the fastest slide moves a common object, {radius_info['n']} "
+                f"episodes, sd {radius_info['std']:.3f} m; the paper's is 0.25 m)" if radius_info else "")
+             + f"; mean target distance {', '.join(f'{k} {v:.3f} m' for k, v in mean_d.items())}. "
+             "The paper: ~0.06 m on common objects over a mean target distance of ~0.167 m (0.36). "
+             "References are simulated in SAPIEN (one number, no seeds): *true physics* with the object's own "
+             "properties, *prior mean* with the training distribution's mean.", ""]
+    if any(skipped.values()):
+        notes += [f"Trials whose exploration pushed the object out of the workspace (their later step counts are "
+                  f"missing): {skipped}.", ""]
+    return notes
+
+
 def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
     scale = str(results[0].cfg.scale.name)
     p = _params(exp, scale)
     families, steps = list(p["families"]), sorted(set(p["steps"]))
-    by_seed: dict[int, list[RunResult]] = {}
-    for r in results:
-        by_seed.setdefault(r.seed, []).append(r)
     per_seed: dict[str, dict[int, dict]] = {}
     radius_info, skipped, plan_times, demo_paths = {}, {}, [], {}
     t_start = time.perf_counter()
     radius = p["radius"]
     for fam in families:
-        env = _make_env(results[0], fam)
-        try:
-            if radius is None:
-                common = _make_env(results[0], "common")
-                try:
-                    radius_info = measure_radius(common, int(p["radius_trials"]), int(p["seed"]))
-                finally:
-                    common.close()
-                radius = radius_info["mean"]
-                log(f"planning: target radius {radius:.3f} m (fastest slide on common objects, "
-                    f"{radius_info['n']} episodes, sd {radius_info['std']:.3f})")
-            planners = _planners(results, env)
-            log(f"planning: {fam} objects, {p['trials']} trials, steps {steps}, {len(planners)} planners")
-            demo_planner = ("densephysnet", seeds[0])
-            cache = trial_cache(exp, results, fam, {**p, "family": fam, "radius": float(radius), "steps": steps,
-                                                    "planners": sorted(map(list, planners)),
-                                                    "demo_planner": list(demo_planner)})
-            res = run_trials(env, planners, steps, int(p["trials"]), float(radius), int(p["seed"]),
-                             demo_trials=int(p["demo_trials"]), demo_planner=demo_planner,
-                             progress=bool(results[0].cfg.train.progress), cache=cache)
-            camera = Camera.from_info(env.base_env.camera_info())
-        finally:
-            env.close()
+        res, planners, camera, radius, radius_info = _family_trials(exp, results, p, fam, steps, seeds, radius,
+                                                                    radius_info)
         skipped[fam] = res["skipped"]
         for (name, seed), _ in planners.items():
             one = {"errors": res["errors"][(name, seed)], "distances": res["distances"]}
@@ -409,19 +449,8 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
               "skipped_trials": skipped, "plan_ms_densephysnet": plan_ms,
               "seconds": time.perf_counter() - t_start, "paper": OmegaConf.to_container(exp.paper, resolve=True)}
     lines = _table(rows, families, steps, len(seeds))
-    notes = [f"Distance (m) of the object from the target after one planned slide, mean ± std over seeds of the mean over "
-             f"{p['trials']} trials per family (in brackets: relative to the mean target distance of the same trials). "
-             f"Targets uniform in a disc of radius {radius:.3f} m around the object, inside the workspace"
-             + (f" (the radius is the mean distance the fastest slide moves a common object, {radius_info['n']} "
-                f"episodes, sd {radius_info['std']:.3f} m; the paper's is 0.25 m)" if radius_info else "")
-             + f"; mean target distance {', '.join(f'{k} {v:.3f} m' for k, v in mean_d.items())}. "
-             "The paper: ~0.06 m on common objects over a mean target distance of ~0.167 m (0.36). "
-             "References are simulated in SAPIEN (one number, no seeds): *true physics* with the object's own "
-             "properties, *prior mean* with the training distribution's mean.", ""]
-    if any(skipped.values()):
-        notes += [f"Trials whose exploration pushed the object out of the workspace (their later step counts are "
-                  f"missing): {skipped}.", ""]
-    return Analysis(tables, _targets(rows, steps, plan_ms), lines, notes, figures)
+    return Analysis(tables, _targets(rows, steps, plan_ms), lines, _notes(p, radius, radius_info, mean_d, skipped),
+                    figures)
 
 
 register_experiment("planning", analyse)

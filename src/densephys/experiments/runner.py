@@ -117,8 +117,8 @@ def _train_or_reuse(env: str, model: str, seed: int, overrides: list[str], train
                     records: Path | None = None, product: dict | None = None) -> RunResult | None:
     """The run's results: reused if finished, else taken from its run record (where ``records``
     is given), else trained (or None when ``train`` is False)."""
-    from densephys.training.folders import run_folder
     from densephys.training import run
+    from densephys.training.folders import run_folder
 
     cfg = _compose_run(env, model, seed, overrides)
     folder = run_folder(cfg)

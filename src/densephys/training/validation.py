@@ -21,8 +21,8 @@ import torch
 from tqdm.auto import tqdm
 
 from densephys import keys
-from densephys.data.sequences import Sequences, iterate_batches
 from densephys.analysis.probes import bbox_features
+from densephys.data.sequences import Sequences, iterate_batches
 
 __all__ = ["FlowStats", "evaluate_loss", "REPS", "extract_representations"]
 
@@ -180,11 +180,7 @@ def extract_representations(
     was_training = model.training
     model.eval()
     device = _model_device(model)
-    stats = FlowStats.zeros(data.steps)
-    has_flow = False
-    reps: dict[str, list[torch.Tensor]] = {}
-    kinds: dict[str, str] = {}
-    kept: list[torch.Tensor] = []
+    acc = _Extraction(FlowStats.zeros(data.steps), features, slot, pool, keep_predictions)
     n = len(data)
     bar = tqdm(total=n, desc=desc, unit="seq", disable=not progress, dynamic_ncols=True, leave=False)
     try:
@@ -192,32 +188,57 @@ def extract_representations(
             td = data.model_input(idx, device)
             with model.set_recurrent_mode(True):
                 td = model(td)
-            names = set(td.keys(include_nested=True))
-            if keys.PRED_FLOW in names:
-                has_flow = True
-                pred = td.get(keys.PRED_FLOW)
-                stats.add(pred, data.flow[idx], data.segmentation[idx])
-                if keep_predictions and sum(len(k) for k in kept) < keep_predictions:
-                    kept.append(pred[: keep_predictions - sum(len(k) for k in kept)].float().cpu())
-            if features:
-                for name, key in REPS.items():
-                    if key in names:
-                        f, kinds[name] = _features(td.get(key), data.segmentation[idx], name, slot, pool)
-                        reps.setdefault(name, []).append(f)
+            acc.take(td, data, idx)
             bar.update(len(idx))
     finally:
         bar.close()
         model.train(was_training)
-    out: dict[str, Any] = {
-        "flow": stats.result() if has_flow else None,
-        "mass_bin": data.mass_bin[:, slot].numpy(),
-        "friction_bin": data.friction_bin[:, slot].numpy(),
-        "material": data.material[:, slot].numpy(),
-    }
-    if features:
-        for name, chunks in reps.items():
-            out[name] = torch.cat(chunks, 0).numpy()
-        out["feature_kind"] = kinds
-    if keep_predictions and has_flow:
-        out["pred_flow"] = torch.cat(kept, 0)
-    return out
+    return acc.result(data)
+
+
+@dataclasses.dataclass
+class _Extraction:
+    """What :func:`extract_representations` gathers batch by batch: the flow statistics, each
+    representation's features and kind, the first ``keep_predictions`` predicted flows."""
+
+    stats: FlowStats
+    features: bool
+    slot: int
+    pool: int
+    keep_predictions: int
+    has_flow: bool = False
+    reps: dict[str, list[torch.Tensor]] = dataclasses.field(default_factory=dict)
+    kinds: dict[str, str] = dataclasses.field(default_factory=dict)
+    kept: list[torch.Tensor] = dataclasses.field(default_factory=list)
+
+    def take(self, td, data: Sequences, idx: torch.Tensor) -> None:
+        """Add the model's output ``td`` for the sequences ``idx`` of ``data``."""
+        names = set(td.keys(include_nested=True))
+        if keys.PRED_FLOW in names:
+            self.has_flow = True
+            pred = td.get(keys.PRED_FLOW)
+            self.stats.add(pred, data.flow[idx], data.segmentation[idx])
+            if self.keep_predictions and sum(len(k) for k in self.kept) < self.keep_predictions:
+                self.kept.append(pred[: self.keep_predictions - sum(len(k) for k in self.kept)].float().cpu())
+        if self.features:
+            for name, key in REPS.items():
+                if key in names:
+                    f, self.kinds[name] = _features(td.get(key), data.segmentation[idx], name, self.slot, self.pool)
+                    self.reps.setdefault(name, []).append(f)
+
+    def result(self, data: Sequences) -> dict[str, Any]:
+        """:func:`extract_representations`' result (its Returns)."""
+        slot = self.slot
+        out: dict[str, Any] = {
+            "flow": self.stats.result() if self.has_flow else None,
+            "mass_bin": data.mass_bin[:, slot].numpy(),
+            "friction_bin": data.friction_bin[:, slot].numpy(),
+            "material": data.material[:, slot].numpy(),
+        }
+        if self.features:
+            for name, chunks in self.reps.items():
+                out[name] = torch.cat(chunks, 0).numpy()
+            out["feature_kind"] = self.kinds
+        if self.keep_predictions and self.has_flow:
+            out["pred_flow"] = torch.cat(self.kept, 0)
+        return out
