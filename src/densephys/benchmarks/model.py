@@ -38,11 +38,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import time
 from typing import Any
 
 import torch
+
+from densephys.io import write_json
 
 __all__ = ["ModelOptions", "model_benchmark", "time_train_step", "conv_gflops", "compose_scale", "profile_train_step",
            "bench_layers", "layer_shapes", "bench_scale", "summary_line"]
@@ -407,8 +408,7 @@ class ModelOptions:
 
 def _write_json(path: str | None, res: Any) -> None:
     if path:
-        with open(path, "w") as f:
-            json.dump(res, f, indent=2)
+        write_json(path, res)
 
 
 def _bench_device(o: ModelOptions) -> torch.device:

@@ -6,7 +6,7 @@ plus one module here that registers an ``analyse`` function::
     from densephys.experiments import Analysis, register_experiment
 
     def analyse(exp, results, out_dir, seeds) -> Analysis:
-        ...  # tables from the finished runs (densephys.experiments.runner.RunResult)
+        ...  # tables from the finished runs (densephys.experiments.RunResult)
 
     register_experiment("mine", analyse)
 

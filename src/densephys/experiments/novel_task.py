@@ -159,7 +159,7 @@ class _Trial:
 
 def run_trials(fitted: dict, envs: dict, hit_task, trials: int, step: int, seed0: int, trange, cache=None) -> dict:
     """Explore, decode, search and score every trial; ``{"errors": {name: {seed: [m]}}, "decoded":
-    [...], "search_s": [...]}``. ``cache`` (a :class:`~densephys.experiments.runner.TrialCache`)
+    [...], "search_s": [...]}``. ``cache`` (a :class:`~densephys.experiments.records.TrialCache`)
     keeps each trial's record as it finishes and supplies those already kept."""
     from densephys.policies.exploration import BalancedRandomPolicy
 

@@ -114,7 +114,7 @@ def run_trials(env, planners: dict, steps: list[int], trials: int, radius: float
     ``demo_trials`` trials: their depth frames, and the frame after ``demo_planner``'s slide at
     the last step count, executed for real).
 
-    ``cache`` (a :class:`~densephys.experiments.runner.TrialCache`) keeps each trial's record as it
+    ``cache`` (a :class:`~densephys.experiments.records.TrialCache`) keeps each trial's record as it
     finishes and supplies those already kept: trial ``i`` depends on ``seed + i`` alone."""
     from tqdm.auto import tqdm
 
