@@ -90,10 +90,10 @@ from omegaconf import DictConfig, OmegaConf
 from densephys import keys
 from densephys.config import (ConfigError, ProbeConfig, TrainConfig, model_config_from, model_name_from,
                               probe_config_from, resolve_device, train_config_from)
+from densephys.io import console, write_json
 from densephys.models import DensePhysNetConfig, build_model, flops_per_frame
 from densephys.training.folders import (CHECKPOINT, HISTORY, LOCK, METRICS, RunInUseError, config_differences,
-                            format_differences, load_checkpoint, run_folder, save_checkpoint)
-from densephys.io import console, write_json
+                                        format_differences, load_checkpoint, run_folder, save_checkpoint)
 
 __all__ = [
     "PLATEAU_RATIO",
@@ -512,8 +512,8 @@ def _stop_non_finite(job: Job, what: str) -> None:
 def _validate_epoch(job: Job, epoch_s: float) -> dict:
     """The per-epoch validation entry of ``history.json`` (flow EPE, or the loss of a model without
     flow), with the learning curve's probe record where ``probe.curve`` is on (:func:`curve_probe`)."""
-    from densephys.training.validation import evaluate_loss, extract_representations
     from densephys.training.pictures import flow_strip
+    from densephys.training.validation import evaluate_loss, extract_representations
 
     tcfg, model, val_data, logger, step = job.train, job.model, job.val_data, job.logger, job.global_step
     curve = job.probe.enabled and job.probe.curve
@@ -558,8 +558,8 @@ def curve_probe(job: Job, val_out: dict) -> dict:
     "steps_mean_d_err", "steps_mean_ridge", "per_step_d_err" [T], "per_step_ridge" [T]}},
     "middle": {prop: predict-the-middle's D_err on the scored labels}, "seconds": float}``.
     """
-    from densephys.training.validation import extract_representations
     from densephys.analysis.probes import d_err_middle, probe_properties
+    from densephys.training.validation import extract_representations
 
     t0 = time.perf_counter()
     pcfg, tcfg = job.probe, job.train
@@ -644,8 +644,8 @@ def stage_validate(job: Job) -> tuple[dict, dict, list[dict]]:
 
 def stage_probe(job: Job, final: dict) -> dict | None:
     """4. The 30-way decoders of friction and mass on R_p (and R_v), last step and per step."""
-    from densephys.training.validation import extract_representations
     from densephys.analysis.probes import probe_properties
+    from densephys.training.validation import extract_representations
 
     if not job.probe.enabled:
         return None
