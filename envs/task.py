@@ -404,6 +404,10 @@ class DensePhysTask(BaseEnv):
         self._park_striker()
         self._set_body(self.pusher, _PARK + [0, -1, c.pusher_radius], [1, 0, 0, 0])
         self.pusher._bodies[0].set_kinematic_target(sapien.Pose(_PARK + [0, -1, c.pusher_radius]))
+        # one physics step at rest, so that the first interaction starts, as every later one does,
+        # from a scene that has simulated since its objects were placed (PhysX keeps contact state
+        # beyond poses and velocities; see run_interaction)
+        self._simulate(1)
         self._seg_lut = None
 
     def set_object_pose(self, slot: int, xy, yaw: float) -> None:
@@ -518,7 +522,14 @@ class DensePhysTask(BaseEnv):
         return action
 
     def run_interaction(self, a: dict[str, int]) -> int:
-        """Run one (checked) interaction to rest; returns and records the physics steps taken."""
+        """Run one (checked) interaction to rest; returns and records the physics steps taken.
+
+        Every interaction starts by setting the objects to their own poses and velocities
+        (:meth:`restore_objects`), the state a what-if leaves behind: PhysX's pose round trip is
+        not bit-exact and the interactions amplify it (a what-if and the interaction after it
+        differed by up to ~7 mm), so an interaction now gives the same motion whether or not
+        what-ifs ran before it (``tests/envs/test_env.py``)."""
+        self.restore_objects(self.object_snapshot())
         t = a["type"]
         if t == A.COLLIDE:
             steps = self._collide(a["object"], a["side"])
