@@ -108,3 +108,9 @@ ACTION_LOGITS = "action_logits"
 # planners
 PLANNED_POSITION = "planned_position"
 PUSHNET_STATE = "pushnet_state"
+OBSERVER_STATE = "observer_state"
+"""The information-seeking policy's nested state (``densephys.policies.InformationSeekingPolicy``):
+``log_belief [30, 30]`` over (friction bin, mass bin), ``predicted [30, 30, 3]`` the motion each
+hypothesis gives under the action just chosen, ``pose [7]`` the object's pose before it,
+``pending [1]`` whether an update is due and ``steps [1]`` the interactions seen; read at the
+root, written to ``("next", OBSERVER_STATE)``."""
