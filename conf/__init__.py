@@ -6,19 +6,23 @@ Importing this package (hydra does, to read the configs) registers the schema of
 ``TaskConfig`` default is written once (in the dataclass), every field can be overridden as
 ``env.task.<field>=...`` without ``+``, and a value of the wrong type is refused with the field
 named. Likewise each registered model's config dataclass is ``densephys_schema/model_<name>``,
-the first default of ``conf/model/<name>.yaml``.
+the first default of ``conf/model/<name>.yaml``, and the ``train`` and ``probe`` nodes are
+:class:`densephys.config.TrainConfig` / :class:`~densephys.config.ProbeConfig`
+(``densephys_schema/train`` and ``densephys_schema/probe``, listed in ``conf/config.yaml``).
 """
 
 from hydra.core.config_store import ConfigStore
 
 
 def _register() -> None:
-    from densephys.config import schema_of
+    from densephys.config import ProbeConfig, TrainConfig, schema_of
     from densephys.envs.task import TaskConfig
     from densephys.models import MODELS
 
     store = ConfigStore.instance()
     store.store(group="densephys_schema", name="task", node=TaskConfig)
+    store.store(group="densephys_schema", name="train", node=schema_of(TrainConfig))
+    store.store(group="densephys_schema", name="probe", node=schema_of(ProbeConfig))
     for name, spec in MODELS.items():  # conf/model/<name>.yaml lists densephys_schema/model_<name> first
         store.store(group="densephys_schema", name=f"model_{name}", node=schema_of(spec.config_cls, name))
 

@@ -324,18 +324,18 @@ def _schema_type(tp):
     return tp
 
 
-def schema_of(cls: type, name: str) -> type:
-    """A hydra structured-config schema of the config dataclass ``cls`` for the model ``name``:
-    the same fields, types and defaults (the dataclass stays their one home), plus ``name``;
+def schema_of(cls: type, name: str | None = None) -> type:
+    """A hydra structured-config schema of the config dataclass ``cls`` (for the model ``name``,
+    which it then also holds): the same fields, types and defaults (the dataclass stays their one home);
     not frozen, so that configs and overrides can set it (values are validated again when the
     dataclass itself is built)."""
     from typing import get_type_hints
 
     hints = get_type_hints(cls)
-    fields = [("name", str, dataclasses.field(default=name))]
+    fields = [] if name is None else [("name", str, dataclasses.field(default=name))]
     for f in dataclasses.fields(cls):
         d = f.default
         default = (dataclasses.field(default_factory=lambda d=d: list(d)) if isinstance(d, tuple)
                    else dataclasses.field(default=d))
         fields.append((f.name, _schema_type(hints[f.name]), default))
-    return dataclasses.make_dataclass(f"{cls.__name__}Schema_{name}", fields)
+    return dataclasses.make_dataclass(f"{cls.__name__}Schema" + (f"_{name}" if name else ""), fields)
