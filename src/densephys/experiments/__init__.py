@@ -73,7 +73,9 @@ class Analysis:
 
 
 _REGISTRY: dict[str, Callable[..., Analysis]] = {}
-_NOT_EXPERIMENTS = ("runner", "records", "tables", "measures")  # modules of this package that are not experiments
+# modules of this package that are not experiments (exploration: a stand-alone comparison until it
+# has the learned-belief rows that need the suite's runs)
+_NOT_EXPERIMENTS = ("runner", "records", "tables", "measures", "exploration")
 
 
 def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:
