@@ -267,9 +267,9 @@ def test_extract_representations_shapes(smoke_run):
     out = extract_representations(net, data, batch_size=3, pool=2, keep_predictions=2)
     assert net.training  # mode restored
     n, t = len(data), data.steps
-    assert out["R_p"].shape == (n, t, 8 * 4) and out["R_v"].shape == (n, t, 8 * 4)
+    assert out["R_p"].shape == (n, t, 8 * 4) and out["R_v"].shape == (n, t, 8 * 4) and out["R_m"].shape == (n, t, 8 * 4)
     assert out["mass_bin"].shape == (n,) and (out["mass_bin"] >= 0).all()
-    assert out["material"].shape == (n,) and out["feature_kind"] == {"R_p": "bbox", "R_v": "bbox"}
+    assert out["material"].shape == (n,) and out["feature_kind"] == {"R_p": "bbox", "R_v": "bbox", "R_m": "bbox"}
     td = data.training_input(torch.arange(2))
     assert td.get(("next", "flow")).shape == (2, t, 2, *data.resolution)
     assert ("next", "flow") not in data.model_input(torch.arange(2)).keys(include_nested=True)
