@@ -8,14 +8,18 @@ Importing this package (hydra does, to read the configs) registers the schema of
 named. Likewise each registered model's config dataclass is ``densephys_schema/model_<name>``,
 the first default of ``conf/model/<name>.yaml``, and the ``train`` and ``probe`` nodes are
 :class:`densephys.config.TrainConfig` / :class:`~densephys.config.ProbeConfig`
-(``densephys_schema/train`` and ``densephys_schema/probe``, listed in ``conf/config.yaml``).
+(``densephys_schema/train`` and ``densephys_schema/probe``, listed in ``conf/config.yaml``). The
+evaluation suite's ``experiment`` node is :class:`densephys.config.ExperimentConfig`
+(``densephys_schema/experiment``), or for an experiment with settings of its own its subclass in
+:data:`densephys.config.EXPERIMENT_CONFIGS` (``densephys_schema/experiment_<name>``): the first
+default of each ``conf/experiment/<name>.yaml``.
 """
 
 from hydra.core.config_store import ConfigStore
 
 
 def _register() -> None:
-    from densephys.config import ProbeConfig, TrainConfig, schema_of
+    from densephys.config import EXPERIMENT_CONFIGS, ExperimentConfig, ProbeConfig, TrainConfig, schema_of
     from densephys.envs.config import TaskConfig
     from densephys.models import MODELS
 
@@ -23,6 +27,9 @@ def _register() -> None:
     store.store(group="densephys_schema", name="task", node=TaskConfig)
     store.store(group="densephys_schema", name="train", node=schema_of(TrainConfig))
     store.store(group="densephys_schema", name="probe", node=schema_of(ProbeConfig))
+    store.store(group="densephys_schema", name="experiment", node=schema_of(ExperimentConfig))
+    for name, cls in EXPERIMENT_CONFIGS.items():  # conf/experiment/<name>.yaml lists densephys_schema/experiment_<name> first
+        store.store(group="densephys_schema", name=f"experiment_{name}", node=schema_of(cls))
     for name, spec in MODELS.items():  # conf/model/<name>.yaml lists densephys_schema/model_<name> first
         store.store(group="densephys_schema", name=f"model_{name}", node=schema_of(spec.config_cls, name))
 

@@ -100,3 +100,68 @@ def test_cosine_schedule_anneals_from_lr_to_lr_min_within_the_epochs():
 def test_bad_schedule_values_name_the_field(node, message):
     with pytest.raises(ConfigError, match=message):
         train_config_from(node)
+
+
+EXPERIMENTS = ["ablation", "decoding", "materials", "novel_task", "objects", "planning"]
+
+
+@pytest.mark.parametrize("scale", ["smoke", "cpu"])
+def test_every_experiment_node_is_its_schema(scale):
+    """Each conf/experiment/<name>.yaml lists its schema first: densephys.config.ExperimentConfig, or its
+    subclass of EXPERIMENT_CONFIGS (conf/__init__.py); every value passes experiment_config_from."""
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    from densephys.compose import compose
+    from densephys.config import EXPERIMENT_CONFIGS, ExperimentConfig, experiment_config_from
+    from densephys.experiments.runner import _run_overrides
+
+    for name in EXPERIMENTS:
+        exp = compose("evaluate", [f"experiment={name}"]).experiment
+        cls = EXPERIMENT_CONFIGS.get(name, ExperimentConfig)
+        assert OmegaConf.get_type(exp).__name__ == f"{cls.__name__}Schema", name
+        assert set(exp) == {f.name for f in dataclasses.fields(cls)}, name
+        cfg = experiment_config_from(exp)
+        assert type(cfg) is cls and cfg.name == name
+        assert all(isinstance(o, str) for o in _run_overrides(exp, scale, [f"scale={scale}"]))
+
+
+def test_experiment_defaults_come_from_the_dataclass():
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    from densephys.compose import compose
+    from densephys.config import ExperimentConfig
+
+    decoding = compose("evaluate", ["experiment=decoding"]).experiment  # its YAML sets none of these
+    for f in dataclasses.fields(ExperimentConfig):
+        if f.name in ("name", "title", "runs", "paper"):  # set by every experiment's YAML
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        got = OmegaConf.to_container(decoding[f.name]) if OmegaConf.is_config(decoding[f.name]) else decoding[f.name]
+        assert got == (list(default) if isinstance(default, tuple) else default), f.name
+    assert decoding.use_records is ExperimentConfig.use_records
+    # planning keeps its own value where it differs (it plans with the trained models: no run records)
+    assert compose("evaluate", ["experiment=planning"]).experiment.use_records is False
+    assert compose("evaluate", ["experiment=decoding", "experiment.jobs=2"]).experiment.jobs == 2
+
+
+def test_experiment_typos_and_bad_values_are_refused_naming_the_key():
+    from densephys.compose import compose
+    from densephys.config import ConfigError, experiment_config_from
+
+    with pytest.raises(Exception, match=r"experiment\.seed\b|Key 'seed'"):
+        compose("evaluate", ["experiment=decoding", "experiment.seed=[0]"])  # the key is seeds
+    with pytest.raises(Exception, match=r"experiment\.jobs"):
+        compose("evaluate", ["experiment=decoding", "experiment.jobs=abc"])  # not an int: hydra refuses
+    with pytest.raises(Exception, match=r"experiment\.trials"):
+        compose("evaluate", ["experiment=planning", "experiment.trials=many"])  # an experiment's own key, typed
+    for override, message in (("experiment.jobs=0", r"experiment\.jobs=0: expected an integer >= 1"),
+                              ("experiment.seeds=[]", r"experiment\.seeds=\[\]: expected a non-empty list"),
+                              ("experiment.runs=[]", r"experiment\.runs=\[\]: expected a non-empty list"),
+                              ("experiment.run_overrides.cpu=[epochs]", r"experiment\.run_overrides\.cpu=")):
+        exp = compose("evaluate", ["experiment=materials", override]).experiment
+        with pytest.raises(ConfigError, match=message):
+            experiment_config_from(exp)

@@ -1,14 +1,12 @@
 # Action ablation (paper 4.2, Table 2): DensePhysNet trained and probed with each interaction set;
 # D_err of friction and mass at the last of 9 steps (same probe as the decoding experiment).
+# Keys, defaults and meanings: densephys.config.ExperimentConfig (seeds, results_dir, jobs, ...).
+defaults:
+  - /densephys_schema/experiment@_here_   # ExperimentConfig: every shared key, its default, its type
+  - _self_
 name: ablation
 title: "Action ablation: D_err of DensePhysNet's R_p per interaction set"
-seeds: [0, 1, 2]
-results_dir: results
-train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
-use_records: true         # a run whose folder is gone is taken from results/<scale>/runs/<run_name>.json (same config)
-jobs: 1                   # training processes at once (each with cores // jobs threads; logs in <run folder>/train.log)
-# (none: the scale's own budget; see conf/experiment/decoding.yaml)
-run_overrides: {}
+# run_overrides: none (each run at the scale's own budget; see conf/experiment/decoding.yaml)
 runs:
   - {env: slow_push, model: densephysnet}
   - {env: slide, model: densephysnet}

@@ -6,21 +6,20 @@
 # and tested on `test_pixels` pixels from `test_sequences` test-split sequences (novel shapes),
 # and on every silhouette pixel of those sequences; R_v of the slide + collide model is the
 # no-interaction baseline. t-SNE of `tsne_pixels` test pixels per representation (first seed).
+# Keys, defaults and meanings: densephys.config.ExperimentConfig (seeds, results_dir, jobs, ...),
+# this experiment's own keys: densephys.config.MaterialsExperimentConfig.
+defaults:
+  - /densephys_schema/experiment_materials@_here_   # MaterialsExperimentConfig: every key, its type
+  - _self_
 name: materials
 title: "Material classification: linear SVM accuracy on pixel features"
-seeds: [0, 1, 2]
-results_dir: results
-use_records: true         # a run whose folder is gone is taken from results/<scale>/runs/<run_name>.json, when it
-                          # holds this experiment's numbers for the same record_products settings (below)
+# a run record is used only when it holds this experiment's numbers for the same values of these keys
 record_products: [train_sequences, train_pixels, test_sequences, test_pixels, tsne_pixels, svm_C]
-train_missing: true       # false: tabulate the finished runs only (n per row), train nothing
-jobs: 1                   # training processes at once (each with cores // jobs threads; logs in <run folder>/train.log)
 run_overrides:
   # 19 steps per sequence: 500 train sequences (9500 frames per epoch, the frames of ~1000
   # slide_collide sequences); batches of 8 sequences hold the frames of the main job's 16 x 9
-  # (with 16, 224 optimizer steps in all left the flow error at the zero-flow baseline's after 2
-  # of 7 epochs). 14 epochs, not the scale's 7: measured 2026-12-15 (seed 0), R_p slide + collide
-  # went from 42% at 7 epochs to 60% at 14 (flow EPE ratio 0.56 -> 0.42); ~36 min a run on 1 of 2 cores
+  # (with 16, too few optimizer steps: the flow error stayed at the zero-flow baseline's).
+  # 14 epochs, not the scale's 7: R_p's accuracy rose markedly (docs/config-history.md)
   cpu: [scale.train_sequences=500, scale.test_sequences=200, probe.per_step=false, train.epochs=14]
   smoke: [probe.per_step=false]
 runs:

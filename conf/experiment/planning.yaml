@@ -2,14 +2,14 @@
 # family, on novel shapes, after 0..7 balanced-random exploration steps; each trained model of the
 # decoding experiment plans (densephys.policies.planners), beside two SAPIEN references (true
 # properties, prior mean). The runs are the decoding experiment's (reused when finished).
+# Keys, defaults and meanings: densephys.config.ExperimentConfig (seeds, results_dir, jobs, ...),
+# this experiment's own keys: densephys.config.PlanningExperimentConfig.
+defaults:
+  - /densephys_schema/experiment_planning@_here_   # PlanningExperimentConfig: every key, its type
+  - _self_
 name: planning
 title: "Slide to target: distance from the target after one planned slide"
-seeds: [0, 1, 2]
-results_dir: results
-train_missing: true       # false: use the finished runs only (n per row), train nothing
-jobs: 1
-reuse_trials: true        # keep each trial in <run_dir>/experiments/<name>-<scale>/trials-*.pt; a rerun resumes
-run_overrides: {}
+use_records: false        # its tables need the trained models (they plan), which a run record does not hold
 runs:
   - {env: slide_collide, model: densephysnet}
   - {env: slide_collide, model: forward}

@@ -1,5 +1,7 @@
 """The config nodes of a run, validated: ``train`` (:class:`TrainConfig`), ``probe``
-(:class:`ProbeConfig`) and ``model`` (the registered model's config dataclass).
+(:class:`ProbeConfig`) and ``model`` (the registered model's config dataclass); and the
+``experiment`` node of the evaluation suite (:class:`ExperimentConfig`, with the extra settings of
+some experiments in its subclasses, :data:`EXPERIMENT_CONFIGS`).
 
 Each field's default is written once, here (and ``conf/config.yaml`` sets the values of a run).
 A field whose value does not change what a run computes (threads, device, progress bars, logging)
@@ -18,8 +20,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from densephys import keys
 from densephys.models import available_models, build_config
-__all__ = ["ConfigError", "DEVICES", "TrainConfig", "ProbeConfig", "model_name_from", "model_config_from", "train_config_from",
-           "probe_config_from", "resolve_device", "non_semantic_fields", "schema_of"]
+__all__ = ["ConfigError", "DEVICES", "TrainConfig", "ProbeConfig", "ExperimentConfig", "EXPERIMENT_CONFIGS",
+           "model_name_from", "model_config_from", "train_config_from", "probe_config_from", "experiment_config_from",
+           "resolve_device", "non_semantic_fields", "schema_of"]
 
 class ConfigError(ValueError):
     """A config node holds an unknown key or a bad value (the message names it)."""
@@ -188,6 +191,130 @@ class ProbeConfig:
             raise ConfigError(f"probe.C must be > 0, got {self.C!r}")
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ExperimentConfig:
+    """The ``experiment`` node of the evaluation suite (``python -m densephys.evaluate
+    experiment=<name>``): the keys every experiment has, read by the runner
+    (:mod:`densephys.experiments.runner`). ``conf/experiment/<name>.yaml`` sets ``name``, ``title``,
+    ``runs`` and ``paper`` and the keys where it differs from these defaults; an experiment's own
+    settings (planning's ``trials``, materials' ``svm_C``, ...) are fields of its subclass
+    (:data:`EXPERIMENT_CONFIGS`), their values in its YAML. Overridden as ``experiment.<field>=...``.
+
+    Attributes:
+        name: the experiment (its module in :mod:`densephys.experiments`).
+        title: the heading of its ``<name>.md``.
+        runs: the trained runs it uses, ``{env, model}`` each; every one is trained (or reused)
+            once per seed.
+        paper: the paper's numbers the tables show beside ours (each experiment's own layout).
+        seeds: training seeds (model init, batch order) of every run; the datasets are shared.
+        results_dir: tables, figures and run records go to ``<results_dir>/<scale>/``.
+        train_missing: train the runs not finished yet; false: tabulate the finished runs only
+            (``n`` per row), train nothing.
+        use_records: a run whose folder is gone is taken from its run record
+            ``<results_dir>/<scale>/runs/<run_name>.json`` when that is of the same config (and
+            holds this experiment's numbers for the same ``record_products`` settings, where it has
+            some); :mod:`densephys.experiments.records`.
+        record_products: the experiment's keys that the numbers it keeps in the run records
+            depend on (null: it keeps none; its tables need the runs' probe numbers only).
+        reuse_trials: experiments with trial caches (planning, the novel task) keep each trial in
+            ``<run_dir>/experiments/<name>-<scale>/trials-*.pt`` and a rerun resumes; false:
+            recompute every trial.
+        jobs: training processes at once (each with cores // jobs threads, its log in
+            ``<run folder>/train.log``); 1: the runs one after another in this process.
+        run_overrides: extra overrides of every run, per scale name (then the command line's,
+            which win); a scale without an entry: each run is the main job of its env and model at
+            the scale's own budget.
+    """
+
+    name: str
+    title: str
+    runs: list[dict[str, str]]
+    paper: dict[Any, Any] = dataclasses.field(default_factory=dict)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    results_dir: str = "results"
+    train_missing: bool = True
+    use_records: bool = True
+    record_products: tuple[str, ...] | None = None
+    reuse_trials: bool = True
+    jobs: int = 1
+    run_overrides: dict[str, list[str]] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        def bad(name: str, value: Any, expected: str) -> ConfigError:
+            return ConfigError(f"experiment.{name}={value!r}: expected {expected}")
+
+        object.__setattr__(self, "seeds", tuple(self.seeds))
+        if self.record_products is not None:
+            object.__setattr__(self, "record_products", tuple(self.record_products))
+        if not isinstance(self.name, str) or not self.name:
+            raise bad("name", self.name, "the experiment's name")
+        if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in self.seeds):
+            raise bad("seeds", list(self.seeds), "a non-empty list of integers (training seeds), e.g. experiment.seeds=[0]")
+        if not isinstance(self.results_dir, str) or not self.results_dir:
+            raise bad("results_dir", self.results_dir, "a folder")
+        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
+            raise bad("jobs", self.jobs, "an integer >= 1 (training processes at once)")
+        if not self.runs or any(not isinstance(r, dict) or set(r) != {"env", "model"} for r in self.runs):
+            raise bad("runs", self.runs, "a non-empty list of {env: <env>, model: <model>}")
+        for scale, over in self.run_overrides.items():
+            if not isinstance(over, list) or not all(isinstance(o, str) and "=" in o for o in over):
+                raise bad(f"run_overrides.{scale}", over, "a list of overrides key=value")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MaterialsExperimentConfig(ExperimentConfig):
+    """``experiment=materials``: the pixel SVM's sizes (``conf/experiment/materials.yaml``)."""
+
+    train_sequences: int
+    train_pixels: int
+    test_sequences: int
+    test_pixels: int
+    tsne_pixels: int
+    svm_C: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ObjectsExperimentConfig(ExperimentConfig):
+    """``experiment=objects``: the object counts of the test scenes (``conf/experiment/objects.yaml``)."""
+
+    counts: list[int]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PlanningExperimentConfig(ExperimentConfig):
+    """``experiment=planning``: the trials' settings and their per-scale replacements ``by_scale``
+    (``conf/experiment/planning.yaml``; checked by :mod:`densephys.experiments.planning`)."""
+
+    families: list[str]
+    steps: list[int]
+    trials: int
+    radius: float | None
+    radius_trials: int
+    seed: int
+    demo_trials: int
+    by_scale: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class NovelTaskExperimentConfig(ExperimentConfig):
+    """``experiment=novel_task``: the trials' settings and their per-scale replacements ``by_scale``
+    (``conf/experiment/novel_task.yaml``; checked by :mod:`densephys.experiments.novel_task`)."""
+
+    trials: int
+    interactions: int
+    target_range: list[float] | None
+    seed: int
+    by_scale: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+
+
+EXPERIMENT_CONFIGS: dict[str, type[ExperimentConfig]] = {
+    "materials": MaterialsExperimentConfig, "objects": ObjectsExperimentConfig,
+    "planning": PlanningExperimentConfig, "novel_task": NovelTaskExperimentConfig}
+"""The experiments with settings of their own, and their config classes; every other experiment's
+node is an :class:`ExperimentConfig`. Each is the structured schema ``densephys_schema/experiment``
+(or ``experiment_<name>`` for these), the first default of ``conf/experiment/<name>.yaml``."""
+
+
 def _positive_int(node: str, name: str, value: Any, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ConfigError(f"{node}.{name} must be an int >= {minimum}, got {value!r}")
@@ -287,6 +414,14 @@ def probe_config_from(node: Any) -> ProbeConfig:
     return _from_node(ProbeConfig, node, "probe")
 
 
+def experiment_config_from(node: Any) -> ExperimentConfig:
+    """The ``experiment`` node as its config class (:data:`EXPERIMENT_CONFIGS` by its ``name``, else
+    :class:`ExperimentConfig`), validated: a bad value raises :class:`ConfigError` naming
+    ``experiment.<field>``, the value and what was expected."""
+    d = _container(node)
+    return _from_node(EXPERIMENT_CONFIGS.get(d.get("name"), ExperimentConfig), d, "experiment")
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -335,7 +470,13 @@ def schema_of(cls: type, name: str | None = None) -> type:
     fields = [] if name is None else [("name", str, dataclasses.field(default=name))]
     for f in dataclasses.fields(cls):
         d = f.default
-        default = (dataclasses.field(default_factory=lambda d=d: list(d)) if isinstance(d, tuple)
-                   else dataclasses.field(default=d))
+        if f.default_factory is not dataclasses.MISSING:
+            default = dataclasses.field(default_factory=f.default_factory)
+        elif d is dataclasses.MISSING:  # a required field: ??? in the schema, set by the YAML
+            default = dataclasses.field(default="???")
+        elif isinstance(d, tuple):
+            default = dataclasses.field(default_factory=lambda d=d: list(d))
+        else:
+            default = dataclasses.field(default=d)
         fields.append((f.name, _schema_type(hints[f.name]), default))
     return dataclasses.make_dataclass(f"{cls.__name__}Schema" + (f"_{name}" if name else ""), fields)

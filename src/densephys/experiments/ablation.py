@@ -16,7 +16,7 @@ def _ablation_tables(exp: DictConfig, results: list[RunResult]) -> dict:
     by_env: dict[str, list[RunResult]] = {}
     for r in results:
         by_env.setdefault(r.env, []).append(r)
-    paper = OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}
+    paper = OmegaConf.to_container(exp.paper, resolve=True)
     labels = {"slow_push": "slow push", "slide": "sliding", "collide": "collision",
               "slow_push_collide": "slow push + collision", "slide_collide": "sliding + collision"}
     rows = []

@@ -35,7 +35,7 @@ def _decoding_tables(exp: DictConfig, results: list[RunResult]) -> dict:
     labels = {"densephysnet": "DensePhysNet (R_p)", "R_v": "R_v (no interaction)", "forward": "forward model",
               "inverse": "inverse model", "pushnet": "Push-Net-style LSTM", "random": "random",
               "middle": "predict the middle"}
-    paper = OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}
+    paper = OmegaConf.to_container(exp.paper, resolve=True)
     for name, vals in numbers.items():
         ms = {p: mean_std(vals[p]) for p in PROPS}
         pp = paper.get(name, [None, None])

@@ -113,7 +113,7 @@ def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
                 per_seed[name].append({"seed": r.seed, **probe["numbers"][rep]})
                 if r.seed == first_seed:
                     tsne[name] = probe["tsne"][rep]
-    paper = OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}
+    paper = OmegaConf.to_container(exp.paper, resolve=True)
     rows = []
     for name, env, rep, label in rows_def:
         vals = per_seed[name]

@@ -40,7 +40,7 @@ REFERENCES = ("true_properties", "prior")
 def _params(exp: DictConfig, scale: str) -> dict:
     p = {k: OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
          for k, v in exp.items() if k in ("trials", "interactions", "target_range", "seed")}
-    p.update(OmegaConf.to_container(exp.get("by_scale", {}), resolve=True).get(scale) or {})
+    p.update(OmegaConf.to_container(exp.by_scale, resolve=True).get(scale) or {})
     if not isinstance(p["trials"], int) or p["trials"] < 1:
         raise ExperimentError(f"experiment.trials={p['trials']!r}: expected a positive integer")
     if not isinstance(p["interactions"], int) or p["interactions"] < 1:
@@ -368,7 +368,7 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
               "paired_gaps_m": {o: paired_gap(res["errors"], "densephysnet", o)
                                 for o in ("densephysnet_argmax", "densephysnet_slide", "inverse", "pushnet", *REFERENCES)
                                 if o in res["errors"] and "densephysnet" in res["errors"]},
-              "paper": OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}}
+              "paper": OmegaConf.to_container(exp.paper, resolve=True)}
     lines = ["| method | distance to target (m) | sd over trials (m) | decoded mean abs. error: friction / mass (kg) |",
              "|---|---|---|---|"]
     for r in rows:

@@ -75,7 +75,7 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
                 per[k][p].append(float(d_err[str(k)][p]))
             log(f"objects: seed {r.seed}, {k} objects: friction {per[k]['friction'][-1]:.2f}, "
                 f"mass {per[k]['mass'][-1]:.2f} ({time.perf_counter() - t_start:.0f} s)")
-    paper = OmegaConf.to_container(exp.paper, resolve=True) if exp.get("paper") else {}
+    paper = OmegaConf.to_container(exp.paper, resolve=True)
     rows = [{"objects": k, **{p: mean_std(per[k][p]) for p in PROPS}, "per_seed": per[k],
              "paper": {"friction": (paper.get(k) or [None, None])[0], "mass": (paper.get(k) or [None, None])[1]}}
             for k in counts]

@@ -47,7 +47,7 @@ def _params(exp: DictConfig, scale: str) -> dict:
     p = {k: OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
          for k, v in exp.items() if k in ("families", "steps", "trials", "radius", "radius_trials", "seed",
                                           "demo_trials")}
-    p.update(OmegaConf.to_container(exp.get("by_scale", {}), resolve=True).get(scale) or {})
+    p.update(OmegaConf.to_container(exp.by_scale, resolve=True).get(scale) or {})
     for f in p["families"]:
         if f not in FAMILIES:
             raise ExperimentError(f"experiment.families: {f!r} is not a family; expected some of {list(FAMILIES)}")

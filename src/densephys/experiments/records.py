@@ -103,7 +103,7 @@ def trial_cache(exp: DictConfig, results: list["RunResult"], part: str, settings
              "run_id": r.metrics.get("run_id"), "global_step": r.metrics.get("global_step")} for r in results]
     key = {"experiment": exp.name, "part": part, "settings": settings, "runs": runs, "code": _code_hash()}
     cache = TrialCache(path, key)
-    if not bool(exp.get("reuse_trials", True)) and cache.records:
+    if not exp.reuse_trials and cache.records:
         log(f"experiment.reuse_trials=false: recomputing the {len(cache.records)} cached trial(s) of {path}")
         cache.records = {}
     return cache

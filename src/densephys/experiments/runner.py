@@ -10,9 +10,9 @@ main job and of other experiments: the decoding and ablation experiments share t
 slide + collide DensePhysNet runs), interrupted ones resume from their checkpoints, and the
 datasets of an env are collected once. Rerunning a finished experiment only redoes the tables.
 
-Overrides: those whose key starts with ``experiment`` configure the experiment
-(``experiment.seeds=[0]``, ``experiment.results_dir=out``, ``experiment.train_missing=false``: tabulate
-the finished runs only, training nothing; ``experiment.jobs=2``: train the missing runs two at a
+Overrides: those whose key starts with ``experiment`` configure the experiment (its keys, their
+defaults and meanings: :class:`densephys.config.ExperimentConfig`; ``experiment.seeds=[0]``,
+``experiment.results_dir=out``, ``experiment.train_missing=false``: tabulate the finished runs only, training nothing; ``experiment.jobs=2``: train the missing runs two at a
 time, each in its own process with half the cores, logging to ``<run folder>/train.log``); every other one (``scale=paper``,
 ``train.epochs=5``, ``workers=1``, ``logger.mode=disabled``, ``data_dir=...``, ``run_dir=...``) is
 passed to every run, after the experiment's own ``run_overrides`` for that scale. ``env=``,
@@ -37,6 +37,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from densephys.config import experiment_config_from
 from densephys.experiments import ExperimentError, RunResult, get_experiment, log
 from densephys.experiments.records import (_record_products, product_key, read_record, record_path, records_dir,
                                            write_record)
@@ -196,12 +197,11 @@ def run_experiment(overrides: list[str]) -> dict:
 
     exp_over, run_over = split_overrides(list(overrides))
     exp = compose("evaluate", exp_over).experiment
+    experiment_config_from(exp)  # every value checked (densephys.config.ExperimentConfig), naming experiment.<field>
     analyse = get_experiment(str(exp.name))
     scale = _scale_of(run_over)
     per_run = _run_overrides(exp, scale, run_over)
     seeds = [int(s) for s in exp.seeds]
-    if not seeds:
-        raise ExperimentError("experiment.seeds is empty; give at least one seed, e.g. experiment.seeds=[0]")
     log(f"experiment {exp.name} at scale {scale}: {len(exp.runs)} runs x {len(seeds)} seeds; "
         f"run overrides {per_run}")
     t_start = time.perf_counter()
@@ -238,7 +238,7 @@ def run_experiment(overrides: list[str]) -> dict:
 
 def _run_overrides(exp: DictConfig, scale: str, run_over: list[str]) -> list[str]:
     """The experiment's ``run_overrides`` for this scale, then the command line's."""
-    by_scale = exp.get("run_overrides") or {}
+    by_scale = exp.run_overrides
     if by_scale and scale not in by_scale:
         log(f"experiment.run_overrides has no entry for scale {scale!r} (only {sorted(by_scale)}): its runs "
             f"use the scale's own sizes; add experiment.run_overrides.{scale}=[...] to change them")
@@ -250,15 +250,10 @@ def _gather_runs(exp: DictConfig, seeds: list[int], per_run: list[str], scale: s
     or trained (``experiment.train_missing``, ``experiment.jobs``); returns the finished ones and
     those left out."""
     plan = [(r.env, r.model, s) for s in seeds for r in exp.runs]
-    train_missing = bool(exp.get("train_missing", True))
-    use_records = exp.get("use_records", False)
-    if not isinstance(use_records, bool):
-        raise ExperimentError(f"experiment.use_records={use_records!r}: expected true or false")
-    records = records_dir(exp, scale) if use_records else None
+    train_missing = bool(exp.train_missing)
+    records = records_dir(exp, scale) if exp.use_records else None
     product = product_key(exp)
-    jobs = exp.get("jobs", 1)
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ExperimentError(f"experiment.jobs={jobs!r}: expected a positive integer (training processes at once)")
+    jobs = int(exp.jobs)
     failed, trained = (_train_in_parallel(plan, per_run, jobs, records, product) if (train_missing and jobs > 1)
                        else ({}, set()))
     results, missing = [], []
