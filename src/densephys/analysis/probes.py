@@ -1,4 +1,4 @@
-"""Linear probes on learned representations (DESIGN.md section 2, experiments table).
+"""Linear probes on learned representations (docs/design.md, "The paper's numbers").
 
 Two probes from the paper:
 
