@@ -23,7 +23,7 @@ def test_help_lists_the_benchmarks_and_each_ones_options(capsys):
 
 
 @pytest.mark.parametrize("args, match", [
-    (["nonesuch"], "benchmark 'nonesuch': expected one of env, model, physics, planner, data"),
+    (["nonesuch"], "benchmark 'nonesuch': expected one of env, model, physics, planner, data, explore"),
     (["model", "scalez=cpu"], "model: scalez=cpu: no option 'scalez'; expected some of scales, threads"),
     (["model", "iters=abc"], "model: iters=abc: Value 'abc' of type 'str' could not be converted to Integer"),
     (["model", "device=tpu"], "model: device=tpu: expected auto / cpu / cuda"),

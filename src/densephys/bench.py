@@ -6,7 +6,9 @@
 - ``planner``: milliseconds per planned slide of DensePhysNet's planner and of the simulated reference;
 - ``data``: peak memory of one epoch of the streamed data path;
 - ``model``: training throughput of the model against this machine's convolution ceiling
-  (:mod:`densephys.benchmarks.model`).
+  (:mod:`densephys.benchmarks.model`);
+- ``explore``: seconds per information-seeking step by candidate and sample counts
+  (:mod:`densephys.benchmarks.explore`).
 
 Options are ``key=value`` (lists as ``key=[a,b]`` or one value ``key=a``), e.g.
 ``python -m densephys.bench env resolutions=64 worker_sequences=0`` or
@@ -20,6 +22,7 @@ import sys
 
 from densephys.benchmarks.env import (DataOptions, EnvOptions, PhysicsOptions, PlannerOptions, data_benchmark,
                                       env_benchmark, physics_benchmark, planner_benchmark)
+from densephys.benchmarks.explore import ExploreOptions, explore_benchmark
 from densephys.benchmarks.model import ModelOptions, model_benchmark
 from densephys.overrides import OptionError, options_help, parse_options
 
@@ -31,6 +34,7 @@ BENCHMARKS = {
     "physics": (PhysicsOptions, physics_benchmark),
     "planner": (PlannerOptions, planner_benchmark),
     "data": (DataOptions, data_benchmark),
+    "explore": (ExploreOptions, explore_benchmark),
 }
 
 
