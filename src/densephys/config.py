@@ -3,7 +3,7 @@
 ``experiment`` node of the evaluation suite (:class:`ExperimentConfig`, with the extra settings of
 some experiments in its subclasses, :data:`EXPERIMENT_CONFIGS`).
 
-Each field's default is written once, here (and ``conf/config.yaml`` sets the values of a run).
+Each field's default is written once, here (``conf/scale/`` and the command line set the values of a run).
 A field whose value does not change what a run computes (threads, device, progress bars, logging)
 carries ``metadata={"semantic": False}``; :data:`densephys.training.folders.NON_SEMANTIC_KEYS` is derived
 from that, so a resumed or reused run may change exactly those.
@@ -35,7 +35,7 @@ LR_SCHEDULES = ("exponential", "cosine")
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """The ``train`` config node (defaults in ``conf/config.yaml``, sizes in ``conf/scale/``).
+    """The ``train`` config node (its defaults here, the sizes of each scale in ``conf/scale/``).
 
     Attributes:
         epochs: passes over the train split.

@@ -1,6 +1,9 @@
 """The evaluation suite's experiments, by name (``python -m densephys.evaluate experiment=<name>``).
 
-An experiment is a config ``conf/experiment/<name>.yaml`` (its runs, seeds, the paper's numbers)
+An experiment is a config ``conf/experiment/<name>.yaml`` (its runs, the paper's numbers, the keys
+where it differs from :class:`densephys.config.ExperimentConfig`, whose schema
+``densephys_schema/experiment`` it lists first in its defaults; an experiment with keys of its own
+lists its subclass's, ``densephys_schema/experiment_<name>``, :data:`densephys.config.EXPERIMENT_CONFIGS`)
 plus one module here that registers an ``analyse`` function::
 
     from densephys.experiments import Analysis, register_experiment
