@@ -444,60 +444,83 @@ def _train_epoch(job: Job, t_epoch: float) -> None:
     done, every = job.epoch_batches, tcfg.checkpoint_every
     bar = tqdm(total=steps_per_epoch, initial=done, desc=f"epoch {job.epoch + 1}/{tcfg.epochs}", unit="batch",
                disable=not tcfg.progress, dynamic_ncols=True)
-    lr = job.optimizer.param_groups[0]["lr"]
-    run_loss, run_n, run_frames = 0.0, 0, 0
-    run_mse, run_zero = 0.0, 0.0  # plain flow MSE and the zero-flow MSE of the same batches
-    t_log = time.perf_counter()
-    amp = tcfg.amp == "bf16"
+    running = _RunningLog(lr=job.optimizer.param_groups[0]["lr"])
     for b, idx in enumerate(iterate_batches(len(data), tcfg.batch_size, generator=gen)):
         if b < done:  # trained before the checkpoint this run resumed from
             continue
         batch = data.training_input(idx, job.device)
-        with torch.autocast(device_type=job.device.type, dtype=torch.bfloat16, enabled=amp):
-            loss, stats = model.training_loss(batch)
-        if model.predicts_flow and "mse" in stats:
-            run_mse += float(stats["mse"])
-            run_zero += float(batch.get(keys.NEXT_FLOW).float().square().mean())
-        loss = loss.float()
-        if tcfg.debug_nan_at_step is not None and job.global_step + 1 == tcfg.debug_nan_at_step:
-            loss = loss * float("nan")  # test hook (see TrainConfig)
-        value = float(loss.detach())
-        if not math.isfinite(value):
-            _stop_non_finite(job, f"training loss ({value})")
-        job.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        # the global gradient norm (clipped where train.grad_clip says): a non-finite one stops the run
-        # before the step, as a non-finite loss does
-        grad_norm = float(torch.nn.utils.clip_grad_norm_(
-            model.parameters(), tcfg.grad_clip if tcfg.grad_clip is not None else math.inf))
-        if not math.isfinite(grad_norm):
-            _stop_non_finite(job, f"gradient norm ({grad_norm})")
-        job.optimizer.step()
-        job.global_step += 1
+        value, stats = _optimizer_step(job, batch)
         job.epoch_batches = b + 1
         job.frames += idx.numel() * data.steps
-        run_loss += value
-        run_n += 1
-        run_frames += idx.numel() * data.steps
+        running.add(value, idx.numel() * data.steps, stats, batch, model.predicts_flow)
         if job.global_step % tcfg.log_every == 0:
-            mean = run_loss / run_n
-            now = time.perf_counter()
-            fps = run_frames / max(now - t_log, 1e-9)
-            entry = {"step": job.global_step, "epoch": job.epoch + 1, "loss": mean, "lr": lr, "frames_per_s": fps}
-            if run_zero > 0:
-                entry["flow_ratio"] = run_mse / run_zero
-            job.history["train"].append(entry)
-            job.logger.log({f"train/{k}": v for k, v in entry.items() if k != "step"}, step=job.global_step)
-            if not tcfg.progress:
-                ratio = f" ({entry['flow_ratio']:.3f} of zero flow's MSE)" if "flow_ratio" in entry else ""
-                _log(f"step {job.global_step}: loss {mean:.4f}{ratio}, {fps:.0f} frames/s")
-            run_loss, run_n, run_frames, t_log = 0.0, 0, 0, now
-            run_mse, run_zero = 0.0, 0.0
+            running.flush(job)
         bar.update(1)
         bar.set_postfix(loss=f"{value:.4f}")
         if every and job.epoch_batches % every == 0 and job.epoch_batches < steps_per_epoch:
             _save_checkpoint(job, train_seconds=job.train_seconds + time.perf_counter() - t_epoch)
     bar.close()
+
+
+def _optimizer_step(job: Job, batch) -> tuple[float, dict]:
+    """The loss of ``batch``, its gradient and one optimizer step; a non-finite loss or gradient
+    norm stops the run before the step. Returns the loss value and the model's loss statistics."""
+    tcfg, model = job.train, job.model
+    with torch.autocast(device_type=job.device.type, dtype=torch.bfloat16, enabled=tcfg.amp == "bf16"):
+        loss, stats = model.training_loss(batch)
+    loss = loss.float()
+    if tcfg.debug_nan_at_step is not None and job.global_step + 1 == tcfg.debug_nan_at_step:
+        loss = loss * float("nan")  # test hook (see TrainConfig)
+    value = float(loss.detach())
+    if not math.isfinite(value):
+        _stop_non_finite(job, f"training loss ({value})")
+    job.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    # the global gradient norm (clipped where train.grad_clip says): a non-finite one stops the run
+    # before the step, as a non-finite loss does
+    grad_norm = float(torch.nn.utils.clip_grad_norm_(
+        model.parameters(), tcfg.grad_clip if tcfg.grad_clip is not None else math.inf))
+    if not math.isfinite(grad_norm):
+        _stop_non_finite(job, f"gradient norm ({grad_norm})")
+    job.optimizer.step()
+    job.global_step += 1
+    return value, stats
+
+
+class _RunningLog:
+    """The training losses since the last logged step: their mean, the frames per second and the
+    flow MSE against zero flow's on the same batches, written to the history, the logger and the
+    console every ``train.log_every`` steps (:meth:`flush`)."""
+
+    def __init__(self, lr: float):
+        self.lr = lr
+        self._reset(time.perf_counter())
+
+    def _reset(self, now: float) -> None:
+        self.loss, self.n, self.frames, self.t = 0.0, 0, 0, now
+        self.mse, self.zero = 0.0, 0.0  # plain flow MSE and the zero-flow MSE of the same batches
+
+    def add(self, value: float, frames: int, stats: dict, batch, predicts_flow: bool) -> None:
+        if predicts_flow and "mse" in stats:
+            self.mse += float(stats["mse"])
+            self.zero += float(batch.get(keys.NEXT_FLOW).float().square().mean())
+        self.loss += value
+        self.n += 1
+        self.frames += frames
+
+    def flush(self, job: Job) -> None:
+        mean = self.loss / self.n
+        now = time.perf_counter()
+        fps = self.frames / max(now - self.t, 1e-9)
+        entry = {"step": job.global_step, "epoch": job.epoch + 1, "loss": mean, "lr": self.lr, "frames_per_s": fps}
+        if self.zero > 0:
+            entry["flow_ratio"] = self.mse / self.zero
+        job.history["train"].append(entry)
+        job.logger.log({f"train/{k}": v for k, v in entry.items() if k != "step"}, step=job.global_step)
+        if not job.train.progress:
+            ratio = f" ({entry['flow_ratio']:.3f} of zero flow's MSE)" if "flow_ratio" in entry else ""
+            _log(f"step {job.global_step}: loss {mean:.4f}{ratio}, {fps:.0f} frames/s")
+        self._reset(now)
 
 
 def _stop_non_finite(job: Job, what: str) -> None:
