@@ -604,7 +604,10 @@ def test_overfits_a_fixed_batch():
         loss.backward()
         opt.step()
         losses.append(loss.item())
-    assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
+    # the reference: the best prediction that ignores the inputs (per pixel and channel, the mean
+    # target over the batch and the steps); fitting the batch means a tenth of its loss
+    blind = F.mse_loss(target.mean(dim=(0, 1), keepdim=True).expand_as(target), target).item()
+    assert losses[-1] < blind / 10, (blind, losses[0], losses[-1])
 
 
 def test_primer_spec():
