@@ -241,6 +241,8 @@ def test_overfits_a_batch_of_real_sequences(smoke_run):
     net = DensePhysNet(model_config_from(cfg.model))
     opt = torch.optim.Adam(net.parameters(), lr=3e-3, betas=(0.9, 0.95))
     idx = torch.arange(4)
+    # the reference: predicting no motion (the zero-flow plateau every run starts on)
+    zero_flow = float(torch.nn.functional.mse_loss(torch.zeros_like(data.flow[idx]), data.flow[idx]))
     losses = []
     for _ in range(60):
         with net.set_recurrent_mode(True):
@@ -250,7 +252,7 @@ def test_overfits_a_batch_of_real_sequences(smoke_run):
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
-    assert losses[-1] < 0.5 * losses[0], losses[::10]
+    assert losses[-1] < 0.5 * zero_flow, (zero_flow, losses[::10])
 
 
 def test_extract_representations_shapes(smoke_run):
