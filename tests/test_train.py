@@ -271,13 +271,18 @@ def test_extract_representations_shapes(smoke_run):
     n, t = len(data), data.steps
     assert out["R_p"].shape == (n, t, 8 * 4) and out["R_v"].shape == (n, t, 8 * 4) and out["R_m"].shape == (n, t, 8 * 4)
     assert out["mass_bin"].shape == (n,) and (out["mass_bin"] >= 0).all()
+    assert np.array_equal(out["mass_bin"], data.mass_bin[:, 0].numpy())  # slot 0's labels
+    assert np.array_equal(out["friction_bin"], data.friction_bin[:, 0].numpy())
     assert out["material"].shape == (n,) and out["feature_kind"] == {"R_p": "bbox", "R_v": "bbox", "R_m": "bbox"}
     td = data.training_input(torch.arange(2))
     assert td.get(("next", "flow")).shape == (2, t, 2, *data.resolution)
     assert ("next", "flow") not in data.model_input(torch.arange(2)).keys(include_nested=True)
     assert data.next_depth.shape == data.depth.shape and data.next_segmentation.dtype == torch.uint8
     assert out["pred_flow"].shape == (2, t, 2, *data.resolution)
-    assert out["flow"]["zero_flow_epe"] > 0
+    # zero flow's EPE: the mean true flow magnitude over the object pixels of every sequence and step
+    on_object = data.segmentation.reshape(n, t, *data.resolution) > 0
+    speed = torch.linalg.vector_norm(data.flow.double(), dim=2)
+    assert out["flow"]["zero_flow_epe"] == pytest.approx(float(speed[on_object].mean()), rel=1e-5)
 
 
 @pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
