@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -31,10 +32,20 @@ def atomic_write(path: str | Path, write: Callable[[Path], Any], keep: str | Pat
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    write(tmp)
-    if keep is not None and path.exists():
-        os.replace(path, keep)
-    os.replace(tmp, path)
+    try:
+        write(tmp)
+        if keep is not None and path.exists():
+            # a second name for the old file first, then the new one over it: a stop at any moment
+            # leaves a file at ``path`` (the old or the new one)
+            keep = Path(keep)
+            keep.unlink(missing_ok=True)
+            try:
+                os.link(path, keep)
+            except OSError:  # a file system without hard links
+                shutil.copy2(path, keep)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)  # a write that failed leaves no temporary file
 
 
 def json_default(o: Any) -> Any:

@@ -55,9 +55,6 @@ def test_atomic_write_failing_mid_write_leaves_the_old_file_whole(tmp_path):
     assert target.read_text() == "old contents"
 
 
-@pytest.mark.xfail(strict=True, reason="atomic_write does not remove its temporary file when write() raises: "
-                                       "a failed torch.save leaves a hidden partial .checkpoint.pt.tmp<pid> "
-                                       "in the run folder (one per process id)")
 def test_atomic_write_failing_mid_write_leaves_no_temporary_file(tmp_path):
     target = tmp_path / "a.txt"
     target.write_text("old contents")
@@ -81,25 +78,19 @@ def test_atomic_write_keep_moves_the_replaced_file_aside(tmp_path):
     assert (target.read_text(), keep.read_text()) == ("third", "second")
 
 
-@pytest.mark.xfail(strict=True, reason="atomic_write(keep=...) moves the old file aside before moving the new one "
-                                       "in (two os.replace calls): a stop between them leaves no file at the path, "
-                                       "against its docstring ('a stop at any moment leaves the old file or the "
-                                       "new one'); a resumed run then finds no checkpoint.pt and starts over")
 def test_atomic_write_keep_a_stop_between_the_moves_leaves_a_file_at_the_path(tmp_path, monkeypatch):
     target, keep = tmp_path / "a.txt", tmp_path / "a.prev.txt"
     target.write_text("old")
-    real_replace, calls = os.replace, []
+    calls = []
 
     def replace_then_stop(src, dst):
         calls.append((Path(src), Path(dst)))
-        if len(calls) == 2:
-            raise KeyboardInterrupt  # the process stops after the first move
-        real_replace(src, dst)
+        raise KeyboardInterrupt  # the process stops before the new file is moved in
 
     monkeypatch.setattr(dio.os, "replace", replace_then_stop)
     with pytest.raises(KeyboardInterrupt):
         atomic_write(target, lambda p: p.write_text("new"), keep=keep)
-    assert target.exists() and target.read_text() in ("old", "new")
+    assert target.read_text() == "old" and keep.read_text() == "old" and len(calls) == 1
 
 
 def test_write_json_round_trips_numpy_torch_tuple_and_path_values(tmp_path):
