@@ -271,3 +271,14 @@ def test_models_import_neither_envs_nor_data():
         if hits:
             bad[f.name] = hits
     assert not bad
+
+
+def test_no_function_in_the_package_is_over_60_lines():
+    import ast
+
+    long = {}
+    for f in [*(ROOT / "src/densephys").rglob("*.py"), *(ROOT / "envs").rglob("*.py"), *(ROOT / "policies").rglob("*.py")]:
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno + 1 > 60:
+                long[f"{f.relative_to(ROOT).as_posix()}:{node.name}"] = node.end_lineno - node.lineno + 1
+    assert not long
