@@ -17,3 +17,13 @@ def test_the_ablation_table_re_makes_from_results_cpu_runs(tmp_path, monkeypatch
     committed = json.loads((ROOT / "results" / "cpu" / "ablation.json").read_text())
     assert result["missing"] == []
     assert result["tables"] == committed["tables"] and result["targets"] == committed["targets"]
+
+
+def test_the_decoding_figure_floor_is_the_ideal_observers_random_curve(tmp_path):
+    from densephys.experiments.decoding import ideal_observer_floor
+
+    assert ideal_observer_floor(tmp_path) is None  # no exploration run: no floor
+    rows = {"random": {"d_err_mean": [[9.5, 10.0], [6.0, 9.0], [4.0, 6.5]]}, "information": {"d_err_mean": [[0, 0]] * 3}}
+    (tmp_path / "exploration.json").write_text(json.dumps({"trials": 20, "rows": rows}))
+    # after 1 and 2 interactions (the decoding figure's steps 0 and 1), not the prior
+    assert ideal_observer_floor(tmp_path) == {"friction": [6.0, 4.0], "mass": [9.0, 6.5], "objects": 20}

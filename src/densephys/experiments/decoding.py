@@ -8,6 +8,7 @@ baseline), and after each step 0..T-1; the exact-motion oracle beside them.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +96,10 @@ def _plot_decoding(folder: Path, name: str, t: dict) -> Path | None:
             steps = np.arange(len(mean))
             ax.plot(steps, mean, "o-", ms=3, label=t["labels"].get(model, model))
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+        floor = t.get("ideal_observer")
+        if floor:  # k interactions -> step k - 1
+            ax.plot(np.arange(len(floor[p])), floor[p], "s-", ms=3, color="grey", lw=1,
+                    label=f"ideal observer, random actions ({floor['objects']} other objects)")
         row = {r["name"]: r for r in t["rows"]}
         for base, style in (("random", "k:"), ("middle", "k--")):
             if base in row and row[base][p]["mean"] is not None:
@@ -123,8 +128,23 @@ ORACLE_NOTE = ["Exact-motion oracle: the same 30-way linear probe (same train se
                "this much data. A learned representation is not bounded by it, but rarely beats it.", ""]
 
 
+def ideal_observer_floor(out_dir: Path) -> dict | None:
+    """The ideal observer's D_err after 1, 2, ... random interactions (friction, mass), from
+    ``<out_dir>/exploration.json`` (``python -m densephys.experiments.exploration``), if it is there:
+    the per-step floor of the decoding figure."""
+    path = Path(out_dir) / "exploration.json"
+    if not path.exists():
+        return None
+    table = json.loads(path.read_text())
+    curve = table["rows"]["random"]["d_err_mean"][1:]  # [k = 1..steps][friction, mass]
+    return {"friction": [c[0] for c in curve], "mass": [c[1] for c in curve], "objects": table["trials"]}
+
+
 def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
     tables = _decoding_tables(exp, results)
+    floor = ideal_observer_floor(out_dir)
+    if floor:
+        tables["ideal_observer"] = floor
     figures = {}
     p = _plot_decoding(out_dir, exp.name, tables)
     if p:
