@@ -19,7 +19,7 @@ observer sees what a camera would, not more.
 
 Cost: the observer simulates every ``stride``-th bin on each axis (and the last one) and
 interpolates the simulated motions bilinearly to the full grid; the motions are smooth in the
-properties: at ``stride = 2`` (15 x 15 = 225 what-ifs, ~1-2 s on the 2-core machine) the
+properties: at ``stride = 2`` (bins 0, 2, ..., 28 and 29: 16 x 16 = 256 what-ifs, 1.1 s on the 2-core machine) the
 interpolated displacement of a fast slide is off by 0.14 mm on average over the 900 hypotheses and
 2.5 mm at worst, of a 6.1 mm noise (a collision: 0.05 / 1.3 mm; ``tests/test_observer.py`` checks it).
 
