@@ -42,29 +42,18 @@ def test_atomic_write_writes_through_a_temporary_file_beside_the_target(tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]  # the temporary file is gone
 
 
-def test_atomic_write_failing_mid_write_leaves_the_old_file_whole(tmp_path):
+def _torn(tmp: Path) -> None:
+    """A write that stops half way: the disk fills up."""
+    tmp.write_text("half of the ne")
+    raise OSError("disk full")
+
+
+def test_atomic_write_failing_mid_write_leaves_the_old_file_whole_and_no_temporary_file(tmp_path):
     target = tmp_path / "a.txt"
     target.write_text("old contents")
-
-    def torn(tmp: Path) -> None:
-        tmp.write_text("half of the ne")
-        raise OSError("disk full")
-
     with pytest.raises(OSError, match="disk full"):
-        atomic_write(target, torn)
+        atomic_write(target, _torn)
     assert target.read_text() == "old contents"
-
-
-def test_atomic_write_failing_mid_write_leaves_no_temporary_file(tmp_path):
-    target = tmp_path / "a.txt"
-    target.write_text("old contents")
-
-    def torn(tmp: Path) -> None:
-        tmp.write_text("half of the ne")
-        raise OSError("disk full")
-
-    with pytest.raises(OSError):
-        atomic_write(target, torn)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
 
 
