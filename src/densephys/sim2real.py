@@ -1,0 +1,91 @@
+"""The sim-to-real check without a robot: ``python -m densephys.sim2real [dataset=...] [sequences=300]``.
+
+Exports simulated sequences of a collected dataset as folders of depth frames
+(:mod:`densephys.data.export`), exact and through a consumer depth camera's noise
+(:mod:`densephys.data.depth_noise`), imports them back (:mod:`densephys.data.importer`) with each
+flow estimator (:mod:`densephys.analysis.estimated_flow`), and measures the estimated flow's
+endpoint error against the simulator's exact flow on the object pixels (segmentation at t), beside
+zero flow's, the per-object mean-motion error and the silhouettes' agreement with the renderer's.
+Writes ``<results>.md`` and ``<results>.json`` (default ``results/cpu/real_path``); the exported
+folders and imported datasets stay in ``work_dir`` (delete it after).
+
+Options (``key=value``): dataset, start (first finished sequence), sequences, methods, noises
+(``none`` exports lossless .npy, ``kinect`` 16-bit millimetre PNG), work_dir, results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+__all__ = ["CheckOptions", "main"]
+
+
+@dataclasses.dataclass
+class CheckOptions:
+    dataset: str = "data/slide_collide-cpu/test"
+    start: int = 0
+    sequences: int = 300
+    methods: list[str] = dataclasses.field(default_factory=lambda: ["rigid", "dis", "farneback"],
+                                           metadata={"choices": ("rigid", "dis", "farneback")})
+    noises: list[str] = dataclasses.field(default_factory=lambda: ["none", "kinect"],
+                                          metadata={"choices": ("none", "kinect")})
+    work_dir: str = "data/sim2real"
+    results: str = "results/cpu/real_path"
+
+
+def _rows(opts: CheckOptions, log) -> list[dict]:
+    import shutil
+    from pathlib import Path
+
+    from densephys.analysis.estimated_flow import score_import
+    from densephys.data.depth_noise import NOISE_MODELS
+    from densephys.data.export import export_folder
+    from densephys.data.importer import import_folder
+
+    work = Path(opts.work_dir)
+    rows = []
+    for noise in opts.noises:
+        fmt = "npy" if noise == "none" else "png"
+        folder = work / f"folder-{noise}"
+        shutil.rmtree(folder, ignore_errors=True)
+        export_folder(opts.dataset, folder, opts.sequences, opts.start, NOISE_MODELS[noise], fmt=fmt)
+        for method in opts.methods:
+            out = work / f"imported-{noise}-{method}"
+            shutil.rmtree(out, ignore_errors=True)
+            t0 = time.perf_counter()
+            import_folder(folder, out, flow=method)
+            seconds = time.perf_counter() - t0
+            row = dict(score_import(opts.dataset, out), noise=noise, format=fmt, method=method,
+                       import_seconds=seconds)
+            log(f"noise {noise} ({fmt}), flow {method}: EPE {row['epe']:.3f} px on object pixels (zero flow "
+                f"{row['zero_flow_epe']:.3f}), object motion {row['object_motion_error']:.3f} px, silhouette IoU "
+                f"{row['silhouette_iou']:.4f}, {seconds:.0f} s")
+            rows.append(row)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    from densephys.io import console
+    from densephys.overrides import OptionError, check_overrides, parse_options
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if (code := check_overrides(args, __doc__)) is not None:
+        return code
+    try:
+        opts = parse_options(CheckOptions, args)
+    except OptionError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from densephys.analysis.estimated_flow import write_check_table
+
+    log = console("densephys.sim2real")
+    rows = _rows(opts, log)
+    md = write_check_table(rows, opts.results, dataclasses.asdict(opts), " ".join(["python -m densephys.sim2real", *args]))
+    log(f"written: {md}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
