@@ -9,8 +9,10 @@ zero flow's, the per-object mean-motion error and the silhouettes' agreement wit
 Writes ``<results>.md`` and ``<results>.json`` (default ``results/cpu/real_path``); the exported
 folders and imported datasets stay in ``work_dir`` (delete it after).
 
-Options (``key=value``): dataset, start (first finished sequence), sequences, methods, noises
-(``none`` exports lossless .npy, ``kinect`` 16-bit millimetre PNG), work_dir, results.
+Options (``key=value``): dataset, start (first finished sequence), sequences (``null``: all), methods,
+noises (``none`` exports lossless .npy, ``kinect`` 16-bit millimetre PNG), work_dir, results.
+``export_to=<folder>`` only exports (with the first of ``noises``) and measures nothing: simulated
+data on estimated flow is that export, then ``python -m densephys.collect source=folder``.
 """
 
 from __future__ import annotations
@@ -26,13 +28,14 @@ __all__ = ["CheckOptions", "main"]
 class CheckOptions:
     dataset: str = "data/slide_collide-cpu/test"
     start: int = 0
-    sequences: int = 300
+    sequences: int | None = 300
     methods: list[str] = dataclasses.field(default_factory=lambda: ["rigid", "dis", "farneback"],
                                            metadata={"choices": ("rigid", "dis", "farneback")})
     noises: list[str] = dataclasses.field(default_factory=lambda: ["none", "kinect"],
                                           metadata={"choices": ("none", "kinect")})
     work_dir: str = "data/sim2real"
     results: str = "results/cpu/real_path"
+    export_to: str | None = None
 
 
 def _rows(opts: CheckOptions, log) -> list[dict]:
@@ -81,6 +84,14 @@ def main(argv: list[str] | None = None) -> int:
     from densephys.analysis.estimated_flow import write_check_table
 
     log = console("densephys.sim2real")
+    if opts.export_to:
+        from densephys.data.depth_noise import NOISE_MODELS
+        from densephys.data.export import export_folder
+
+        fmt = "npy" if opts.noises[0] == "none" else "png"
+        out = export_folder(opts.dataset, opts.export_to, opts.sequences, opts.start, NOISE_MODELS[opts.noises[0]], fmt=fmt)
+        log(f"exported {opts.dataset} -> {out} (noise {opts.noises[0]}, {fmt})")
+        return 0
     rows = _rows(opts, log)
     md = write_check_table(rows, opts.results, dataclasses.asdict(opts), " ".join(["python -m densephys.sim2real", *args]))
     log(f"written: {md}")

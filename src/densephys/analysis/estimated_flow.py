@@ -284,6 +284,20 @@ def score_import(source: str, imported: str) -> dict:
 
 
 _TARGETS = {"none": 1.0, "kinect": 1.5}
+_NOT_RUN = [
+    "## Not run (CPU-hours this session did not have)", "",
+    "| row | status | commands |", "|---|---|---|",
+    "| DensePhysNet trained on estimated vs exact flow, seeds 0-2 | not run | for s in train test: `python -m "
+    "densephys.sim2real dataset=data/slide_collide-cpu/$s sequences=null noises=[none] "
+    "export_to=data/folders/slide_collide-cpu/$s` then `python -m densephys.collect source=folder "
+    "path=data/folders/slide_collide-cpu/$s out=data_estimated/slide_collide-cpu/$s`; then for seed in 0 1 2: "
+    "`python -m densephys.train env=slide_collide data_dir=data_estimated run_dir=runs_estimated "
+    "train.seed=$seed` (exact flow: the same without data_dir / run_dir). Its validation EPE is against the "
+    "estimated flow of the imported test split. |",
+    "| clean-trained model evaluated on imported noisy data | not run, not wired | export the test split with "
+    "`noises=[kinect]` and import it as above; scoring a finished run's checkpoint on another dataset needs an "
+    "entry point that `densephys.evaluate` / `densephys.train` do not have today (see docs/real-data.md) |",
+]
 
 
 def write_check_table(rows: list[dict], results: str, options: dict, command: str) -> str:
@@ -301,7 +315,7 @@ def write_check_table(rows: list[dict], results: str, options: dict, command: st
         lines.append(f"| {r['noise']} | {r['format']} | {r['method']} | {r['epe']:.3f} | {r['zero_flow_epe']:.3f} | "
                      f"{r['object_motion_error']:.3f} | {r['silhouette_iou']:.4f} | {ok} | {r['import_seconds']:.0f} |")
     lines += ["", f"{rows[0]['sequences'] if rows else 0} sequences of `{options['dataset']}` from finished sequence "
-              f"{options['start']}; see docs/real-data.md for what each column means."]
+              f"{options['start']}; see docs/real-data.md for what each column means.", "", *_NOT_RUN]
     Path(results).parent.mkdir(parents=True, exist_ok=True)
     atomic_write(f"{results}.md", lambda p: p.write_text("\n".join(lines) + "\n"))
     write_json(f"{results}.json", {"command": command, "options": options, "rows": rows})
