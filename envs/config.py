@@ -73,6 +73,10 @@ class TaskConfig:
     max_interaction_time: float = 4.0
     rest_speed: float = 0.003
     """An object is at rest when its speed is below this (m/s) and its spin below 10x (rad/s)."""
+    what_if_actions: int = 0
+    """K: before each executed interaction, simulate K other random interactions from the same
+    state (restoring it after each) and observe their exact flows (``keys.WHAT_IF``; what-if
+    supervision, beyond the paper). 0: the paper."""
 
     def __post_init__(self):
         self.interactions = tuple(self.interactions)
@@ -82,6 +86,9 @@ class TaskConfig:
                 raise ValueError(f"interactions: unknown interaction {name!r}; expected a subset of {A.INTERACTIONS}")
         if not self.interactions:
             raise ValueError("interactions: must name at least one interaction")
+        if isinstance(self.what_if_actions, bool) or not isinstance(self.what_if_actions, int) \
+                or self.what_if_actions < 0:
+            raise ValueError(f"what_if_actions must be an int >= 0, got {self.what_if_actions!r}")
         if self.max_objects < 1:
             raise ValueError(f"max_objects must be >= 1, got {self.max_objects}")
         if not 1 <= self.num_objects <= self.max_objects:

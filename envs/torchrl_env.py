@@ -39,6 +39,7 @@ from densephys.envs.flow import ground_truth_flow
 from densephys.envs.task import DensePhysTask, TaskConfig
 
 OUT_OF_WORKSPACE = keys.OUT_OF_WORKSPACE  # kept for imports from densephys.envs
+_WHAT_IF_STREAM = 0x57F1  # the what-if actions' random stream, beside the episode seed
 
 
 class DensePhysEnv(EnvBase):
@@ -131,6 +132,12 @@ class DensePhysEnv(EnvBase):
                 ),
             }
         )
+        if c.what_if_actions:
+            n = c.what_if_actions
+            self.observation_spec[keys.WHAT_IF] = Composite(
+                {keys.FLOW: Unbounded(shape=(n, 2, h, w), dtype=torch.float32),
+                 keys.ACTION: Unbounded(shape=(n, len(A.FIELD_NAMES)), dtype=torch.int64),
+                 keys.ACTION_VECTOR: Unbounded(shape=(n, A.ACTION_VECTOR_DIM), dtype=torch.float32)})
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
         self.done_spec = Composite(
             done=Categorical(2, shape=(1,), dtype=torch.bool),
@@ -149,22 +156,28 @@ class DensePhysEnv(EnvBase):
         self.task.reset(seed=seed)
         self._step_count = 0
         self._counts = torch.zeros_like(self._counts)
+        self._what_if_rng = np.random.default_rng([int(seed), _WHAT_IF_STREAM])
         obs = self._observe(flow=None)
         obs[keys.IS_INIT] = torch.ones(1, dtype=torch.bool)
+        if self.config.what_if_actions:
+            obs[keys.WHAT_IF] = self.observation_spec[keys.WHAT_IF].zero()
         return obs
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         t0 = time.perf_counter()
         act = self.parse_action(tensordict.get(keys.ACTION))
+        what_if = self._what_ifs() if self.config.what_if_actions else None
+        t_sim = time.perf_counter()
         self.task.run_interaction(act)
         self._step_count += 1
         self._counts = self._counts.clone()
         self._counts[act["type"], act["object"]] += 1
         self.timings["sim_steps"] += self.task.last_interaction_steps
-        t1 = time.perf_counter()
-        self.timings["physics"] += t1 - t0
+        self.timings["physics"] += time.perf_counter() - t_sim
         obs = self._observe(flow=True)
         obs[keys.IS_INIT] = torch.zeros(1, dtype=torch.bool)
+        if what_if is not None:
+            obs[keys.WHAT_IF] = what_if
         obs[keys.REWARD] = torch.zeros(1)
         truncated = self.max_steps is not None and self._step_count >= self.max_steps
         obs[keys.DONE] = torch.tensor([truncated])
@@ -173,6 +186,30 @@ class DensePhysEnv(EnvBase):
         self.timings["total"] += time.perf_counter() - t0
         self.timings["steps"] += 1
         return obs
+
+    def sample_what_if_actions(self) -> list[dict[str, int]]:
+        """``what_if_actions`` random interactions: type uniform over the offered ones, object over
+        the scene's, direction, speed and side uniform; drawn from the episode seed's own stream."""
+        c, rng = self.config, self._what_if_rng
+        types = [A.INTERACTIONS.index(name) for name in c.interactions]
+        sizes = {"object": c.num_objects, "direction": A.NUM_DIRECTIONS, "speed": A.NUM_SPEEDS, "side": A.NUM_SIDES}
+        return [{"type": int(rng.choice(types)), **{f: int(rng.integers(n)) for f, n in sizes.items()}}
+                for _ in range(c.what_if_actions)]
+
+    def _what_ifs(self) -> TensorDict:
+        """The ``keys.WHAT_IF`` entry of this step: K sampled interactions simulated from the
+        current state (each restored, see :meth:`DensePhysTask.what_if`) and their exact flows."""
+        t0 = time.perf_counter()
+        pos, seg, poses = self._last
+        acts = self.sample_what_if_actions()
+        flows = [ground_truth_flow(pos, seg, self.cam2world_gl, self.intrinsic, poses, self.task.what_if(a))
+                 for a in acts]
+        fields = torch.tensor([[a[f] for f in A.FIELD_NAMES] for a in acts], dtype=torch.int64)
+        action = TensorDict({f: fields[:, i] for i, f in enumerate(A.FIELD_NAMES)}, batch_size=[len(acts)])
+        segs = torch.from_numpy(seg).expand(len(acts), *seg.shape)
+        self.timings["what_if"] += time.perf_counter() - t0
+        return TensorDict({keys.FLOW: torch.from_numpy(np.stack(flows)), keys.ACTION: fields,
+                           keys.ACTION_VECTOR: A.encode_action(action, segs, self.config.max_objects)})
 
     def parse_action(self, action: TensorDictBase | dict) -> dict[str, int]:
         """Check an action (``"action"`` sub-tensordict or dict of ints); raises ValueError if invalid."""

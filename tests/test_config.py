@@ -13,6 +13,8 @@ from densephys.training.folders import NON_SEMANTIC_KEYS, config_differences
     ({"grad_clip": "x"}, r"train\.grad_clip must be a number or null"),
     ({"betas": 0.9}, r"train\.betas must be a list"),
     ({"epoch": 3}, r"unknown config key\(s\) \['train\.epoch'\]"),
+    ({"what_if": -1}, r"train\.what_if must be"),
+    ({"what_if": 1.5}, r"train\.what_if must be an integer"),
 ])
 def test_bad_train_values_name_the_field_and_the_type(node, message):
     with pytest.raises(ConfigError, match=message):

@@ -588,3 +588,28 @@ def test_a_damaged_checkpoint_is_refused_naming_the_file_and_the_previous_one(sm
     proc = _cli(_overrides(smoke_run, "damaged", "train.epochs=3"), cwd=smoke_run["base"])
     assert proc.returncode == 1 and "cannot read checkpoint" in proc.stderr and str(prev) in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_what_if_supervision_trains_and_k0_is_the_papers_loss(smoke_run):
+    """A dataset collected with what-if actions holds the same executed sequences as one without
+    (every what-if is restored): with ``train.what_if=0`` it trains exactly as the plain data; with
+    the default (all stored) the loss adds the K what-ifs; asking for more than stored is refused."""
+    from densephys.data.collect import DatasetMismatchError
+
+    torch.set_num_threads(1)
+    wi_data = smoke_run["base"] / "wi-data"
+    wi = [f"data_dir={wi_data}", "env.task.what_if_actions=2"]
+    plain = run(_compose(_overrides(smoke_run, "wi-plain")))
+    off = run(_compose(_overrides(smoke_run, "wi-off", *wi, "train.what_if=0")))
+    on = run(_compose(_overrides(smoke_run, "wi-on", *wi)))
+    hist = {n: load_checkpoint(smoke_run["run_dir"] / n / "checkpoint.pt")["history"]["train"]
+            for n in ("wi-plain", "wi-off", "wi-on")}
+    assert [h["loss"] for h in hist["wi-off"]] == [h["loss"] for h in hist["wi-plain"]]
+    assert off["val"]["epe"] == plain["val"]["epe"]
+    assert hist["wi-on"][0]["loss"] > 2 * hist["wi-plain"][0]["loss"]  # 1 + 2 flows' losses at the same start
+    assert math.isfinite(on["val"]["epe"])
+    with pytest.raises(DatasetMismatchError, match=r"train.what_if=3: .* holds 2 what-if action"):
+        run(_compose(_overrides(smoke_run, "wi-three", *wi, "train.what_if=3")))
+    assert not (smoke_run["run_dir"] / "wi-three" / "checkpoint.pt").exists()
+    with pytest.raises(DatasetMismatchError, match=r"task.what_if_actions: 2 -> 0"):
+        run(_compose(_overrides(smoke_run, "wi-mismatch", f"data_dir={wi_data}")))

@@ -72,6 +72,10 @@ class TrainConfig:
         stream_data: read the per-step fields of the datasets from disk batch by batch
             (:class:`densephys.data.sequences.StreamedField`) instead of loading both splits into
             RAM as float32; the same values, so the same results.
+        what_if: what-if actions per step in the loss (what-if supervision, beyond the paper;
+            the dataset's are collected with ``env.task.what_if_actions``): null, every one the
+            dataset holds (none for a model without a what-if loss); 0, the paper's loss on the
+            executed action alone; k, the first k (refused where the dataset holds fewer).
         debug_nan_at_step: TEST HOOK: make the loss of this global step NaN (null: off). Steps
             count optimizer steps from 1, as logged (``history.json``, wandb's step axis).
     """
@@ -97,6 +101,7 @@ class TrainConfig:
     progress: bool = dataclasses.field(default=True, metadata={"semantic": False})
     checkpoint_every: int | None = dataclasses.field(default=50, metadata={"semantic": False})
     stream_data: bool = dataclasses.field(default=False, metadata={"semantic": False})
+    what_if: int | None = None
     debug_nan_at_step: int | None = dataclasses.field(default=None, metadata={"semantic": False})
 
     def __post_init__(self) -> None:
@@ -104,6 +109,8 @@ class TrainConfig:
         for name in ("epochs", "batch_size", "eval_batch_size", "log_every"):
             _positive_int("train", name, getattr(self, name), minimum=1 if name != "epochs" else 0)
         _positive_int("train", "flow_examples", self.flow_examples, minimum=0)
+        if self.what_if is not None:
+            _positive_int("train", "what_if", self.what_if, minimum=0)
         for name in ("num_threads", "max_train_sequences", "val_sequences", "checkpoint_every"):
             if getattr(self, name) is not None:
                 _positive_int("train", name, getattr(self, name), minimum=1)

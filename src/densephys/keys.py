@@ -23,6 +23,13 @@ Observations (written by :class:`densephys.envs.DensePhysEnv` at reset and in ``
                      to each object so far in this sequence (the balanced-random policy reads it);
                      not stored in datasets (the actions give it).
 - ``OUT_OF_WORKSPACE`` ``[1]`` bool: an object's centroid left the workspace during this step.
+- ``WHAT_IF``        nested, only when the env config's ``what_if_actions`` K > 0 (what-if
+                     supervision): ``(WHAT_IF, FLOW)`` ``[K, 2, H, W]`` float32, in ``"next"`` the
+                     exact flow that each of K other interactions would have caused from the state
+                     at t (simulated and restored before the executed one ran);
+                     ``(WHAT_IF, ACTION)`` ``[K, 5]`` int64 those interactions' ``type,
+                     object, direction, speed, side``; ``(WHAT_IF, ACTION_VECTOR)``
+                     ``[K, ACTION_VECTOR_DIM]`` float32 their encoded vectors (zeros at reset).
 - ``REDRAWS``        int64 scalar, in collected datasets only: how often the collector re-drew
                      this sequence because an object left the workspace (same in every step).
 
@@ -65,6 +72,7 @@ FRICTION_BIN = "friction_bin"
 SHAPE_ID = "shape_id"
 PRESENT = "present"
 REDRAWS = "redraws"
+WHAT_IF = "what_if"
 OUT_OF_WORKSPACE = "out_of_workspace"
 INTERACTION_COUNTS = "interaction_counts"
 
@@ -78,6 +86,7 @@ NEXT = "next"
 NEXT_DEPTH = (NEXT, DEPTH)
 NEXT_SEGMENTATION = (NEXT, SEGMENTATION)
 NEXT_FLOW = (NEXT, FLOW)
+NEXT_WHAT_IF_FLOW = (NEXT, WHAT_IF, FLOW)
 DONE = "done"
 TERMINATED = "terminated"
 TRUNCATED = "truncated"
@@ -91,12 +100,18 @@ ACTION_DIRECTION = (ACTION, "direction")
 ACTION_SPEED = (ACTION, "speed")
 ACTION_SIDE = (ACTION, "side")
 ACTION_VECTOR = "action_vector"
+WHAT_IF_ACTION_VECTOR = (WHAT_IF, ACTION_VECTOR)
+"""The what-if actions' vectors where a model reads them (a training batch's root, ``[B, T, K, A]``)."""
+NEXT_WHAT_IF_ACTION_VECTOR = (NEXT, WHAT_IF, ACTION_VECTOR)
+NEXT_WHAT_IF_ACTION = (NEXT, WHAT_IF, ACTION)
 
 # model
 PRED_FLOW = "flow_pred"
 R_V = "R_v"
 R_P = "R_p"
 R_A = "R_a"
+PRED_WHAT_IF_FLOW = (WHAT_IF, PRED_FLOW)
+"""DensePhysNet in training: the predicted flow of each what-if action ``[B, T, K, 2, H, W]``."""
 R_M = "R_m"
 """DensePhysNet: the memory's own state after each step, in that step's frame (``DensePhysNetOutput.r_m``)."""
 REPRESENTATIONS = (R_P, R_V, R_M)

@@ -760,3 +760,42 @@ def test_training_loss_is_the_plain_mse_or_the_object_weighted_mean():
         assert float(stats["mse"]) == pytest.approx(err.mean(), rel=1e-5)
     with pytest.raises(ValueError, match="object_weight"):
         DensePhysNet(object_weight=0.0)
+
+
+@pytest.mark.parametrize("w", [1.0, 5.0])
+def test_what_if_loss_is_the_sum_of_the_per_action_losses(w):
+    """K + 1 actions from one R_p: the loss is the executed action's plus each what-if's, each
+    what-if predicted as ``step_candidates`` predicts it, and the memory moves with the executed one."""
+    b, t, h, k = 2, 3, 16, 3
+    g = torch.Generator().manual_seed(1)
+    seg = torch.zeros(b, t, h, h, dtype=torch.uint8)
+    seg[..., 4:8, 4:8] = 1
+    td = TensorDict({keys.DEPTH: torch.rand(b, t, 1, h, h, generator=g) * 0.05 + 0.65,
+                     keys.ACTION_VECTOR: torch.rand(b, t, 27, generator=g),
+                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
+                     keys.WHAT_IF_ACTION_VECTOR: torch.rand(b, t, k, 27, generator=g),
+                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, h, h, generator=g),
+                                 keys.WHAT_IF: {keys.FLOW: torch.randn(b, t, k, 2, h, h, generator=g)}}}, [b, t])
+    td[keys.IS_INIT][:, 0] = True
+    net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(h, h), norm="group", object_weight=w)
+    loss, stats = net.training_loss(td.clone())
+    plain, _ = net.training_loss(td.exclude(keys.WHAT_IF_ACTION_VECTOR))
+    # each what-if alone, as if it were the executed action of a sequence from the same states
+    state, flows = None, []
+    with torch.no_grad():
+        for s in range(t):
+            step = net.step(td[keys.DEPTH][:, s], td[keys.ACTION_VECTOR][:, s], state, td[keys.IS_INIT][:, s])
+            flows.append(net.step_candidates(td[keys.DEPTH][:, s], td[keys.WHAT_IF_ACTION_VECTOR][:, s], state,
+                                             td[keys.IS_INIT][:, s]))
+            state = step.next_state
+    flows = torch.stack(flows, 1)  # [b, t, k, 2, h, h]
+    expected = float(plain.detach())
+    for j in range(k):
+        one = TensorDict({keys.SEGMENTATION: seg, keys.NEXT: {keys.FLOW: td[keys.NEXT, keys.WHAT_IF, keys.FLOW][:, :, j]}},
+                         [b, t])
+        expected += float(net._flow_loss(flows[:, :, j], one[keys.NEXT_FLOW], net._pixel_weight(one))[0])
+    assert float(loss.detach()) == pytest.approx(expected, rel=1e-5)
+    assert float(stats["mse"]) == pytest.approx(float(net.training_loss(td.exclude(keys.WHAT_IF_ACTION_VECTOR))[1]["mse"]))
+    assert "what_if_mse" in stats
+    loss.backward()  # the what-ifs reach the encoder's gradient
+    assert net.image_encoder[0].weight.grad.abs().sum() > 0

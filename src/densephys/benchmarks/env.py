@@ -137,6 +137,35 @@ def bench_env(resolutions=(64, 160), sequences: int = 20, steps: int = 9) -> lis
     return rows
 
 
+def bench_what_if(counts=(3,), resolution: int = 64, sequences: int = 10, steps: int = 9) -> dict[int, float]:
+    """Collection cost of what-if supervision: executed interactions/s of one env process with
+    ``K`` what-if actions per step (``what_if_actions``), for K = 0 and each of ``counts``; prints a
+    line per K with its ratio to K = 0 and returns ``{K: interactions/s}``."""
+    import torch
+
+    from densephys.envs import make_env
+    from densephys.policies import BalancedRandomPolicy
+
+    torch.set_num_threads(1)
+    out = {}
+    for k in (0, *counts):
+        env = make_env("slide_collide", resolution=resolution, seed=0, what_if_actions=k)
+        policy = BalancedRandomPolicy(env.config)
+        env.rollout(steps, policy)  # warm-up (shader compilation)
+        env.timings.clear()
+        t0 = time.perf_counter()
+        for s in range(sequences):
+            env.set_seed(1000 + s)
+            policy.set_seed(1000 + s)
+            env.rollout(steps, policy)
+        out[k] = sequences * steps / (time.perf_counter() - t0)
+        what_if_ms = 1e3 * env.timings["what_if"] / (sequences * steps)
+        env.close()
+        print(f"what-if K={k}: {out[k]:.1f} interactions/s ({out[0] / out[k]:.2f}x the time of K=0; "
+              f"{what_if_ms:.1f} ms of what-ifs per step)", flush=True)
+    return out
+
+
 def bench_workers(sequences: int = 2000, workers=(1, 2), resolution: int = 64, steps: int = 9,
                   folder: str | None = None) -> dict[int, float]:
     """Wall seconds of :func:`densephys.data.collect` of ``sequences`` slide+collide sequences at
@@ -363,14 +392,17 @@ class EnvOptions:
     worker_sequences: int = dataclasses.field(default=2000, metadata={
         "help": "sequences of the 1-vs-2-worker collection (0: skip it)"})
     workers: list[int] = dataclasses.field(default_factory=lambda: [1, 2])
+    what_if: list[int] = dataclasses.field(default_factory=lambda: [3], metadata={
+        "help": "what-if actions per step whose collection cost is timed against none ([]: skip)"})
 
 
 def env_benchmark(o: EnvOptions) -> dict:
-    """The env table, the timed collections and the summary line (module docs)."""
+    """The env table, the timed collections, the what-if cost and the summary line (module docs)."""
     rows = bench_env(o.resolutions, o.sequences, o.steps)
     ws = bench_workers(o.worker_sequences, o.workers, o.resolutions[0], o.steps) if o.worker_sequences else None
+    wi = bench_what_if(o.what_if, o.resolutions[0], max(1, o.sequences // 2), o.steps) if o.what_if else None
     print(collection_summary(rows[0], ws))
-    return {"rows": rows, "worker_seconds": ws}
+    return {"rows": rows, "worker_seconds": ws, "what_if_per_s": wi}
 
 
 @dataclasses.dataclass

@@ -91,6 +91,10 @@ class Sequences:
         material: ``[N, S]`` int64 material index per object slot (``physics.material`` at
             step 0; -1 where absent or not defined).
         index: ``[N]`` int64 sequence indices in the source dataset.
+        what_if_action: ``[N, T, K, A]`` float32 vectors of the K what-if actions of each step,
+            or None for a dataset collected without them (``env.task.what_if_actions=0``).
+        what_if_flow: ``[N, T, K, 2, H, W]`` their exact flows (``("next", "what_if", "flow")``),
+            left on disk (a :class:`StreamedField`: K flows per step would multiply the RAM), or None.
     """
 
     depth: torch.Tensor
@@ -104,6 +108,8 @@ class Sequences:
     friction_bin: torch.Tensor
     material: torch.Tensor
     index: torch.Tensor
+    what_if_action: torch.Tensor | None = None
+    what_if_flow: StreamedField | torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.depth.shape[0])
@@ -116,8 +122,19 @@ class Sequences:
     def resolution(self) -> tuple[int, int]:
         return int(self.depth.shape[-2]), int(self.depth.shape[-1])
 
+    @property
+    def what_if_count(self) -> int:
+        """K, the what-if actions stored per step (0 without)."""
+        return 0 if self.what_if_action is None else int(self.what_if_action.shape[2])
+
     def select(self, idx: torch.Tensor | slice) -> "Sequences":
-        return Sequences(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
+        """The sequences ``idx`` (a streamed what-if flow stays on disk)."""
+        def pick(x):
+            if x is None or (x is self.what_if_flow and isinstance(x, StreamedField)):
+                return None if x is None else StreamedField(x.source[idx], x.dtype)
+            return x[idx]
+
+        return Sequences(**{f.name: pick(getattr(self, f.name)) for f in dataclasses.fields(self)})
 
     def model_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
         """The ``[B, T]`` tensordict any model reads for sequences ``idx``, never the flow to predict.
@@ -129,10 +146,19 @@ class Sequences:
         """
         return _to_device(self._cpu_input(idx)[0], device)
 
-    def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu") -> TensorDict:
-        """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``)."""
+    def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu",
+                       what_if: int = 0) -> TensorDict:
+        """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``);
+        with ``what_if = k > 0`` also the first k what-if actions of each step,
+        ``keys.WHAT_IF_ACTION_VECTOR`` ``[B, T, k, A]``, and their flows, ``keys.NEXT_WHAT_IF_FLOW``."""
+        if not 0 <= what_if <= self.what_if_count:
+            raise ValueError(f"what_if={what_if}: these sequences hold {self.what_if_count} what-if action(s) per "
+                             "step; expected 0..that (collect with env.task.what_if_actions >= what_if)")
         td, flow = self._cpu_input(idx)
         td.set(keys.NEXT_FLOW, flow)
+        if what_if:
+            td.set(keys.WHAT_IF_ACTION_VECTOR, self.what_if_action[idx][:, :, :what_if])
+            td.set(keys.NEXT_WHAT_IF_FLOW, self.what_if_flow[idx][:, :, :what_if])
         return _to_device(td, device)
 
     def _cpu_input(self, idx) -> tuple[TensorDict, torch.Tensor]:
@@ -164,6 +190,9 @@ class Sequences:
                    "next_segmentation": (keys.NEXT_SEGMENTATION, torch.uint8)}
         fields = {name: (StreamedField(td.get(key), dt) if stream else td.get(key).to(dt).contiguous())
                   for name, (key, dt) in sources.items()}
+        if keys.NEXT_WHAT_IF_FLOW in td.keys(True, True):
+            fields["what_if_action"] = td.get(keys.NEXT_WHAT_IF_ACTION_VECTOR).to(torch.float32).contiguous()
+            fields["what_if_flow"] = StreamedField(td.get(keys.NEXT_WHAT_IF_FLOW), torch.float32)
         return cls(
             **fields,
             # properties are constant within a sequence: read them at step 0
@@ -174,7 +203,7 @@ class Sequences:
         )
 
     def nbytes(self) -> int:
-        return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self))
+        return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self) if getattr(self, f.name) is not None)
 
 
 def observed_flow(next_flow: torch.Tensor, is_init: torch.Tensor) -> torch.Tensor:

@@ -656,6 +656,8 @@ class DensePhysNet(TensorDictModuleBase):
     out_keys = [keys.PRED_FLOW, keys.R_V, keys.R_P, keys.R_A, keys.R_M, (keys.NEXT, keys.MODEL_STATE)]
     predicts_flow: bool = True
     """It writes ``keys.PRED_FLOW`` (see :mod:`densephys.models.registry`)."""
+    reads_what_if: bool = True
+    """Its :meth:`training_loss` supervises what-if actions (``train.what_if``) when the batch has them."""
 
     def __init__(
         self,
@@ -738,6 +740,11 @@ class DensePhysNet(TensorDictModuleBase):
         the paper's MSE, or with ``config.object_weight != 1`` the mean weighted by pixel (object
         pixels, ``keys.SEGMENTATION > 0`` at t, weigh ``object_weight``, the others 1).
 
+        What-if supervision: where the batch holds ``keys.WHAT_IF_ACTION_VECTOR`` ``[B, T, K, A]``
+        and ``keys.NEXT_WHAT_IF_FLOW`` ``[B, T, K, 2, H, W]``, the flows of K other actions from
+        the same state are predicted from the same R_p (the memory moves on with the executed
+        action only), and the loss is the sum of the K + 1 per-action losses.
+
         Args:
             tensordict: ``[B, T]`` whole sequences with :attr:`in_keys`, ``("next", keys.FLOW)``
                 ``[2, H, W]`` and (when weighting) ``keys.SEGMENTATION``; run in sequence mode,
@@ -745,20 +752,42 @@ class DensePhysNet(TensorDictModuleBase):
                 representations of every step would cost copies the loss never reads).
 
         Returns:
-            ``(loss, {"loss": loss detached, "mse": plain MSE detached})``.
+            ``(loss, {"loss": loss detached, "mse": plain MSE of the executed action detached})``,
+            with ``"what_if_mse"`` (the mean over the K what-ifs) when they are supervised.
         """
-        out = self._forward_sequence(tensordict, keep=("flow",))
-        pred = out.get(keys.PRED_FLOW).float()  # the loss in float32, under autocast too
-        target = tensordict.get(keys.NEXT_FLOW).to(pred.dtype)
-        sq = (pred - target).square()
-        mse = sq.mean()
+        candidates = tensordict.get(keys.WHAT_IF_ACTION_VECTOR, None)
+        out = self._forward_sequence(tensordict, keep=("flow",), candidates=candidates)
+        weight = self._pixel_weight(tensordict)
+        loss, mse = self._flow_loss(out.get(keys.PRED_FLOW), tensordict.get(keys.NEXT_FLOW), weight)
+        stats = {"mse": mse}
+        if candidates is not None:
+            pred, target = out.get(keys.PRED_WHAT_IF_FLOW), tensordict.get(keys.NEXT_WHAT_IF_FLOW)
+            w = None if weight is None else weight.unsqueeze(-4)  # [B, T, 1, 1, H, W], over the K
+            what_if, what_if_mse = self._flow_loss(pred, target, w, per=pred.shape[-4])
+            loss = loss + what_if
+            stats["what_if_mse"] = what_if_mse
+        return loss, {"loss": loss.detach(), **stats}
+
+    def _pixel_weight(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """``[B, T, 1, H, W]`` per-pixel loss weight (``object_weight`` on objects), None when 1."""
         w = float(self.config.object_weight)
         if w == 1.0:
-            return mse, {"loss": mse.detach(), "mse": mse.detach()}
-        obj = (tensordict.get(keys.SEGMENTATION) > 0).to(pred.dtype).reshape(*sq.shape[:-3], 1, *sq.shape[-2:])
-        weight = 1.0 + (w - 1.0) * obj  # [..., 1, H, W], broadcast over the 2 flow channels
-        loss = (sq * weight).sum() / (weight.sum() * sq.shape[-3])
-        return loss, {"loss": loss.detach(), "mse": mse.detach()}
+            return None
+        seg = tensordict.get(keys.SEGMENTATION)
+        return 1.0 + (w - 1.0) * (seg > 0).to(torch.float32).unsqueeze(-3)
+
+    @staticmethod
+    def _flow_loss(pred, target, weight, per: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loss, plain MSE detached)`` of ``pred`` against ``target`` (``[..., 2, H, W]``): the
+        sum over ``per`` actions (dim -4) of each one's (weighted) mean; the MSE is their mean."""
+        pred = pred.float()  # the loss in float32, under autocast too
+        sq = (pred - target.to(pred.dtype)).square()
+        mse = sq.mean()
+        if weight is None:
+            return mse * per, mse.detach()
+        weight = weight.to(sq.dtype)
+        norm = weight.expand(*sq.shape[:-3], 1, *sq.shape[-2:]).sum() / per
+        return (sq * weight).sum() / (norm * sq.shape[-3]), mse.detach()
 
     # ---- helpers --------------------------------------------------------------------------
 
@@ -896,10 +925,15 @@ class DensePhysNet(TensorDictModuleBase):
         Returns:
             ``[N, K, 2, H, W]`` flow in input pixels.
         """
-        n, k = action_vectors.shape[:2]
         _, r_p, _, _ = self._physical(depth, state, is_init, observed_flow)
+        return self._candidate_flows(r_p, action_vectors, depth.shape[-2:])
+
+    def _candidate_flows(self, r_p: torch.Tensor, action_vectors: torch.Tensor, size) -> torch.Tensor:
+        """``[N, K, 2, H, W]`` flow of ``R_p`` ``[N, C, H', W']`` under each of ``K`` actions
+        ``[N, K, A]`` (one batched pass of the action half of a step)."""
+        n, k = action_vectors.shape[:2]
         r_p = r_p.unsqueeze(1).expand(n, k, *r_p.shape[1:]).reshape(n * k, *r_p.shape[1:])
-        _, _, flow = self._motion(r_p, action_vectors.reshape(n * k, -1), depth.shape[-2:])
+        _, _, flow = self._motion(r_p, action_vectors.reshape(n * k, -1), size)
         return flow.reshape(n, k, *flow.shape[1:])
 
     def _physical(self, depth, state, is_init, observed_flow=None) -> tuple[torch.Tensor, ...]:
@@ -1010,7 +1044,7 @@ class DensePhysNet(TensorDictModuleBase):
         return flat(depth), flat(action), flat(is_init), flat(state), flat(observed)
 
     _OUT_KEYS = {"flow": keys.PRED_FLOW, "r_v": keys.R_V, "r_p": keys.R_P, "r_a": keys.R_A, "r_m": keys.R_M,
-                 "next_state": (keys.NEXT, keys.MODEL_STATE)}
+                 "next_state": (keys.NEXT, keys.MODEL_STATE), "what_if_flow": keys.PRED_WHAT_IF_FLOW}
 
     def _write(self, td: TensorDictBase, out: DensePhysNetOutput | dict, batch: torch.Size) -> None:
         items = out._asdict().items() if isinstance(out, tuple) else out.items()
@@ -1023,7 +1057,8 @@ class DensePhysNet(TensorDictModuleBase):
         self._write(td, self.step(depth, action, state, is_init, observed), batch)
         return td
 
-    def _forward_sequence(self, td: TensorDictBase, keep: tuple[str, ...] | None = None) -> TensorDictBase:
+    def _forward_sequence(self, td: TensorDictBase, keep: tuple[str, ...] | None = None,
+                          candidates: torch.Tensor | None = None) -> TensorDictBase:
         batch = td.batch_size
         if len(batch) == 0:
             raise ValueError(
@@ -1044,6 +1079,8 @@ class DensePhysNet(TensorDictModuleBase):
         observed = td.get(keys.FLOW, None) if self.config.observed_flow else None
         if observed is not None:
             observed = observed.reshape(-1, steps, *observed.shape[len(batch) :])  # [N, T, 2, H, W]
+        if candidates is not None:
+            candidates = candidates.reshape(-1, steps, *candidates.shape[len(batch) :])  # [N, T, K, A]
         outputs = []
         for t in range(steps):
             # contiguous slices: the same memory layout as a step-mode call, hence the same kernels
@@ -1053,11 +1090,11 @@ class DensePhysNet(TensorDictModuleBase):
                 None if is_init is None else is_init[:, t],
                 None if observed is None else observed[:, t].contiguous(),
             )
-            outputs.append(out if keep is None else {f: getattr(out, f) for f in keep})
+            # only what the caller reads (training: the flow), sparing the copies of the rest
+            record = out._asdict() if keep is None else {f: getattr(out, f) for f in keep}
+            if candidates is not None:  # [N, K, 2, H, W]: the what-ifs, from this step's R_p
+                record["what_if_flow"] = self._candidate_flows(out.r_p, candidates[:, t].contiguous(), depth.shape[-2:])
+            outputs.append(record)
             state = out.next_state
-        if keep is None:
-            stacked = DensePhysNetOutput(*(torch.stack(seq, 1).flatten(0, 1) for seq in zip(*outputs)))
-        else:  # only what the caller reads (training: the flow), sparing the copies of the rest
-            stacked = {f: torch.stack([o[f] for o in outputs], 1).flatten(0, 1) for f in keep}
-        self._write(td, stacked, batch)
+        self._write(td, {f: torch.stack([o[f] for o in outputs], 1).flatten(0, 1) for f in outputs[0]}, batch)
         return td

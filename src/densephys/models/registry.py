@@ -13,7 +13,9 @@ The contract a registered class follows (checked by :func:`register_model`):
 - ``training_loss(td) -> (loss, stats: dict)``: the scalar loss of a batch of whole sequences;
 - ``set_recurrent_mode(mode)``: a context manager (sequence mode when True);
 - ``predicts_flow: bool``: whether it writes ``keys.PRED_FLOW`` (then its flow error is
-  validated).
+  validated);
+- optionally ``reads_what_if: bool`` (default False): whether ``training_loss`` reads the
+  what-if actions ``training_input(..., what_if=k)`` adds (``train.what_if``).
 
 Registered here: ``densephysnet`` (:class:`DensePhysNet`), ``forward``
 (:class:`~densephys.models.baselines.ForwardModel`; both with :class:`DensePhysNetConfig`),

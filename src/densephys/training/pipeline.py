@@ -203,6 +203,7 @@ class Job:
     optimizer: Any = None
     scheduler: Any = None
     epoch: int = 0
+    what_if: int = 0  # what-if actions per step in the loss (train.what_if resolved against the data)
     epoch_batches: int = 0  # batches of epoch ``epoch + 1`` already trained (a mid-epoch checkpoint)
     global_step: int = 0
     train_seconds: float = 0.0
@@ -321,6 +322,28 @@ def stage_model(job: Job) -> None:
                                      weight_decay=tcfg.weight_decay)
     job.scheduler = make_scheduler(job.optimizer, tcfg)
     job.run_id = new_run_id()
+    job.what_if = resolve_what_if(job)
+
+
+def resolve_what_if(job: Job) -> int:
+    """``train.what_if`` against the train split's what-if actions and the model's loss: the
+    count the loss uses (``null``: all there are, for a model with a what-if loss)."""
+    from densephys.data.collect import DatasetMismatchError
+
+    stored, asked = job.train_data.what_if_count, job.train.what_if
+    reads = bool(getattr(job.model, "reads_what_if", False))
+    if asked is None:
+        asked = stored if reads else 0
+    elif asked > 0 and not reads:
+        raise ConfigError(f"train.what_if={asked}: model {job.model_name!r} has no what-if loss; expected 0 or null")
+    if asked > stored:
+        raise DatasetMismatchError(
+            f"train.what_if={asked}: {job.paths['train']} holds {stored} what-if action(s) per step "
+            f"(env.task.what_if_actions={stored} at collection); expected at most {stored}: collect with "
+            f"env.task.what_if_actions>={asked} into another data_dir, or lower train.what_if")
+    if asked:
+        _log(f"what-if supervision: the loss adds {asked} what-if action(s) per step to the executed one")
+    return asked
 
 
 def lr_factor(tcfg: TrainConfig, epoch: int) -> float:
@@ -448,7 +471,7 @@ def _train_epoch(job: Job, t_epoch: float) -> None:
     for b, idx in enumerate(iterate_batches(len(data), tcfg.batch_size, generator=gen)):
         if b < done:  # trained before the checkpoint this run resumed from
             continue
-        batch = data.training_input(idx, job.device)
+        batch = data.training_input(idx, job.device, what_if=job.what_if)
         value, stats = _optimizer_step(job, batch)
         job.epoch_batches = b + 1
         job.frames += idx.numel() * data.steps
