@@ -237,7 +237,7 @@ def test_the_readme_is_not_a_diary():
 
 # ---- the import rules docs/design.md states ----------------------------------------------------
 
-APPS = ("train", "collect", "evaluate", "oracle", "bench", "diagnose")
+APPS = ("train", "collect", "evaluate", "oracle", "bench", "diagnose", "sim2real")
 
 
 def _imports(path: Path) -> set[str]:

@@ -76,7 +76,8 @@ def _with_redraws(td: TensorDict, attempt: int) -> TensorDict:
     return td
 
 
-def _to_storage(td: TensorDict) -> TensorDict:
+def to_storage(td: TensorDict) -> TensorDict:
+    """A rollout as a dataset stores it: without the interaction counts, depth and flow in float16."""
     td = td.exclude(keys.INTERACTION_COUNTS, (keys.NEXT, keys.INTERACTION_COUNTS)).clone(False)
     for key in td.keys(True, True):
         k = key[-1] if isinstance(key, tuple) else key
@@ -129,7 +130,7 @@ def _allocate(path: Path, env, steps: int, num_sequences: int) -> dict:
     """Pre-allocate the memmap storage from one probe rollout's structure (zeros); returns the camera info."""
     from densephys.policies import BalancedRandomPolicy
 
-    td = _to_storage(_with_redraws(env.rollout(1, BalancedRandomPolicy(env.config), auto_reset=True), 0))
+    td = to_storage(_with_redraws(env.rollout(1, BalancedRandomPolicy(env.config), auto_reset=True), 0))
     template = td[0].zero_()
     storage = template.unsqueeze(0).unsqueeze(0).expand(num_sequences, steps).clone()
     storage.memmap_(path, num_threads=0)
@@ -168,7 +169,7 @@ def _collect_chunks(path: Path, task_config, steps: int, seed: int, chunks, on_d
                 td = rollout_sequence(env, policy, steps, seed, i)
                 marker = done_dir / f"{i:07d}"
                 if not marker.exists():
-                    storage[i].update_(_to_storage(td))
+                    storage[i].update_(to_storage(td))
                     marker.touch()
                     on_done(i, steps)
             write_chunk_checksums(path, storage.shape[0], list(chunk))

@@ -372,7 +372,7 @@ def _versions() -> dict:
 def _write_dataset(out: Path, td, meta: dict, chunk_size: int) -> None:
     """``td`` stored at ``out`` as a collected dataset (memmaps, done markers, checksums, metadata),
     written in a hidden sibling folder and moved into place in one rename."""
-    from densephys.data.collect import FLOAT16_KEYS, _to_storage
+    from densephys.data.collect import FLOAT16_KEYS, to_storage
     from densephys.data.integrity import file_sizes, write_chunk_checksums
     from densephys.data.reader import DONE_DIR, META_FILE
     from densephys.io import write_json
@@ -381,7 +381,7 @@ def _write_dataset(out: Path, td, meta: dict, chunk_size: int) -> None:
     tmp = out.parent / f".{out.name}.import-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        _to_storage(td).memmap_(tmp, num_threads=0)
+        to_storage(td).memmap_(tmp, num_threads=0)
         n = td.shape[0]
         (tmp / DONE_DIR).mkdir()
         for i in range(n):
