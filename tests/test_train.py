@@ -7,6 +7,7 @@ API, or as subprocesses where the exit status matters.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib.util
 import math
@@ -285,7 +286,7 @@ def test_extract_representations_shapes(smoke_run):
     assert out["flow"]["zero_flow_epe"] == pytest.approx(float(speed[on_object].mean()), rel=1e-5)
 
 
-@pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
+@pytest.mark.parametrize("scale", ["smoke", "cpu", "cpu_long", "paper"])
 def test_scales_compose_to_valid_configs(scale):
     from densephys.models import DensePhysNetConfig
     from densephys.config import model_config_from, probe_config_from, train_config_from
@@ -301,6 +302,11 @@ def test_scales_compose_to_valid_configs(scale):
         assert (mcfg.memory, mcfg.observed_flow) == ("warp_mean", True)
     if scale == "cpu":
         assert tcfg.batch_size == 8
+    if scale == "cpu_long":  # scale=cpu's model and training at the paper's frames
+        cpu = _compose(["scale=cpu"])
+        assert cfg.model == cpu.model and cfg.probe == cpu.probe
+        assert (tcfg.epochs, cfg.scale.train_sequences) == (40, 8000)
+        assert dataclasses.replace(tcfg, epochs=7) == train_config_from(cpu.train)
     if scale == "paper":  # the paper's model and schedule
         paper = DensePhysNetConfig()
         assert (mcfg.num_res_blocks, mcfg.channels, mcfg.downsample, mcfg.norm) == (50, 32, 1, "batch")
@@ -334,7 +340,7 @@ def test_group_norm_model_is_the_same_in_train_and_eval_mode():
         DensePhysNetConfig(channels=8, norm="group", norm_groups=3)
 
 
-@pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
+@pytest.mark.parametrize("scale", ["smoke", "cpu", "cpu_long", "paper"])
 @pytest.mark.parametrize("model", ["forward", "inverse", "pushnet"])
 def test_every_model_composes_at_every_scale(model, scale):
     from densephys.models import MODELS
