@@ -3,6 +3,8 @@ epoch and per run, the runs' final probe, the seed means per lever, and one figu
 
     .venv/bin/python scripts/curves.py runs/slide_collide-cpu/densephysnet-*-e7-s* [--out FIG.png]
 
+A run record of ``results/<scale>/runs/`` (``scripts/record_runs.py``) stands for its finished run.
+
 A run folder's label is its name without the seed (``densephysnet-ev-e7-s1`` -> ``densephysnet-ev-e7``);
 runs of one label are averaged in the seed table. Unfinished runs show the epochs they have.
 """
@@ -19,6 +21,9 @@ import numpy as np
 
 
 def load(folder: Path) -> dict:
+    if folder.suffix == ".json":  # a run record (scripts/record_runs.py): the finished run's metrics
+        metrics = json.loads(folder.read_text())["metrics"]
+        return {"val": metrics.get("val_history") or [], "metrics": metrics}
     hist = json.loads((folder / "history.json").read_text())
     metrics_path = folder / "metrics.json"
     metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
@@ -90,10 +95,10 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     runs = {}
     for folder in args.folders:
-        if not (folder / "history.json").exists():
+        if folder.suffix != ".json" and not (folder / "history.json").exists():
             print(f"skipped {folder}: no history.json")
             continue
-        runs[folder.name] = load(folder)
+        runs[folder.stem if folder.suffix == ".json" else folder.name] = load(folder)
     print("\n".join(epoch_table(runs) + final_tables(runs)))
     if args.out is not None:
         from densephys.training.report import plot_learning_curves
