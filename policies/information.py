@@ -14,7 +14,13 @@ At every call the policy
    (the first on ties) and simulates that action under every hypothesis of the grid for the next
    update.
 
-The belief is the :class:`~densephys.analysis.observer.IdealObserver`'s (the limit of active exploration).
+Two beliefs. By default the :class:`~densephys.analysis.observer.IdealObserver`'s (the limit of
+active exploration). With ``learned`` (a :class:`~densephys.analysis.learned_belief.LearnedBelief`),
+the trained model's: at every call the 30-way decoders' posterior read from R_p at the current
+step replaces step 1 (nothing is updated by Bayes' rule, and step 3 simulates nothing: the next
+belief is read from the next frame), the samples are drawn from it and simulated as in step 2, and
+the model's memory is advanced on the chosen action (``("next", keys.MODEL_STATE)``; add
+``learned.make_tensordict_primer(h, w)`` to the env too).
 Its state lives in the tensordict (``keys.OBSERVER_STATE``, read at the root and written to
 ``("next", keys.OBSERVER_STATE)``); :meth:`InformationSeekingPolicy.make_tensordict_primer` adds
 it to an env so that ``env.rollout`` and collectors carry it; a fresh sequence (``is_init``, or no
@@ -32,10 +38,21 @@ from tensordict.nn import TensorDictModuleBase
 from densephys import keys
 from densephys import actions as A
 from densephys.envs.properties import NUM_BINS
+from densephys.analysis.learned_belief import LearnedBelief
 from densephys.analysis.observer import Belief, IdealObserver, ObserverConfig, most_informative, motion_of, task_simulator
 from densephys.policies.exploration import BalancedRandomPolicy
 
-__all__ = ["InformationSeekingPolicy"]
+__all__ = ["InformationSeekingPolicy", "write_action"]
+
+
+def write_action(tensordict: TensorDictBase, action: dict, max_objects: int) -> TensorDictBase:
+    """Write the action dict ``action`` as the env's action (``("action", field)``) and its
+    ``keys.ACTION_VECTOR`` into ``tensordict`` (any batch shape: the same action everywhere)."""
+    for name in A.FIELD_NAMES:
+        tensordict.set((keys.ACTION, name), torch.tensor(action[name]).reshape(tensordict.shape))
+    tensordict.set(keys.ACTION_VECTOR, A.encode_action(tensordict.get(keys.ACTION), tensordict.get(keys.SEGMENTATION),
+                                                       max_objects))
+    return tensordict
 
 
 class InformationSeekingPolicy(TensorDictModuleBase):
@@ -48,15 +65,16 @@ class InformationSeekingPolicy(TensorDictModuleBase):
         num_samples: belief samples simulated per candidate (>= 1).
         slot: the object explored.
         seed: the generator of the candidate subset, the belief samples and the observation noise.
+        learned: read the belief from this trained model's decoders instead of the ideal observer's.
     """
 
     def __init__(self, task, config: ObserverConfig | None = None, num_candidates: int = 16, num_samples: int = 16,
-                 slot: int = 0, seed: int = 0):
+                 slot: int = 0, seed: int = 0, learned: LearnedBelief | None = None):
         super().__init__()
         for name, v in (("num_candidates", num_candidates), ("num_samples", num_samples)):
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        self.task, self.slot = task, slot
+        self.task, self.slot, self.learned = task, slot, learned
         self.num_candidates, self.num_samples = num_candidates, num_samples
         self.rng = np.random.default_rng(seed)
         self.observer = IdealObserver(task_simulator(task, slot), config, rng=self.rng)
@@ -65,6 +83,9 @@ class InformationSeekingPolicy(TensorDictModuleBase):
         self.in_keys = [keys.SEGMENTATION, keys.OBJECT_POSE, keys.IS_INIT, keys.OBSERVER_STATE]
         self.out_keys = [keys.ACTION_TYPE, keys.ACTION_OBJECT, keys.ACTION_DIRECTION, keys.ACTION_SPEED,
                          keys.ACTION_SIDE, keys.ACTION_VECTOR, (keys.NEXT, keys.OBSERVER_STATE)]
+        if learned is not None:
+            self.in_keys = [*self.in_keys, keys.DEPTH, keys.MODEL_STATE, keys.FLOW]
+            self.out_keys = [*self.out_keys, (keys.NEXT, keys.MODEL_STATE)]
         self.last_gains: list[float] = []
 
     def set_seed(self, seed: int) -> None:
@@ -90,11 +111,15 @@ class InformationSeekingPolicy(TensorDictModuleBase):
         """The belief after the motion the (un-batched) ``td`` shows, and the interactions seen."""
         state = td.get(keys.OBSERVER_STATE, None)
         fresh = bool(td.get(keys.IS_INIT, torch.zeros(1, dtype=torch.bool)).reshape(-1)[0])
+        steps = 0 if (state is None or fresh) else int(state.get("steps").reshape(-1)[0])
+        pending = not (state is None or fresh) and bool(state.get("pending").reshape(-1)[0])
+        if self.learned is not None:
+            steps += int(pending)
+            return self.learned.read(td, steps), steps
         if state is None or fresh:
             return Belief(), 0
         belief = Belief(state.get("log_belief").numpy())
-        steps = int(state.get("steps").reshape(-1)[0])
-        if bool(state.get("pending").reshape(-1)[0]):
+        if pending:
             moved = motion_of(state.get("pose").numpy(), td.get(keys.OBJECT_POSE)[self.slot].double().numpy())
             belief.update(self.observer.log_likelihood(state.get("predicted").numpy(), self.observer.observe(moved)))
             steps += 1
@@ -134,13 +159,13 @@ class InformationSeekingPolicy(TensorDictModuleBase):
         pose = td.get(keys.OBJECT_POSE)[self.slot]
         cands = self.candidates(pose[:2])
         action = cands[self.choose(belief, cands)]
-        predicted = self.observer.predict(action)
-        for name in A.FIELD_NAMES:
-            tensordict.set((keys.ACTION, name), torch.tensor(action[name]).reshape(tensordict.shape))
-        tensordict.set(keys.ACTION_VECTOR, A.encode_action(tensordict.get(keys.ACTION), tensordict.get(keys.SEGMENTATION),
-                                                           self.task.cfg.max_objects))
+        # the ideal observer's update needs every hypothesis' motion; the learned belief reads the next frame
+        predicted = self.observer.predict(action) if self.learned is None else np.zeros((NUM_BINS, NUM_BINS, 3))
+        write_action(tensordict, action, self.task.cfg.max_objects)
         state = TensorDict({"log_belief": torch.from_numpy(belief.log_p), "predicted": torch.from_numpy(predicted),
                             "pose": pose.double(), "pending": torch.ones(1, dtype=torch.bool),
                             "steps": torch.tensor([steps])}, batch_size=[])
         tensordict.set((keys.NEXT, keys.OBSERVER_STATE), state.expand(tensordict.shape) if tensordict.batch_dims else state)
+        if self.learned is not None:
+            self.learned.advance(tensordict)
         return tensordict

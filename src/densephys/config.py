@@ -314,9 +314,32 @@ class NovelTaskExperimentConfig(ExperimentConfig):
     by_scale: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ExplorationExperimentConfig(ExperimentConfig):
+    """``experiment=exploration``: the trials' settings and their per-scale replacements ``by_scale``
+    (``conf/experiment/exploration.yaml``; checked by :mod:`densephys.experiments.exploration`)."""
+
+    objects: int
+    steps: int
+    seed: int
+    candidates: int
+    samples: int
+    stride: int
+    downstream: bool = True
+    by_scale: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("objects", "steps", "candidates", "samples", "stride"):  # before any run is trained
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"experiment.{name}={v!r}: expected an integer >= 1")
+
+
 EXPERIMENT_CONFIGS: dict[str, type[ExperimentConfig]] = {
     "materials": MaterialsExperimentConfig, "objects": ObjectsExperimentConfig,
-    "planning": PlanningExperimentConfig, "novel_task": NovelTaskExperimentConfig}
+    "planning": PlanningExperimentConfig, "novel_task": NovelTaskExperimentConfig,
+    "exploration": ExplorationExperimentConfig}
 """The experiments with settings of their own, and their config classes; every other experiment's
 node is an :class:`ExperimentConfig`. Each is the structured schema ``densephys_schema/experiment``
 (or ``experiment_<name>`` for these), the first default of ``conf/experiment/<name>.yaml``."""

@@ -179,3 +179,111 @@ def test_the_policy_refuses_bad_counts(env):
     for kw, name in ((dict(num_candidates=0), "num_candidates"), (dict(num_samples=0), "num_samples")):
         with pytest.raises(ValueError, match=f"{name} must be an integer >= 1, got 0"):
             InformationSeekingPolicy(env.task, **kw)
+
+
+# ---------------------------------------------------------------------- the learned belief
+
+class _FixedRp(torch.nn.Module):
+    """A stand-in model in step mode: R_p is a fixed map, the memory a count of the steps."""
+
+    def __init__(self, rp):
+        super().__init__()
+        self.rp = rp
+
+    def set_recurrent_mode(self, mode=True):
+        import contextlib
+
+        return contextlib.nullcontext(self)
+
+    def forward(self, td):
+        td.set(keys.R_P, self.rp.clone())
+        state = td.get(keys.MODEL_STATE, torch.zeros(1))
+        td.set((keys.NEXT, keys.MODEL_STATE), state + 1)
+        return td
+
+
+class _KnownDecoder:
+    def __init__(self, p):
+        self.p, self.seen = np.asarray(p, np.float64), []
+
+    def predict_proba(self, x):
+        self.seen.append(np.asarray(x))
+        return self.p[None]
+
+
+def test_the_learned_belief_is_the_product_of_the_decoders_probabilities():
+    from tensordict import TensorDict
+
+    from densephys.analysis.learned_belief import LearnedBelief
+    from densephys.analysis.probes import bbox_features
+
+    rng = np.random.default_rng(0)
+    pf, pm = rng.dirichlet(np.ones(NUM_BINS)), rng.dirichlet(np.ones(NUM_BINS))
+    pm[[3, 7]] = 0.0  # classes a decoder never saw: probability 0, log-probability -inf
+    pm /= pm.sum()
+    late = {"friction": _KnownDecoder(np.eye(NUM_BINS)[4]), "mass": _KnownDecoder(np.eye(NUM_BINS)[9])}
+    decoders = {0: {"friction": _KnownDecoder(pf), "mass": _KnownDecoder(pm)}, 2: late}
+    rp = torch.arange(2 * 8 * 8, dtype=torch.float32).reshape(2, 8, 8)
+    seg = torch.zeros(32, 32, dtype=torch.uint8)
+    seg[4:12, 20:28] = 1
+    reader = LearnedBelief(_FixedRp(rp), decoders, pool=2, action_dim=5)
+    td = TensorDict({keys.DEPTH: torch.zeros(1, 32, 32), keys.SEGMENTATION: seg, keys.IS_INIT: torch.ones(1, dtype=torch.bool)}, [])
+    for step in (0, 1):  # step 1 has no decoders of its own: step 0's read it
+        b = reader.read(td, step)  # the joint p_f(f) p_m(m), to the rounding of the log-space Belief
+        np.testing.assert_allclose(b.p, np.outer(pf, pm), rtol=1e-12, atol=0)
+        np.testing.assert_allclose(b.marginals()[0], pf, rtol=1e-12)
+        assert np.isneginf(b.log_p[:, [3, 7]]).all()
+    # the decoders got the probe's bounding-box features of R_p, and the reader wrote no action into td
+    np.testing.assert_array_equal(decoders[0]["friction"].seen[0], bbox_features(rp[None], seg[None], slot=0, pool=2))
+    assert keys.ACTION_VECTOR not in td.keys() and keys.R_P not in td.keys()
+    assert reader.read(td, 5).mode() == (4, 9) and reader.decoder_step(5) == 2
+    np.testing.assert_allclose(Belief.from_marginals(3 * pf, pm).p, np.outer(pf, pm), rtol=1e-12, atol=0)  # normalised
+    td.set(keys.ACTION_VECTOR, torch.zeros(5))
+    assert reader.advance(td).get((keys.NEXT, keys.MODEL_STATE)).item() == 1.0
+
+
+@pytest.mark.parametrize("p_f, message", [(np.ones(29), r"p_friction must be 30 .*got shape \(29,\)"),
+                                          (-np.ones(30), "p_friction must be 30 non-negative"),
+                                          (np.zeros(30), "with a positive sum, got shape \\(30,\\), sum 0")])
+def test_bad_marginals_are_refused_naming_them(p_f, message):
+    with pytest.raises(ValueError, match=message):
+        Belief.from_marginals(p_f, np.ones(30))
+
+
+def test_a_learned_belief_needs_decoders():
+    from densephys.analysis.learned_belief import LearnedBelief
+
+    with pytest.raises(ValueError, match="decoders must hold the decoders of at least one step"):
+        LearnedBelief(_FixedRp(torch.zeros(2, 4, 4)), {}, pool=2, action_dim=5)
+    with pytest.raises(ValueError, match=r"decoders\[0\] must have \['friction', 'mass'\]"):
+        LearnedBelief(_FixedRp(torch.zeros(2, 4, 4)), {0: {"friction": None}}, pool=2, action_dim=5)
+
+
+def test_the_step_by_step_read_equals_the_probe_features_of_the_whole_sequence(env):
+    """The reader runs the model step by step with its memory in the tensordict; its features at
+    every step equal the ones the decoders are fit on (sequence mode over the rollout)."""
+    from torchrl.envs.utils import step_mdp
+
+    from densephys.analysis.learned_belief import LearnedBelief
+    from densephys.data.sequences import Sequences
+    from densephys.models import DensePhysNet
+    from densephys.policies import BalancedRandomPolicy
+    from densephys.training.validation import extract_representations
+
+    torch.manual_seed(0)
+    model = DensePhysNet(channels=8, num_res_blocks=2, image_size=(32, 32), memory="warp_mean", observed_flow=True)
+    reader = LearnedBelief(model, {0: {"friction": None, "mass": None}}, pool=2, action_dim=model.config.action_dim)
+    env.set_seed(11)
+    td, policy, state, feats, steps = env.reset(), BalancedRandomPolicy(env.config, seed=11), None, [], []
+    for _ in range(3):
+        td = policy(td)
+        if state is not None:
+            td.set(keys.MODEL_STATE, state)
+        feats.append(reader.features(td))
+        state = reader.advance(td).get((keys.NEXT, keys.MODEL_STATE))
+        td = env.step(td)
+        steps.append(td.exclude(keys.MODEL_STATE, (keys.NEXT, keys.MODEL_STATE)).clone())
+        td = step_mdp(td)
+    seq = Sequences.from_tensordict(torch.stack(steps)[None])
+    whole = extract_representations(model, seq, pool=2)["R_p"][0]
+    np.testing.assert_allclose(np.concatenate(feats), whole, rtol=1e-5, atol=1e-6)

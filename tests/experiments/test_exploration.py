@@ -1,46 +1,89 @@
-"""The exploration comparison (densephys.experiments.exploration): a tiny run, its table, resume."""
+"""experiment=exploration end to end at scale=smoke (one object, 2 steps): the four rows and the
+extra one, the table and figure, resume from the trial cache; bad settings refused naming the field."""
 
 import json
 
 import numpy as np
 import pytest
 
-from densephys.experiments import exploration as X
 from densephys.analysis.observer import Belief
 
-TINY = dict(objects=2, steps=2, candidates=2, samples=2, stride=29)
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    base = tmp_path_factory.mktemp("exploration")
+    over = ["experiment=exploration", "experiment.seeds=[0]", "experiment.by_scale.smoke.objects=1", "scale=smoke",
+            f"data_dir={base / 'data'}", f"run_dir={base / 'runs'}", "workers=1", "train.progress=false",
+            "train.num_threads=1", "logger.mode=disabled", f"experiment.results_dir={base / 'results'}"]
+    return base, over
 
 
-def test_a_tiny_run_writes_the_table_and_resumes_from_its_trials(tmp_path, capsys):
-    settings = dict(TINY, out=str(tmp_path / "out"), cache=str(tmp_path / "cache"))
-    table = X.run(settings, progress=False)
+def test_the_experiment_runs_end_to_end_writes_its_table_and_resumes(smoke, monkeypatch):
+    from densephys.experiments import exploration as X
+    from densephys.experiments.runner import run_experiment
+
+    base, over = smoke
+    res = run_experiment(over)
+    t = res["tables"]
+    assert t["trials"] == 1 and t["steps"] == 2 and set(t["rows"]) == set(X.ROWS)
+    out = base / "results" / "smoke"
     for ext in ("md", "json", "png"):
-        assert (tmp_path / "out" / f"exploration.{ext}").exists()
-    assert json.loads((tmp_path / "out" / "exploration.json").read_text())["rows"] == table["rows"]
-    rows = table["rows"]
-    for c in X.POLICIES:
-        d = np.array(rows[c]["d_err_mean"])
-        assert d.shape == (3, 2)
-        assert np.isfinite(d).all() and np.array(rows[c]["d_err_se"]).shape == (3, 2)
-    # k = 0 is the uniform prior on both rows: the mean distance of the true bins to every bin
-    cached = X.TrialCacheOf(settings)
-    truths = [cached.records[i]["random"]["truth"] for i in range(2)]
-    prior = np.mean([Belief().d_err(*t) for t in truths], 0)
-    np.testing.assert_allclose(rows["random"]["d_err_mean"][0], prior)
-    np.testing.assert_allclose(rows["information"]["d_err_mean"][0], prior)
-    capsys.readouterr()
-    again = X.run(settings, progress=False)
-    assert "reusing 2 trial(s)" in capsys.readouterr().out
-    assert again["rows"] == rows
+        assert (out / f"exploration.{ext}").stat().st_size > 500
+    md = (out / "exploration.md").read_text()
+    for label in X.LABELS.values():
+        assert label in md
+    assert "## Targets" in md and "novel task" in md
+    assert json.loads((out / "exploration.json").read_text())["tables"]["rows"] == json.loads(json.dumps(t["rows"]))
+    for r in t["rows"].values():
+        d = np.array(r["d_err_mean"])
+        assert d.shape == (3, 2) and np.isfinite(d).all() and (d >= 0).all() and r["d_err_se"] is None
+    # k = 0: the ideal observer's uniform prior; R_p's decoders read the same first frame on every exploration
+    import torch
+
+    rec = torch.load(base / "runs" / "experiments" / "exploration-smoke" / "trials-all.pt", weights_only=False)["records"][0]
+    truth = (rec["truth"]["friction_bin"], rec["truth"]["mass_bin"])
+    np.testing.assert_allclose(t["rows"]["random"]["d_err_mean"][0], Belief().d_err(*truth))
+    assert t["rows"]["learned_random"]["d_err_mean"][0] == t["rows"]["learned_information"]["d_err_mean"][0]
+    # the three explorations start from the same scene
+    assert rec["random"]["poses"][0] == rec["information"]["poses"][0] == rec["information_learned"][0]["poses"][0]
+    assert {d["reader"] for d in rec["downstream"]} == {"ideal", 0}
+
+    def no_trial(*a, **k):
+        raise AssertionError("a cached trial was recomputed")
+
+    monkeypatch.setattr(X, "run_trial", no_trial)
+    again = run_experiment(over)
+    assert again["tables"]["rows"] == t["rows"] and again["runs"][0]["reused"]
 
 
-@pytest.mark.parametrize("settings, message", [
-    (dict(objects=0), "objects must be >= 1, got 0"),
-    (dict(candidates="x"), "candidates must be an integer, got 'x'"),
-    (dict(samples=0), "samples must be >= 1, got 0"),
-    (dict(stride=30), r"observer\.stride must be an integer in \[1, 29\], got 30"),
-    (dict(object=3), "unknown setting 'object'"),
+@pytest.mark.parametrize("override, message", [
+    ("experiment.candidates=0", "experiment.candidates=0: expected an integer >= 1"),
+    ("experiment.samples=0", "experiment.samples=0: expected an integer >= 1"),
+    ("experiment.steps=0", "experiment.steps=0: expected an integer >= 1"),
+    ("experiment.objects=-1", "experiment.objects=-1: expected an integer >= 1"),
 ])
-def test_bad_settings_are_refused_naming_the_field(settings, message):
-    with pytest.raises(ValueError, match=message):
-        X.run(settings)
+def test_bad_settings_are_refused_before_any_run_naming_the_field(tmp_path, override, message):
+    from densephys.config import ConfigError
+    from densephys.experiments.runner import run_experiment
+
+    with pytest.raises(ConfigError, match=message):
+        run_experiment(["experiment=exploration", override, "scale=smoke", f"run_dir={tmp_path}"])
+    assert not any(tmp_path.iterdir())  # nothing trained
+
+
+@pytest.mark.parametrize("by_scale, message", [
+    ({"candidates": 0}, "experiment.candidates=0: expected an integer >= 1"),
+    ({"samples": 0}, "experiment.samples=0"), ({"steps": 0}, "experiment.steps=0"),
+    ({"stride": 30}, r"experiment.stride=30: observer.stride must be an integer in \[1, 29\]"),
+])
+def test_bad_per_scale_settings_are_refused_naming_the_field(by_scale, message):
+    from omegaconf import OmegaConf
+
+    from densephys.experiments import ExperimentError
+    from densephys.experiments.exploration import _params
+
+    exp = OmegaConf.create(dict(objects=3, steps=2, seed=0, candidates=2, samples=2, stride=2, downstream=False,
+                                by_scale={"smoke": by_scale}))
+    with pytest.raises(ExperimentError, match=message):
+        _params(exp, "smoke")
+    assert _params(exp, "cpu")["candidates"] == 2

@@ -9,7 +9,7 @@ def test_builtin_experiments_are_registered():
     # every module of densephys.experiments (but the runner) is an experiment, each with its config
     from importlib.resources import files
 
-    names = ["ablation", "decoding", "materials", "novel_task", "objects", "planning"]
+    names = ["ablation", "decoding", "exploration", "materials", "novel_task", "objects", "planning"]
     assert available_experiments() == names
     conf = files("densephys.conf") / "experiment"
     assert all((conf / f"{n}.yaml").is_file() for n in names)
@@ -17,7 +17,7 @@ def test_builtin_experiments_are_registered():
 
 
 def test_unknown_experiment_names_the_choices():
-    with pytest.raises(ExperimentError, match=r"experiment.name 'planing'.*\['ablation', 'decoding', 'materials', 'novel_task'"):
+    with pytest.raises(ExperimentError, match=r"experiment.name 'planing'.*\['ablation', 'decoding', 'exploration', 'materials', 'novel_task'"):
         get_experiment("planing")
 
 

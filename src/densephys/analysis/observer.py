@@ -111,6 +111,21 @@ class Belief:
         self.log_p = np.zeros((NUM_BINS, NUM_BINS)) if log_p is None else np.asarray(log_p, np.float64).copy()
         self.log_p -= _logsumexp(self.log_p)
 
+    @classmethod
+    def from_marginals(cls, p_friction: np.ndarray, p_mass: np.ndarray) -> "Belief":
+        """The belief ``p(f, m) = p(f) p(m)`` of two independent marginals ``[30]`` (non-negative,
+        each normalised here): what two separate 30-way decoders give (:mod:`densephys.analysis.learned_belief`).
+        A bin of probability 0 gets log-probability ``-inf``; its marginals are the inputs."""
+        logs = []
+        for name, q in (("p_friction", p_friction), ("p_mass", p_mass)):
+            q = np.asarray(q, np.float64)
+            if q.shape != (NUM_BINS,) or not np.isfinite(q).all() or (q < 0).any() or q.sum() <= 0:
+                raise ValueError(f"{name} must be {NUM_BINS} non-negative finite probabilities with a positive sum, "
+                                 f"got shape {q.shape}" + (f", sum {q.sum():.3g}" if q.shape == (NUM_BINS,) else ""))
+            with np.errstate(divide="ignore"):
+                logs.append(np.log(q / q.sum()))
+        return cls(logs[0][:, None] + logs[1][None, :])
+
     @property
     def p(self) -> np.ndarray:
         return np.exp(self.log_p)

@@ -76,9 +76,8 @@ class Analysis:
 
 
 _REGISTRY: dict[str, Callable[..., Analysis]] = {}
-# modules of this package that are not experiments (exploration: a stand-alone comparison until it
-# has the learned-belief rows that need the suite's runs)
-_NOT_EXPERIMENTS = ("runner", "records", "tables", "measures", "exploration")
+# modules of this package that are not experiments
+_NOT_EXPERIMENTS = ("runner", "records", "tables", "measures")
 
 
 def register_experiment(name: str, analyse: Callable[..., Analysis]) -> None:

@@ -1,250 +1,479 @@
-"""Exploration read by the ideal observer: random against information-seeking interactions.
+"""Exploration that reveals friction and mass fastest (issue 35, beyond the paper).
 
-``python -m densephys.experiments.exploration [objects=30] [steps=8] [seed=2000] [candidates=16]
-[samples=16] [stride=2] [out=results/cpu] [cache=runs/experiments/exploration]``
+``python -m densephys.evaluate experiment=exploration`` (settings: ``conf/experiment/exploration.yaml``).
 
-Each trial is one object of a novel shape (the test split), with friction and mass drawn from the
-30 x 30 grid (``env=slide_collide``, one object, no camera), explored for ``steps`` interactions
-twice from the same start: by the paper's balanced-random policy
-(:class:`~densephys.policies.BalancedRandomPolicy`) and by the information-seeking choice
-(:class:`~densephys.policies.InformationSeekingPolicy`: ``candidates`` interactions scored under
-``samples`` belief samples). Both are read by the :class:`~densephys.analysis.observer.IdealObserver`
-(one-pixel, 3-degree camera noise). Per step: the posterior's D_err (the paper's formula) and its
-median's |bin error|, friction and mass, averaged over the trials with the standard error.
+Each trial is one object of a novel shape (the test split) with friction and mass drawn from the
+30 x 30 grid, in the run's env with its camera (one object), explored for ``steps`` interactions
+from the same start by
 
-Trial ``i`` depends on ``seed + i`` and the settings alone; each is kept as it finishes in
-``<cache>/trials-<settings hash>.pt``, so a stopped run resumes at its first missing trial.
-Writes ``<out>/exploration.{md,json,png}``.
+- ``random``: the paper's balanced-random policy (:class:`~densephys.policies.BalancedRandomPolicy`);
+- ``information``: the information-seeking choice under the ideal observer's belief
+  (:class:`~densephys.policies.InformationSeekingPolicy`: ``candidates`` interactions scored by
+  the expected information gain of their outcomes under ``samples`` belief samples, simulated);
+- ``information_learned``: the same choice under the learned belief of each trained run (the
+  30-way decoders' posterior read from R_p at the current step,
+  :class:`~densephys.analysis.learned_belief.LearnedBelief`; the product of the friction and mass
+  marginals), one exploration per training seed.
 
-Not built yet (see the issue): the rows read by R_p's decoders (the learned belief), and the
-downstream effect on the novel task and slide to target; this is not yet an
-``experiment=exploration`` of the evaluation suite.
+Readers, per step ``k = 0..steps``: the :class:`~densephys.analysis.observer.IdealObserver`
+(one-pixel, 3-degree camera noise; it reads ``random`` and ``information``) and each run's
+decoders (they read all three; the decoders of step ``k`` are fit on R_p at step ``k`` of the
+run's training sequences, the probe's sequences and C, the last fitted step beyond the
+sequences' length). The rows: D_err (the paper's formula, the posterior as p) of friction and
+mass per step, mean and standard error over the objects (the R_p rows also mean ± std over the
+training seeds).
+
+Downstream (``downstream``; :mod:`densephys.experiments.novel_task`'s cube hit): in each trial,
+the object where the exploration left it after 3 information-seeking interactions, and after 3
+and 7 random ones; the property estimate of each reader there (the posterior mean) chooses the
+cube hit, scored with the true properties; the true properties' search is the reference.
+
+Trial ``i`` depends on ``seed + i``, the settings, the runs and the code alone; each is kept as it
+finishes (:func:`~densephys.experiments.records.trial_cache`), so a stopped run resumes at its
+first missing trial. Writes ``<results_dir>/<scale>/exploration.{md,json,png}``.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from omegaconf import DictConfig, OmegaConf
 
-from densephys.analysis.observer import Belief, IdealObserver, ObserverConfig, most_informative, motion_of, task_simulator
-from densephys.io import console
+from densephys import keys
+from densephys.analysis.observer import Belief, IdealObserver, ObserverConfig, motion_of, task_simulator
+from densephys.envs.properties import FRICTION_GRID, MASS_GRID
+from densephys.experiments import Analysis, ExperimentError, RunResult, log, register_experiment
+from densephys.experiments.records import trial_cache
 
-__all__ = ["SETTINGS", "run_trial", "run", "main"]
+__all__ = ["ROWS", "fit_step_decoders", "explore", "run_trial", "tabulate", "analyse"]
 
-SETTINGS = {"objects": 30, "steps": 8, "seed": 2000, "candidates": 16, "samples": 16, "stride": 2,
-            "out": "results/cpu", "cache": "runs/experiments/exploration"}
-POLICIES = ("random", "information")
-LABELS = {"random": "balanced random (the paper)", "information": "information-seeking"}
-
-
-_log = console("densephys.exploration")
-
-
-def _random_action(policy, task, counts: torch.Tensor) -> dict:
-    """The balanced-random policy's next action for the task's object 0."""
-    from tensordict import TensorDict
-
-    from densephys import keys
-
-    c = task.cfg
-    td = TensorDict({keys.OBJECT_POSE: torch.as_tensor(task.object_poses()),
-                     keys.INTERACTION_COUNTS: counts.clone(),
-                     keys.SEGMENTATION: torch.zeros(c.resolution, c.resolution, dtype=torch.int64)}, batch_size=[])
-    policy(td)
-    return {name: int(td.get(("action", name))) for name in ("type", "object", "direction", "speed", "side")}
+SETTINGS = ("objects", "steps", "seed", "candidates", "samples", "stride", "downstream")
+ROWS = {  # table row: (exploration, reader)
+    "random": ("random", "ideal"),
+    "information": ("information", "ideal"),
+    "learned_random": ("random", "learned"),
+    "learned_information": ("information_learned", "learned"),
+    "learned_reads_information": ("information", "learned"),
+}
+LABELS = {"random": "balanced random, read by the ideal observer",
+          "information": "information-seeking (ideal observer), read by the ideal observer",
+          "learned_random": "balanced random, read by R_p's decoders",
+          "learned_information": "information-seeking (R_p's belief), read by R_p's decoders",
+          "learned_reads_information": "information-seeking (ideal observer), read by R_p's decoders"}
+DOWNSTREAM = (("information", 3), ("random", 3), ("random", 7))  # (exploration, interactions) of the novel task
 
 
-def run_trial(task, choose: str, steps: int, seed: int, settings: dict) -> dict:
-    """One object (episode ``seed``) explored ``steps`` times by ``choose`` (``random`` or
-    ``information``), read by the ideal observer: per-step D_err and median error, the actions."""
-    from densephys import actions as A
-    from densephys.policies import BalancedRandomPolicy, InformationSeekingPolicy
-
-    task.reset(seed=seed)
-    phys = task.physics()
-    truth = (int(phys["friction_bin"][0]), int(phys["mass_bin"][0]))
-    rng = np.random.default_rng(seed)
-    config = ObserverConfig(stride=int(settings["stride"]))
-    observer = IdealObserver(task_simulator(task), config, rng=rng)
-    rand = BalancedRandomPolicy(task.cfg, seed=seed)
-    info = InformationSeekingPolicy(task, config, num_candidates=int(settings["candidates"]),
-                                    num_samples=int(settings["samples"]), seed=seed)
-    counts = torch.zeros(A.NUM_TYPES, task.cfg.max_objects, dtype=torch.int64)
-    d_err = [observer.belief.d_err(*truth)]
-    median = [observer.belief.median_error(*truth)]
-    actions, seconds = [], []
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        if choose == "random":
-            action = _random_action(rand, task, counts)
-        else:
-            cands = info.candidates(torch.as_tensor(task.object_poses()[0, :2]))
-            best, _ = most_informative(observer.belief, cands, observer.simulate, config.scale, rng, info.num_samples)
-            action = cands[best]
-        predicted = observer.predict(action)
-        seconds.append(time.perf_counter() - t0)
-        before = task.object_poses()[0].copy()
-        task.run_interaction(task.parse_action(action))
-        counts[action["type"], 0] += 1
-        observer.update(predicted, observer.observe(motion_of(before, task.object_poses()[0])))
-        d_err.append(observer.belief.d_err(*truth))
-        median.append(observer.belief.median_error(*truth))
-        actions.append(action)
-    return {"truth": truth, "d_err": d_err, "median": median, "actions": actions, "choose_seconds": seconds,
-            "left_workspace": bool(task.out_of_workspace())}
-
-
-def _check(settings: dict) -> dict:
-    out = dict(SETTINGS)
-    for k, v in settings.items():
-        if k not in SETTINGS:
-            raise ValueError(f"unknown setting {k!r}: expected one of {sorted(SETTINGS)}")
-        out[k] = v
+def _params(exp: DictConfig, scale: str) -> dict:
+    """The trial settings, with the scale's entry of ``by_scale`` merged in, checked."""
+    p = {k: exp[k] for k in SETTINGS}
+    p.update(OmegaConf.to_container(exp.by_scale, resolve=True).get(scale) or {})
     for k in ("objects", "steps", "candidates", "samples", "stride"):
-        try:
-            out[k] = int(out[k])
-        except (TypeError, ValueError):
-            raise ValueError(f"{k} must be an integer, got {out[k]!r}") from None
-        if out[k] < 1:
-            raise ValueError(f"{k} must be >= 1, got {out[k]}")
-    out["seed"] = int(out["seed"])
-    ObserverConfig(stride=out["stride"])  # checks the stride's range
+        if isinstance(p[k], bool) or not isinstance(p[k], int) or p[k] < 1:
+            raise ExperimentError(f"experiment.{k}={p[k]!r}: expected an integer >= 1")
+    try:
+        ObserverConfig(stride=p["stride"])
+    except ValueError as e:
+        raise ExperimentError(f"experiment.stride={p['stride']!r}: {e}") from None
+    return p
+
+
+# ---------------------------------------------------------------------- the learned belief
+def fit_step_decoders(run: RunResult, steps: int):
+    """The run's model and its friction and mass decoders on R_p at every step ``0..steps`` its
+    training sequences have (the probe's sequences, pool and C): a
+    :class:`~densephys.analysis.learned_belief.LearnedBelief`."""
+    from densephys.analysis.learned_belief import LearnedBelief
+    from densephys.analysis.probes import fit_property_decoders
+    from densephys.data.sequences import load_sequences
+    from densephys.data.splits import collect_splits, dataset_path
+    from densephys.training.folders import load_trained_model
+    from densephys.training.validation import extract_representations
+
+    t0 = time.perf_counter()
+    model = load_trained_model(run.folder)
+    if not dataset_path(run.cfg, "train").exists():
+        collect_splits(run.cfg, progress=False)
+    n = run.cfg.probe.train_sequences
+    data = load_sequences(dataset_path(run.cfg, "train"), max_sequences=None if n is None else int(n))
+    reps = extract_representations(model, data, pool=int(run.cfg.probe.pool))
+    labels = {prop: reps[f"{prop}_bin"] for prop in ("friction", "mass")}
+    decoders = {k: fit_property_decoders(reps["R_p"][:, k], labels, C=float(run.cfg.probe.C),
+                                         workers=torch.get_num_threads())
+                for k in range(min(steps, data.steps - 1) + 1)}
+    log(f"exploration: decoders of {run.env}/{run.model}/seed {run.seed} at steps 0..{max(decoders)} "
+        f"({time.perf_counter() - t0:.0f} s)")
+    return LearnedBelief(model, decoders, pool=int(run.cfg.probe.pool), action_dim=int(data.action.shape[-1]))
+
+
+def _mean(belief: Belief) -> dict[str, float]:
+    """The posterior mean friction and mass (grid units)."""
+    pf, pm = belief.marginals()
+    return {"friction": float(pf @ FRICTION_GRID), "mass": float(pm @ MASS_GRID)}
+
+
+def _with_state(td, state):
+    out = td.clone(False)
+    if state is not None:
+        out.set(keys.MODEL_STATE, state)
     return out
 
 
-def TrialCacheOf(settings: dict):
-    """The trial cache of these settings (``<cache>/trials-<hash of the settings>.pt``)."""
-    from densephys.experiments.records import TrialCache
+# ---------------------------------------------------------------------- one exploration
+class _Readings:
+    """Per-step D_err, median error and posterior mean of each reader of one exploration."""
 
-    s = _check(settings)
-    key = {k: s[k] for k in ("objects", "steps", "seed", "candidates", "samples", "stride")}
-    tag = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
-    return TrialCache(Path(s["cache"]) / f"trials-{tag}.pt", key)
+    def __init__(self, truth):
+        self.truth, self.out = truth, {}
 
-
-def run(settings: dict | None = None, progress: bool = True) -> dict:
-    """Run (or resume) the comparison; returns the table written to ``<out>/exploration.json``."""
-    from tqdm import tqdm
-
-    from densephys.envs import load_env_config
-    from densephys.envs.task import DensePhysTask
-
-    s = _check(settings or {})
-    cache = TrialCacheOf(s)
-    task = DensePhysTask(task_config=load_env_config("slide_collide", shape_split="test"), obs_mode="none")
-    t0 = time.perf_counter()
-    try:
-        for i in tqdm(range(s["objects"]), desc="exploration trials", disable=not progress):
-            if i in cache.records:
-                continue
-            cache.put(i, {c: run_trial(task, c, s["steps"], s["seed"] + i, s) for c in POLICIES})
-    finally:
-        task.close()
-    table = tabulate([cache.records[i] for i in range(s["objects"])], s)
-    table["wall_seconds_this_run"] = time.perf_counter() - t0
-    write(table, Path(s["out"]))
-    return table
+    def add(self, reader, belief: Belief) -> None:
+        r = self.out.setdefault(reader, {"d_err": [], "median": [], "mean": []})
+        r["d_err"].append(belief.d_err(*self.truth))
+        r["median"].append(belief.median_error(*self.truth))
+        r["mean"].append(_mean(belief))
 
 
-def tabulate(trials: list[dict], settings: dict) -> dict:
-    """Per policy and step: mean and standard error over the trials of D_err and the median's
-    error (friction, mass); the mean seconds to choose and predict one step."""
-    rows = {}
-    for c in POLICIES:
-        d = np.array([t[c]["d_err"] for t in trials])  # [n, steps + 1, 2]
-        med = np.array([t[c]["median"] for t in trials])
-        n = len(trials)
-        rows[c] = {"d_err_mean": d.mean(0).tolist(), "d_err_se": (d.std(0, ddof=1) / math.sqrt(n)).tolist() if n > 1 else None,
-                   "median_mean": med.mean(0).tolist(),
-                   "choose_seconds": float(np.mean([x for t in trials for x in t[c]["choose_seconds"]])),
-                   "left_workspace": int(sum(t[c]["left_workspace"] for t in trials))}
-    return {"settings": settings, "trials": len(trials), "rows": rows}
+def _choose(kind: str, td, rand, info, observer, beliefs: dict) -> dict:
+    """The next action of exploration ``kind`` (written into ``td``), as an action dict."""
+    from densephys.policies.information import write_action
+
+    if kind == "random":
+        rand(td)
+        return {name: int(td.get((keys.ACTION, name))) for name in ("type", "object", "direction", "speed", "side")}
+    belief = observer.belief if kind == "information" else next(iter(beliefs.values()))
+    cands = info.candidates(td.get(keys.OBJECT_POSE)[0, :2])
+    action = cands[info.choose(belief, cands)]
+    write_action(td, action, info.task.cfg.max_objects)
+    return action
+
+
+def explore(env, kind: str, p: dict, seed: int, learned: dict) -> dict:
+    """One exploration ``kind`` (module docs) of episode ``seed`` for ``p["steps"]`` interactions,
+    read at every step by the ideal observer (not for ``information_learned``) and by every
+    ``learned`` reader (``{training seed: LearnedBelief}``): ``{"readings": {reader: {"d_err",
+    "median", "mean"}}, "poses", "actions", "choose_seconds", "left_workspace"}``."""
+    from torchrl.envs.utils import step_mdp
+
+    from densephys.policies import BalancedRandomPolicy, InformationSeekingPolicy
+
+    task = env.task
+    env.set_seed(seed)
+    td = env.reset()
+    phys = task.physics()
+    rd = _Readings((int(phys["friction_bin"][0]), int(phys["mass_bin"][0])))
+    config = ObserverConfig(stride=int(p["stride"]))
+    rng = np.random.default_rng(seed)
+    observer = None if kind == "information_learned" else IdealObserver(task_simulator(task), config, rng=rng)
+    info = InformationSeekingPolicy(task, config, num_candidates=int(p["candidates"]), num_samples=int(p["samples"]),
+                                    seed=seed)
+    rand, states = BalancedRandomPolicy(task.cfg, seed=seed), {s: None for s in learned}
+    poses, actions, seconds = [], [], []
+    for k in range(int(p["steps"]) + 1):
+        poses.append(task.object_poses()[0].astype(np.float64).tolist())
+        beliefs = {s: r.read(_with_state(td, states[s]), k) for s, r in learned.items()}
+        for s, b in beliefs.items():
+            rd.add(s, b)
+        if observer is not None:
+            rd.add("ideal", observer.belief)
+        if k == int(p["steps"]):
+            break
+        t0 = time.perf_counter()
+        actions.append(_choose(kind, td, rand, info, observer, beliefs))
+        predicted = None if observer is None else observer.predict(actions[-1])
+        seconds.append(time.perf_counter() - t0)
+        for s, r in learned.items():
+            states[s] = r.advance(_with_state(td, states[s])).get((keys.NEXT, keys.MODEL_STATE))
+        before = task.object_poses()[0].copy()
+        td = step_mdp(env.step(td))
+        if observer is not None:
+            observer.update(predicted, observer.observe(motion_of(before, task.object_poses()[0])))
+    return {"readings": rd.out, "poses": poses, "actions": actions, "choose_seconds": seconds,
+            "left_workspace": bool(task.out_of_workspace()),
+            "truth": {"friction_bin": rd.truth[0], "mass_bin": rd.truth[1], "friction": float(phys["friction"][0]),
+                      "mass": float(phys["mass"][0]), "shape_id": int(phys["shape_id"][0])}}
+
+
+def run_trial(env, p: dict, seed: int, learned: dict, hit_task=None, trange=None) -> dict:
+    """Every exploration of trial ``seed``: ``{"truth", "random", "information",
+    "information_learned": {training seed: ...}, "downstream"}`` (each as :func:`explore`)."""
+    rec = {"random": explore(env, "random", p, seed, learned), "information": explore(env, "information", p, seed, learned),
+           "information_learned": {s: explore(env, "information_learned", p, seed, {s: r}) for s, r in learned.items()}}
+    rec["truth"] = rec["random"].pop("truth")
+    rec["information"].pop("truth")
+    for r in rec["information_learned"].values():
+        r.pop("truth")
+    rec["downstream"] = None if hit_task is None else downstream(hit_task, rec, seed, trange)
+    return rec
+
+
+# ---------------------------------------------------------------------- downstream: the novel task
+def _downstream_points(rec: dict) -> list[tuple[str, int, str, list, dict]]:
+    """``(exploration, k, reader, pose, estimate)`` of every downstream point of a trial (:data:`DOWNSTREAM`;
+    ``k`` clipped to the trial's steps): the ideal observer on its own explorations, each run's
+    decoders on random and on its own information-seeking exploration."""
+    steps = len(rec["random"]["poses"]) - 1
+    out = []
+    for kind, k in DOWNSTREAM:
+        k = min(k, steps)
+        explorations = {"ideal": rec[kind]} if kind == "random" else {"ideal": rec["information"]}
+        for s, r in rec["information_learned"].items():
+            explorations[s] = rec["random"] if kind == "random" else r
+        for reader, e in explorations.items():
+            out.append((kind, k, reader, e["poses"][k], e["readings"][reader]["mean"][k]))
+    return out
+
+
+def downstream(hit_task, rec: dict, seed: int, trange) -> list[dict]:
+    """The novel task at every downstream point of a trial: the object placed where that
+    exploration left it, the target ``U(trange)`` m north of it (the same offset for every point),
+    the hit chosen with the reader's posterior mean, scored with the true properties; beside it the
+    hit chosen with the true properties (the reference)."""
+    from densephys.experiments.novel_task import _Trial
+
+    truth = rec["truth"]
+    offset = np.array([0.0, np.random.default_rng(seed).uniform(*trange)])
+    groups: dict[tuple, list] = {}
+    for point in _downstream_points(rec):
+        groups.setdefault(tuple(np.round(point[3], 9)), []).append(point)
+    out = []
+    for points in groups.values():  # one placement and one cache of searches per pose
+        pose = np.asarray(points[0][3], np.float64)
+        hit_task.place(truth["shape_id"], pose, truth["mass"], truth["friction"])
+        t = _Trial(hit_task, pose[:2] + offset)
+        for kind, k, reader, _, est in points:
+            out.append({"exploration": kind, "k": k, "reader": reader, "estimate": est,
+                        "error_m": t.error(est["mass"], est["friction"]), "true_error_m": t.error(None, None)})
+    return out
+
+
+# ---------------------------------------------------------------------- tables
+def _curves(trials: list[dict], row: str, seeds: list[int], field: str = "d_err") -> dict[int | str, np.ndarray]:
+    """``{reader: [n trials, steps + 1, 2]}`` of a row: ``"ideal"``, or each training seed."""
+    kind, reader = ROWS[row]
+    if reader == "ideal":
+        return {"ideal": np.array([t[kind]["readings"]["ideal"][field] for t in trials], np.float64)}
+    pick = (lambda t, s: t["information_learned"][s]) if kind == "information_learned" else (lambda t, s: t[kind])
+    return {s: np.array([pick(t, s)["readings"][s][field] for t in trials], np.float64) for s in seeds}
+
+
+def _row(trials: list[dict], row: str, seeds: list[int]) -> dict:
+    """Mean over the objects (the seeds' mean per object for R_p rows), its standard error over the
+    objects, the std of the seeds' means; the mean seconds of one choice."""
+    curves = _curves(trials, row, seeds)
+    per_trial = np.mean(list(curves.values()), axis=0)  # [n, K, 2]
+    n = per_trial.shape[0]
+    seed_means = np.array([c.mean(0) for c in curves.values()])
+    kind = ROWS[row][0]
+    if kind == "information_learned":
+        secs = [x for t in trials for e in t[kind].values() for x in e["choose_seconds"]]
+    else:
+        secs = [x for t in trials for x in t[kind]["choose_seconds"]]
+    median = np.mean(list(_curves(trials, row, seeds, "median").values()), axis=0).mean(0)
+    return {"name": row, "label": LABELS[row], "d_err_mean": per_trial.mean(0).tolist(),
+            "d_err_se": (per_trial.std(0, ddof=1) / np.sqrt(n)).tolist() if n > 1 else None,
+            "d_err_seed_std": seed_means.std(0, ddof=1).tolist() if len(seed_means) > 1 else None,
+            "seeds": [s for s in curves if s != "ideal"], "median_mean": median.tolist(),
+            "choose_seconds": float(np.mean(secs)) if secs else None}
+
+
+def paired_gap(trials: list[dict], a: str, b: str, step: int, seeds: list[int]) -> dict:
+    """Row ``b``'s D_err minus row ``a``'s at ``step``, per object (the seeds' mean), friction and
+    mass: ``{"mean": [2], "se": [2] or None, "n"}`` (positive: ``a`` lower)."""
+    da = np.mean(list(_curves(trials, a, seeds).values()), axis=0)[:, step]
+    db = np.mean(list(_curves(trials, b, seeds).values()), axis=0)[:, step]
+    g = db - da
+    n = len(g)
+    return {"mean": g.mean(0).tolist(), "se": (g.std(0, ddof=1) / np.sqrt(n)).tolist() if n > 1 else None, "n": n}
+
+
+def _downstream_rows(trials: list[dict]) -> list[dict]:
+    """Mean distance to the target (m) per (reader kind, exploration, k), with the true-properties
+    reference at the same poses; the R_p rows pool the seeds."""
+    groups: dict[tuple, dict[str, list]] = {}
+    for t in trials:
+        for d in t.get("downstream") or []:
+            key = ("ideal" if d["reader"] == "ideal" else "learned", d["exploration"], d["k"])
+            g = groups.setdefault(key, {"error": [], "true": []})
+            g["error"].append(d["error_m"])
+            g["true"].append(d["true_error_m"])
+    rows = []
+    for (reader, kind, k), g in groups.items():
+        e, n = np.array(g["error"]), len(g["error"])
+        rows.append({"reader": reader, "exploration": kind, "k": k, "error_m": float(e.mean()),
+                     "se_m": float(e.std(ddof=1) / np.sqrt(n)) if n > 1 else None, "n": n,
+                     "true_properties_m": float(np.mean(g["true"]))})
+    return rows
+
+
+def tabulate(trials: list[dict], seeds: list[int]) -> dict:
+    """Every row (:data:`ROWS`), the paired gaps the targets judge, the downstream rows."""
+    steps = len(trials[0]["random"]["poses"]) - 1
+    at = min(4, steps)
+    return {"trials": len(trials), "steps": steps, "rows": {name: _row(trials, name, seeds) for name in ROWS},
+            "paired_at_step": at,
+            "learned_gap": paired_gap(trials, "learned_information", "learned_random", at, seeds),
+            "learned_reads_information_gap": paired_gap(trials, "learned_reads_information", "learned_random", at, seeds),
+            "ideal_gap": paired_gap(trials, "information", "random", at, seeds),
+            "downstream": _downstream_rows(trials),
+            "left_workspace": {k: int(sum(bool(t[k]["left_workspace"]) for t in trials)) for k in ("random", "information")}}
 
 
 def _first_step_reaching(curve: np.ndarray, level: np.ndarray) -> list[int | None]:
-    out = []
-    for p in range(2):
-        hit = [k for k in range(len(curve)) if curve[k, p] <= level[p]]
-        out.append(hit[0] if hit else None)
+    return [next((k for k in range(len(curve)) if curve[k, p] <= level[p]), None) for p in range(2)]
+
+
+def _verdict(g: dict, p: int) -> str:
+    if g["se"] is None:
+        return f"{g['mean'][p]:+.2f} (spread unknown: one object)"
+    m, se = g["mean"][p], g["se"][p]
+    word = "below by more than 2 SE" if m > 2 * se else "above by more than 2 SE" if m < -2 * se else "within 2 SE"
+    return f"{m:+.2f} ± {se:.2f}, {word}"
+
+
+def _targets(t: dict) -> list[str]:
+    rows, steps, at = t["rows"], t["steps"], t["paired_at_step"]
+    rnd, inf = np.array(rows["random"]["d_err_mean"]), np.array(rows["information"]["d_err_mean"])
+    reach = _first_step_reaching(inf, rnd[-1])
+    out = [f"- information-seeking (ideal observer) reaches random's D_err after {steps} interactions "
+           f"({rnd[-1, 0]:.2f} / {rnd[-1, 1]:.2f}) after 3 or fewer: friction after {reach[0]}, mass after {reach[1]}: "
+           + ("**yes**" if all(r is not None and r <= 3 for r in reach) else "**no**")]
+    for gap, label in (("learned_gap", "information-seeking with R_p's belief"),
+                       ("learned_reads_information_gap", "the ideal observer's information-seeking interactions")):
+        g = t[gap]
+        out.append(f"- R_p's D_err at step {at} after {label} below random exploration's by more than 2 SE "
+                   f"(paired over {g['n']} objects; friction / mass gap {_verdict(g, 0)} / {_verdict(g, 1)}): "
+                   + ("**yes**" if g["se"] and all(g["mean"][p] > 2 * g["se"][p] for p in range(2)) else "**no**"))
+    secs = {n: rows[n]["choose_seconds"] for n in ("information", "learned_information")}
+    out.append("- one information-seeking step <= 5 s (mean, this run): ideal observer "
+               f"{secs['information']:.2f} s (choice + the prediction of every hypothesis), R_p's belief "
+               f"{secs['learned_information']:.2f} s (choice): "
+               + ("**yes**" if max(secs.values()) <= 5 else "**no**"))
+    down = {(d["reader"], d["exploration"], d["k"]): d for d in t["downstream"]}
+    for reader in ("ideal", "learned"):
+        info = next((d for (r, e, _), d in down.items() if r == reader and e == "information"), None)
+        rand = sorted((d for (r, e, _), d in down.items() if r == reader and e == "random"), key=lambda d: d["k"])
+        if info and rand:
+            out.append(f"- novel task, {'ideal observer' if reader == 'ideal' else 'R_p'}: after {info['k']} "
+                       f"information-seeking interactions {info['error_m']:.4f} m, no worse than after {rand[-1]['k']} "
+                       f"random ones ({rand[-1]['error_m']:.4f} m): " + ("**yes**" if info["error_m"] <= rand[-1]["error_m"]
+                                                                       else "**no**"))
     return out
 
 
-def write(table: dict, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "exploration.json").write_text(json.dumps(table, indent=2))
-    s, rows = table["settings"], table["rows"]
-    steps = s["steps"]
-    lines = [f"# Exploration read by the ideal observer ({table['trials']} novel-shape objects, {steps} interactions)", "",
-             "D_err of the ideal observer's posterior (friction / mass, mean ± standard error over the objects) "
-             "after k interactions; at k = 0 the uniform prior.", "",
-             "| policy | " + " | ".join(f"k={k}" for k in range(steps + 1)) + " | s per step |",
+def _cell(m, se, k: int) -> str:
+    return f"{m[k, 0]:.2f} / {m[k, 1]:.2f}" + (f" (±{se[k, 0]:.2f} / {se[k, 1]:.2f})" if se is not None else "")
+
+
+def _lines(t: dict) -> list[str]:
+    steps = t["steps"]
+    lines = ["| exploration, read by | " + " | ".join(f"k={k}" for k in range(steps + 1)) + " | s per choice |",
              "|---|" + "---|" * (steps + 2)]
-    for c in POLICIES:
-        r = rows[c]
-        m, se = np.array(r["d_err_mean"]), np.array(r["d_err_se"]) if r["d_err_se"] else None
-        cells = [f"{m[k, 0]:.2f} / {m[k, 1]:.2f}" + (f" (±{se[k, 0]:.2f} / {se[k, 1]:.2f})" if se is not None else "")
-                 for k in range(steps + 1)]
-        lines.append(f"| {LABELS[c]} | " + " | ".join(cells) + f" | {r['choose_seconds']:.2f} |")
-    rnd, inf = np.array(rows["random"]["d_err_mean"]), np.array(rows["information"]["d_err_mean"])
-    reach = _first_step_reaching(inf, rnd[-1])
-    lines += ["", f"Random exploration's D_err after {steps} interactions ({rnd[-1, 0]:.2f} / {rnd[-1, 1]:.2f}) is "
-              f"reached by information-seeking after {reach[0]} (friction) / {reach[1]} (mass) interactions "
-              "(None: not within the budget).",
-              "", f"Settings: {json.dumps(s)}. Command: `python -m densephys.experiments.exploration "
-              + " ".join(f"{k}={v}" for k, v in s.items() if k in ('objects', 'steps', 'seed', 'candidates', 'samples', 'stride'))
-              + "`.", "", "![exploration](exploration.png)", ""]
-    (out / "exploration.md").write_text("\n".join(lines))
-    _plot(out / "exploration.png", rows, steps)
-    _log(f"wrote {out / 'exploration.md'}")
-    print("\n".join(lines[4:4 + 2 + len(POLICIES)]), flush=True)
+    for name, r in t["rows"].items():
+        m, se = np.array(r["d_err_mean"]), (np.array(r["d_err_se"]) if r["d_err_se"] else None)
+        secs = "–" if r["choose_seconds"] is None or name == "learned_reads_information" else f"{r['choose_seconds']:.2f}"
+        lines.append(f"| {r['label']} | " + " | ".join(_cell(m, se, k) for k in range(steps + 1)) + f" | {secs} |")
+    if t["downstream"]:
+        lines += ["", "| novel task: reader | exploration | interactions | distance to target (m) | "
+                  "true properties at the same poses (m) |", "|---|---|---|---|---|"]
+        for d in sorted(t["downstream"], key=lambda d: (d["reader"], d["exploration"] != "information", d["k"])):
+            se = f" ± {d['se_m']:.4f}" if d["se_m"] is not None else ""
+            lines.append(f"| {'ideal observer' if d['reader'] == 'ideal' else 'R_p decoders'} | {d['exploration']} | "
+                         f"{d['k']} | {d['error_m']:.4f}{se} | {d['true_properties_m']:.4f} |")
+    return lines
 
 
-def _plot(path: Path, rows: dict, steps: int) -> None:
-    import matplotlib
+def _notes(t: dict, p: dict, trange) -> list[str]:
+    notes = [f"{t['trials']} objects of novel shapes with grid properties, {t['steps']} interactions each. D_err "
+             "(friction / mass, 30 bins; the paper's formula with the posterior as p) after k interactions, mean "
+             "(± standard error) over the objects; at k = 0 the ideal observer's uniform prior (R_p's decoders read "
+             "the first frame). R_p rows: the mean over the training seeds per object "
+             f"(seeds {t['rows']['learned_random']['seeds']}; std of the seeds' means in the JSON). The learned belief "
+             "is the product of the friction and mass decoders' class probabilities (two separate 30-way "
+             "classifiers: they give no joint). Information-seeking: "
+             f"{p['candidates']} candidate interactions x {p['samples']} belief samples per step; the ideal observer "
+             f"simulates every {p['stride']}-th bin and interpolates; camera noise one pixel, 3 degrees.", ""]
+    if t["downstream"]:
+        notes += [f"Novel task: the cube hit (novel_task's 11 x 11 search) chosen with the reader's posterior mean where "
+                  f"that exploration left the object, target {trange[0]:.3f}-{trange[1]:.3f} m north of it (the same "
+                  "offset for every point of a trial), scored with the true properties.", ""]
+    return notes
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
-    ks = np.arange(steps + 1)
-    for c in POLICIES:
-        m = np.array(rows[c]["d_err_mean"])
-        se = np.array(rows[c]["d_err_se"]) if rows[c]["d_err_se"] else np.zeros_like(m)
+def _plot(out_dir: Path, name: str, t: dict) -> Path:
+    """D_err per step, friction and mass (mean ± 2 SE over the objects), one line per row."""
+    from densephys.training.pictures import pyplot
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    ks = np.arange(t["steps"] + 1)
+    for i, (row, r) in enumerate(t["rows"].items()):
+        m = np.array(r["d_err_mean"])
+        se = np.array(r["d_err_se"]) if r["d_err_se"] else np.zeros_like(m)
+        style = "-" if ROWS[row][1] == "ideal" else "--"
         for p, ax in enumerate(axes):
-            ax.errorbar(ks, m[:, p], yerr=2 * se[:, p], marker="o", ms=3, capsize=2, label=LABELS[c])
-    for p, (ax, name) in enumerate(zip(axes, ("friction", "mass"))):
-        ax.set_title(f"{name}: ideal observer's D_err", fontsize=9)
-        ax.set_xlabel("interactions")
+            ax.errorbar(ks + 0.04 * (i - 2), m[:, p], yerr=2 * se[:, p], ls=style, marker="o", ms=3, capsize=2,
+                        color=f"C{i}", label=r["label"])
+    for ax, prop in zip(axes, ("friction", "mass")):
         ax.axhline(7.5, ls=":", color="grey", lw=0.8)
+        ax.set_title(f"{prop}: D_err of the posterior (mean ± 2 SE over {t['trials']} objects)", fontsize=9)
+        ax.set_xlabel("interactions")
+        ax.set_ylabel("D_err (bins)")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    path = out_dir / f"{name}.png"
+    fig.savefig(path, dpi=100)
     plt.close(fig)
+    return path
 
 
-def main(argv: list[str] | None = None) -> None:
-    args = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in args):
-        print(__doc__)
-        return
-    settings = {}
-    for a in args:
-        if "=" not in a:
-            raise SystemExit(f"ERROR: expected key=value, got {a!r} (keys: {sorted(SETTINGS)})")
-        k, v = a.split("=", 1)
-        settings[k] = v
+# ---------------------------------------------------------------------- the experiment
+def _task_config(run: RunResult):
+    from densephys.envs import TaskConfig
+
+    task = OmegaConf.to_container(run.cfg.env.task, resolve=True)
+    task.update(shape_split="test")
+    return TaskConfig.from_dict(task)
+
+
+def _run_trials(exp: DictConfig, results: list[RunResult], p: dict, env, hit_task, trange) -> list[dict]:
+    """Every trial, from the trial cache or run (the decoders fitted once, only if one is missing)."""
+    cache = trial_cache(exp, results, "all", {**p, "target_range": trange})
+    learned, t0 = None, time.perf_counter()
+    for i in range(int(p["objects"])):
+        if i in cache:
+            continue
+        if learned is None:
+            learned = {r.seed: fit_step_decoders(r, int(p["steps"])) for r in results}
+        cache.put(i, run_trial(env, p, int(p["seed"]) + i, learned, hit_task, trange))
+        log(f"exploration: trial {i + 1}/{p['objects']} ({time.perf_counter() - t0:.0f} s)")
+    return [cache[i] for i in range(int(p["objects"]))]
+
+
+def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: list[int]) -> Analysis:
+    from densephys.envs import DensePhysEnv
+    from densephys.envs.novel_task import CubeHitTask
+    from densephys.experiments.novel_task import _first_test_shape, measure_target_range
+
+    p = _params(exp, str(results[0].cfg.scale.name))
+    for r in results:
+        if (r.env, r.model) != ("slide_collide", "densephysnet"):
+            raise ExperimentError(f"exploration reads slide_collide DensePhysNet runs, got {r.env}/{r.model}")
+    t_start = time.perf_counter()
+    env = DensePhysEnv(_task_config(results[0]), max_steps=None)
+    hit_task = CubeHitTask(task_config=env.config, obs_mode="none") if p["downstream"] else None
     try:
-        run(settings)
-    except ValueError as e:
-        raise SystemExit(f"ERROR: {e}") from None
+        trange = measure_target_range(hit_task, _first_test_shape(env.config)) if hit_task else None
+        trials = _run_trials(exp, results, p, env, hit_task, trange)
+    finally:
+        env.close()
+        if hit_task is not None:
+            hit_task.close()
+    t = tabulate(trials, sorted(r.seed for r in results))
+    t.update(settings=p, target_range_m=trange, seconds=time.perf_counter() - t_start)
+    figures = {"exploration": _plot(out_dir, exp.name, t)}
+    return Analysis(t, _targets(t), _lines(t), _notes(t, p, trange), figures)
 
 
-if __name__ == "__main__":
-    main()
+register_experiment("exploration", analyse)
