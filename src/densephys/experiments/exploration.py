@@ -153,7 +153,8 @@ def explore(env, kind: str, p: dict, seed: int, learned: dict) -> dict:
     """One exploration ``kind`` (module docs) of episode ``seed`` for ``p["steps"]`` interactions,
     read at every step by the ideal observer (not for ``information_learned``) and by every
     ``learned`` reader (``{training seed: LearnedBelief}``): ``{"readings": {reader: {"d_err",
-    "median", "mean"}}, "poses", "actions", "choose_seconds", "left_workspace"}``."""
+    "median", "mean"}}, "poses", "actions", "seconds": {"choose", "predict", "read"} per step,
+    "left_workspace", "truth"}``."""
     from torchrl.envs.utils import step_mdp
 
     from densephys.policies import BalancedRandomPolicy, InformationSeekingPolicy
@@ -169,10 +170,12 @@ def explore(env, kind: str, p: dict, seed: int, learned: dict) -> dict:
     info = InformationSeekingPolicy(task, config, num_candidates=int(p["candidates"]), num_samples=int(p["samples"]),
                                     seed=seed)
     rand, states = BalancedRandomPolicy(task.cfg, seed=seed), {s: None for s in learned}
-    poses, actions, seconds = [], [], []
+    poses, actions, seconds = [], [], {"choose": [], "predict": [], "read": []}
     for k in range(int(p["steps"]) + 1):
         poses.append(task.object_poses()[0].astype(np.float64).tolist())
+        t0 = time.perf_counter()
         beliefs = {s: r.read(_with_state(td, states[s]), k) for s, r in learned.items()}
+        seconds["read"].append((time.perf_counter() - t0) / max(len(learned), 1))
         for s, b in beliefs.items():
             rd.add(s, b)
         if observer is not None:
@@ -181,15 +184,17 @@ def explore(env, kind: str, p: dict, seed: int, learned: dict) -> dict:
             break
         t0 = time.perf_counter()
         actions.append(_choose(kind, td, rand, info, observer, beliefs))
+        t1 = time.perf_counter()
         predicted = None if observer is None else observer.predict(actions[-1])
-        seconds.append(time.perf_counter() - t0)
+        seconds["choose"].append(t1 - t0)
+        seconds["predict"].append(time.perf_counter() - t1)
         for s, r in learned.items():
             states[s] = r.advance(_with_state(td, states[s])).get((keys.NEXT, keys.MODEL_STATE))
         before = task.object_poses()[0].copy()
         td = step_mdp(env.step(td))
         if observer is not None:
             observer.update(predicted, observer.observe(motion_of(before, task.object_poses()[0])))
-    return {"readings": rd.out, "poses": poses, "actions": actions, "choose_seconds": seconds,
+    return {"readings": rd.out, "poses": poses, "actions": actions, "seconds": seconds,
             "left_workspace": bool(task.out_of_workspace()),
             "truth": {"friction_bin": rd.truth[0], "mass_bin": rd.truth[1], "friction": float(phys["friction"][0]),
                       "mass": float(phys["mass"][0]), "shape_id": int(phys["shape_id"][0])}}
@@ -215,8 +220,7 @@ def _downstream_points(rec: dict) -> list[tuple[str, int, str, list, dict]]:
     decoders on random and on its own information-seeking exploration."""
     steps = len(rec["random"]["poses"]) - 1
     out = []
-    for kind, k in DOWNSTREAM:
-        k = min(k, steps)
+    for kind, k in dict.fromkeys((kind, min(k, steps)) for kind, k in DOWNSTREAM):
         explorations = {"ideal": rec[kind]} if kind == "random" else {"ideal": rec["information"]}
         for s, r in rec["information_learned"].items():
             explorations[s] = rec["random"] if kind == "random" else r
@@ -260,22 +264,22 @@ def _curves(trials: list[dict], row: str, seeds: list[int], field: str = "d_err"
 
 def _row(trials: list[dict], row: str, seeds: list[int]) -> dict:
     """Mean over the objects (the seeds' mean per object for R_p rows), its standard error over the
-    objects, the std of the seeds' means; the mean seconds of one choice."""
+    objects, the std of the seeds' means; the mean seconds of one choice of its exploration and
+    of its reader per step (the ideal observer's prediction, or the decoders' read)."""
     curves = _curves(trials, row, seeds)
     per_trial = np.mean(list(curves.values()), axis=0)  # [n, K, 2]
     n = per_trial.shape[0]
     seed_means = np.array([c.mean(0) for c in curves.values()])
-    kind = ROWS[row][0]
-    if kind == "information_learned":
-        secs = [x for t in trials for e in t[kind].values() for x in e["choose_seconds"]]
-    else:
-        secs = [x for t in trials for x in t[kind]["choose_seconds"]]
+    kind, reader = ROWS[row]
+    runs = [e for t in trials for e in (t[kind].values() if kind == "information_learned" else [t[kind]])]
+    secs = {part: float(np.mean([x for e in runs for x in e["seconds"][part]] or [np.nan]))
+            for part in ("choose", "predict" if reader == "ideal" else "read")}
     median = np.mean(list(_curves(trials, row, seeds, "median").values()), axis=0).mean(0)
     return {"name": row, "label": LABELS[row], "d_err_mean": per_trial.mean(0).tolist(),
             "d_err_se": (per_trial.std(0, ddof=1) / np.sqrt(n)).tolist() if n > 1 else None,
             "d_err_seed_std": seed_means.std(0, ddof=1).tolist() if len(seed_means) > 1 else None,
             "seeds": [s for s in curves if s != "ideal"], "median_mean": median.tolist(),
-            "choose_seconds": float(np.mean(secs)) if secs else None}
+            "choose_seconds": secs["choose"], "reader_seconds": secs.get("predict", secs.get("read"))}
 
 
 def paired_gap(trials: list[dict], a: str, b: str, step: int, seeds: list[int]) -> dict:
@@ -332,11 +336,29 @@ def _verdict(g: dict, p: int) -> str:
     return f"{m:+.2f} ± {se:.2f}, {word}"
 
 
+def motion_oracle_of(out_dir: Path) -> dict | None:
+    """The exact-motion oracle's D_err (friction, mass; the decoding experiment's reference, a probe
+    at the last of its steps) from ``<out_dir>/decoding.json``, if it is there."""
+    import json
+
+    try:
+        rows = json.loads((Path(out_dir) / "decoding.json").read_text())["tables"]["rows"]
+        row = next(r for r in rows if r["name"] == "oracle")
+        return {"friction": row["friction"]["mean"], "mass": row["mass"]["mean"]}
+    except (OSError, ValueError, KeyError, StopIteration, TypeError):
+        return None
+
+
 def _targets(t: dict) -> list[str]:
     rows, steps, at = t["rows"], t["steps"], t["paired_at_step"]
     rnd, inf = np.array(rows["random"]["d_err_mean"]), np.array(rows["information"]["d_err_mean"])
     reach = _first_step_reaching(inf, rnd[-1])
-    out = [f"- information-seeking (ideal observer) reaches random's D_err after {steps} interactions "
+    out = []
+    if (o := t.get("motion_oracle")) is not None:
+        out.append(f"- the ideal observer with random actions after {steps} interactions ({rnd[-1, 0]:.2f} / "
+                   f"{rnd[-1, 1]:.2f}) at or below the exact-motion oracle ({o['friction']:.2f} / {o['mass']:.2f}, "
+                   "decoding.json): " + ("**yes**" if rnd[-1, 0] <= o["friction"] and rnd[-1, 1] <= o["mass"] else "**no**"))
+    out += [f"- information-seeking (ideal observer) reaches random's D_err after {steps} interactions "
            f"({rnd[-1, 0]:.2f} / {rnd[-1, 1]:.2f}) after 3 or fewer: friction after {reach[0]}, mass after {reach[1]}: "
            + ("**yes**" if all(r is not None and r <= 3 for r in reach) else "**no**")]
     for gap, label in (("learned_gap", "information-seeking with R_p's belief"),
@@ -345,10 +367,10 @@ def _targets(t: dict) -> list[str]:
         out.append(f"- R_p's D_err at step {at} after {label} below random exploration's by more than 2 SE "
                    f"(paired over {g['n']} objects; friction / mass gap {_verdict(g, 0)} / {_verdict(g, 1)}): "
                    + ("**yes**" if g["se"] and all(g["mean"][p] > 2 * g["se"][p] for p in range(2)) else "**no**"))
-    secs = {n: rows[n]["choose_seconds"] for n in ("information", "learned_information")}
+    secs = {n: rows[n]["choose_seconds"] + rows[n]["reader_seconds"] for n in ("information", "learned_information")}
     out.append("- one information-seeking step <= 5 s (mean, this run): ideal observer "
                f"{secs['information']:.2f} s (choice + the prediction of every hypothesis), R_p's belief "
-               f"{secs['learned_information']:.2f} s (choice): "
+               f"{secs['learned_information']:.2f} s (read + choice): "
                + ("**yes**" if max(secs.values()) <= 5 else "**no**"))
     down = {(d["reader"], d["exploration"], d["k"]): d for d in t["downstream"]}
     for reader in ("ideal", "learned"):
@@ -368,12 +390,12 @@ def _cell(m, se, k: int) -> str:
 
 def _lines(t: dict) -> list[str]:
     steps = t["steps"]
-    lines = ["| exploration, read by | " + " | ".join(f"k={k}" for k in range(steps + 1)) + " | s per choice |",
-             "|---|" + "---|" * (steps + 2)]
-    for name, r in t["rows"].items():
+    lines = ["| exploration, read by | " + " | ".join(f"k={k}" for k in range(steps + 1))
+             + " | s per choice | s per read |", "|---|" + "---|" * (steps + 3)]
+    for r in t["rows"].values():
         m, se = np.array(r["d_err_mean"]), (np.array(r["d_err_se"]) if r["d_err_se"] else None)
-        secs = "–" if r["choose_seconds"] is None or name == "learned_reads_information" else f"{r['choose_seconds']:.2f}"
-        lines.append(f"| {r['label']} | " + " | ".join(_cell(m, se, k) for k in range(steps + 1)) + f" | {secs} |")
+        lines.append(f"| {r['label']} | " + " | ".join(_cell(m, se, k) for k in range(steps + 1))
+                     + f" | {r['choose_seconds']:.2f} | {r['reader_seconds']:.2f} |")
     if t["downstream"]:
         lines += ["", "| novel task: reader | exploration | interactions | distance to target (m) | "
                   "true properties at the same poses (m) |", "|---|---|---|---|---|"]
@@ -393,7 +415,9 @@ def _notes(t: dict, p: dict, trange) -> list[str]:
              "is the product of the friction and mass decoders' class probabilities (two separate 30-way "
              "classifiers: they give no joint). Information-seeking: "
              f"{p['candidates']} candidate interactions x {p['samples']} belief samples per step; the ideal observer "
-             f"simulates every {p['stride']}-th bin and interpolates; camera noise one pixel, 3 degrees.", ""]
+             f"simulates every {p['stride']}-th bin and interpolates; camera noise one pixel, 3 degrees. Seconds "
+             "per step (mean): the choice of the next interaction, and the read (the ideal observer's prediction of "
+             "every hypothesis under it, for its update; or the model's step and the decoders).", ""]
     if t["downstream"]:
         notes += [f"Novel task: the cube hit (novel_task's 11 x 11 search) chosen with the reader's posterior mean where "
                   f"that exploration left the object, target {trange[0]:.3f}-{trange[1]:.3f} m north of it (the same "
@@ -439,7 +463,8 @@ def _task_config(run: RunResult):
 
 def _run_trials(exp: DictConfig, results: list[RunResult], p: dict, env, hit_task, trange) -> list[dict]:
     """Every trial, from the trial cache or run (the decoders fitted once, only if one is missing)."""
-    cache = trial_cache(exp, results, "all", {**p, "target_range": trange})
+    # trial i depends on seed + i and the other settings, not on the count: more objects extend the cache
+    cache = trial_cache(exp, results, "all", {**{k: v for k, v in p.items() if k != "objects"}, "target_range": trange})
     learned, t0 = None, time.perf_counter()
     for i in range(int(p["objects"])):
         if i in cache:
@@ -471,7 +496,8 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
         if hit_task is not None:
             hit_task.close()
     t = tabulate(trials, sorted(r.seed for r in results))
-    t.update(settings=p, target_range_m=trange, seconds=time.perf_counter() - t_start)
+    t.update(settings=p, target_range_m=trange, seconds=time.perf_counter() - t_start,
+             motion_oracle=motion_oracle_of(out_dir))
     figures = {"exploration": _plot(out_dir, exp.name, t)}
     return Analysis(t, _targets(t), _lines(t), _notes(t, p, trange), figures)
 
