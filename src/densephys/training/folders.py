@@ -9,8 +9,9 @@ them through this module, so that no app imports another.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import torch
 from omegaconf import DictConfig
@@ -21,7 +22,7 @@ from densephys.io import atomic_write
 __all__ = [
     "CHECKPOINT", "METRICS", "HISTORY", "LOCK", "ConfigError", "RunInUseError", "NON_SEMANTIC_KEYS",
     "config_differences", "format_differences", "run_folder", "save_checkpoint", "load_checkpoint",
-    "CheckpointError", "previous_checkpoint", "load_trained_model",
+    "CheckpointError", "previous_checkpoint", "load_trained_model", "acquire_run_lock", "release_run_lock",
 ]
 
 CHECKPOINT = "checkpoint.pt"
@@ -33,6 +34,40 @@ LOCK = ".run.lock"
 
 class RunInUseError(RuntimeError):
     """Another process is training in the same run folder."""
+
+
+def acquire_run_lock(folder: Path, holder: str | None = None) -> IO:
+    """Lock the run folder for this process: an advisory ``flock`` on ``<folder>/.run.lock``, held
+    while the returned file is open and released when the process ends, however it ends. The
+    file holds ``holder`` (default: this process's pid), which the refusal quotes. A folder locked
+    by another process raises :class:`RunInUseError` at once. Under torchrun rank 0 holds it for
+    every rank (:func:`densephys.training.distributed.on_main`)."""
+    import fcntl
+
+    lock = open(Path(folder) / LOCK, "a+")  # noqa: SIM115 - kept open: the lock lives with the file
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.seek(0)
+        who = lock.read().strip() or "?"
+        lock.close()
+        raise RunInUseError(f"run folder {folder} is in use by another process (pid {who}); wait for it "
+                            "to finish, or use another run_name") from None
+    lock.seek(0)
+    lock.truncate()
+    lock.write(holder or str(os.getpid()))
+    lock.flush()
+    return lock
+
+
+def release_run_lock(lock: IO) -> None:
+    """Release a lock of :func:`acquire_run_lock` and close its file."""
+    import fcntl
+
+    try:
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    finally:
+        lock.close()
 
 
 # Keys of a run's resolved config that do not change what it computes: where it runs and how

@@ -75,6 +75,7 @@ model's config dataclass (:func:`densephys.models.build_config`; e.g.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import dataclasses
 import math
 import os
@@ -92,8 +93,11 @@ from densephys.config import (ConfigError, ProbeConfig, TrainConfig, model_confi
                               probe_config_from, resolve_device, train_config_from)
 from densephys.io import console, write_json
 from densephys.models import DensePhysNetConfig, build_model, flops_per_frame
-from densephys.training.folders import (CHECKPOINT, HISTORY, LOCK, METRICS, RunInUseError, config_differences,
-                                        format_differences, load_checkpoint, run_folder, save_checkpoint)
+from densephys.training.distributed import (DistributedError, Ranks, Replicas, barrier, collective_errors, on_main,
+                                            per_rank_batch, process_group, shard)
+from densephys.training.folders import (CHECKPOINT, HISTORY, METRICS, RunInUseError, acquire_run_lock,
+                                        config_differences, format_differences, load_checkpoint,
+                                        release_run_lock, run_folder, save_checkpoint)
 
 __all__ = [
     "PLATEAU_RATIO",
@@ -102,6 +106,7 @@ __all__ = [
     "ProbeConfig",
     "ConfigError",
     "NonFiniteLossError",
+    "DistributedError",
     "model_name_from",
     "model_config_from",
     "train_config_from",
@@ -135,7 +140,14 @@ def _set_rng_state(state: dict) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-_log = console("densephys.train")
+_console = console("densephys.train")
+_QUIET = contextvars.ContextVar("densephys_train_quiet", default=False)  # True on torchrun ranks other than 0
+
+
+def _log(msg: str) -> None:
+    """A ``[densephys.train]`` console line (rank 0 alone under torchrun)."""
+    if not _QUIET.get():
+        _console(msg)
 
 
 def _flow_images(data, pred: torch.Tensor, count: int) -> list[dict]:
@@ -156,30 +168,36 @@ def run(cfg: DictConfig) -> dict:
     """Run the main job for a composed config; returns the final metrics (see module docs).
 
     The run folder is locked for the duration (an advisory ``flock`` on ``.run.lock``, released
-    when the process ends, however it ends): a second process asked for the same run fails at
-    once with :class:`RunInUseError` instead of training the same checkpoint twice.
-    """
-    import fcntl
+    when the process ends, however it ends: :func:`~densephys.training.folders.acquire_run_lock`):
+    a second process asked for the same run fails at once with :class:`RunInUseError` instead of
+    training the same checkpoint twice.
 
-    folder = run_folder(cfg)
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / LOCK, "a+") as lock:
+    Under ``torchrun`` (:mod:`densephys.training.distributed`) every rank calls this: rank 0 holds
+    the lock for all, writes the run folder and returns the metrics; the other ranks train their
+    part of each batch and return ``{}``.
+    """
+    tcfg = train_config_from(cfg.train)
+    with process_group(resolve_device(tcfg.device)) as (ranks, device):
+        folder = run_folder(cfg)
+        folder.mkdir(parents=True, exist_ok=True)
+        holder = f"{os.getpid()}, rank 0 of a torchrun of {ranks.world_size}" if ranks.distributed else None
+        lock = on_main(ranks, acquire_run_lock, folder, holder)
+        quiet = _QUIET.set(not ranks.is_main)
         try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.seek(0)
-            holder = lock.read().strip() or "?"
-            raise RunInUseError(f"run folder {folder} is in use by another process (pid {holder}); wait for it "
-                                "to finish, or use another run_name") from None
-        lock.seek(0)
-        lock.truncate()
-        lock.write(str(os.getpid()))
-        lock.flush()
-        try:
-            with thread_limits(train_config_from(cfg.train).num_threads):
-                return _run(cfg)
+            with thread_limits(tcfg.num_threads), collective_errors(ranks, lambda: _checkpoint_state(folder)):
+                return _run(cfg, ranks, device)
         finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+            _QUIET.reset(quiet)
+            if lock is not None:
+                release_run_lock(lock)
+
+
+def _checkpoint_state(folder: Path) -> str:
+    """A sentence on the run folder's last checkpoint (for an error message)."""
+    path = folder / CHECKPOINT
+    if not path.exists():
+        return "No checkpoint was written yet."
+    return f"The last checkpoint, {path} (global step {_ckpt_step(path)}), is intact."
 
 
 @dataclasses.dataclass
@@ -194,6 +212,8 @@ class Job:
     folder: Path
     device: torch.device
     resolved: dict
+    ranks: Ranks = dataclasses.field(default_factory=Ranks)  # this process among torchrun's (one: Ranks())
+    replicas: Replicas | None = None  # the model under DDP (torchrun with several ranks), else None
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     paths: dict[str, Path] | None = None
     train_data: Any = None
@@ -217,18 +237,24 @@ class Job:
         return self.folder / CHECKPOINT
 
 
-def _run(cfg: DictConfig) -> dict:
-    from densephys.training.logger import make_logger
+def _run(cfg: DictConfig, ranks: Ranks, device: torch.device) -> dict:
+    from densephys.training.logger import RunLogger, make_logger
 
     t_start = time.perf_counter()
-    job = setup_job(cfg)
+    job = setup_job(cfg, ranks, device)
     stage_datasets(job)
     stage_model(job)
     stage_resume(job)
-    job.logger = make_logger(cfg.logger, job.folder, job.run_id, job.resolved, name=str(cfg.run_name))
+    stage_distribute(job)
+    job.logger = (make_logger(cfg.logger, job.folder, job.run_id, job.resolved, name=str(cfg.run_name))
+                  if ranks.is_main else RunLogger("disabled"))
     exit_code = 1
     try:
         stage_fit(job)
+        barrier(ranks)  # every rank has trained, rank 0 has written the last checkpoint
+        if not ranks.is_main:
+            exit_code = 0
+            return {}
         final, flow, examples = stage_validate(job)
         probe = stage_probe(job, final)
         job.timings["total_this_invocation"] = time.perf_counter() - t_start
@@ -261,16 +287,21 @@ def thread_limits(n: int | None):
         torch.set_num_threads(before)
 
 
-def setup_job(cfg: DictConfig) -> Job:
-    """Validate the config nodes, make the run folder, set threads and device."""
+def setup_job(cfg: DictConfig, ranks: Ranks | None = None, device: torch.device | None = None) -> Job:
+    """Validate the config nodes (and, under torchrun, that the world size divides
+    ``train.batch_size``), make the run folder; ``device``: this rank's (default: ``train.device``)."""
     tcfg = train_config_from(cfg.train)
-    device = resolve_device(tcfg.device)
+    ranks = ranks or Ranks()
+    device = resolve_device(tcfg.device) if device is None else device
     check_amp(tcfg.amp, device)
+    per_rank_batch(tcfg.batch_size, ranks.world_size)
+    if not ranks.is_main:  # one set of progress bars: rank 0's
+        tcfg = dataclasses.replace(tcfg, progress=False)
     folder = run_folder(cfg)
     folder.mkdir(parents=True, exist_ok=True)
     return Job(cfg=cfg, model_name=model_name_from(cfg.model), model_config=model_config_from(cfg.model), train=tcfg,
                probe=probe_config_from(cfg.probe), folder=folder, device=device,
-               resolved=OmegaConf.to_container(cfg, resolve=True))
+               resolved=OmegaConf.to_container(cfg, resolve=True), ranks=ranks)
 
 
 def check_amp(amp: str, device: torch.device) -> None:
@@ -286,25 +317,39 @@ def check_amp(amp: str, device: torch.device) -> None:
 
 
 def stage_datasets(job: Job) -> None:
-    """1-2. Collect the train and test splits if missing, then load them into RAM (checked whole)."""
+    """1-2. Collect the train and test splits if missing, then load them into RAM (checked whole).
+
+    Under torchrun rank 0 collects and checks the checksums while the others wait; every rank then
+    streams the train split from disk (each reads only its part of each batch) and the ranks
+    other than 0, which never validate, map the test split without reading it."""
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import collect_splits
 
-    tcfg, timings = job.train, job.timings
+    tcfg, timings, ranks = job.train, job.timings, job.ranks
     t0 = time.perf_counter()
-    job.paths = collect_splits(job.cfg, progress=tcfg.progress)
+    job.paths = on_main(ranks, collect_splits, job.cfg, progress=tcfg.progress, share=True)
     timings["collect"] = time.perf_counter() - t0
     _log(f"datasets: train {job.paths['train']}, test {job.paths['test']} ({timings['collect']:.1f} s)")
     t0 = time.perf_counter()
-    job.train_data = load_sequences(job.paths["train"], tcfg.max_train_sequences, stream=tcfg.stream_data)
-    job.test_data = load_sequences(job.paths["test"], stream=tcfg.stream_data)
+    stream_train = tcfg.stream_data or ranks.distributed
+    stream_test = tcfg.stream_data or not ranks.is_main
+
+    def load(verify: bool) -> None:
+        job.train_data = load_sequences(job.paths["train"], tcfg.max_train_sequences, stream=stream_train,
+                                        verify=verify)
+        job.test_data = load_sequences(job.paths["test"], stream=stream_test, verify=verify)
+
+    on_main(ranks, load, True)  # rank 0 checks the checksums once for all
+    if not ranks.is_main:
+        load(False)
     res = job.train_data.resolution
     if hasattr(job.model_config, "image_size") and tuple(job.model_config.image_size) != res:
         job.model_config = dataclasses.replace(job.model_config, image_size=res)
     timings["load"] = time.perf_counter() - t0
+    where = "streamed from disk" if stream_train == stream_test else "train split streamed from disk"
     _log(f"loaded {len(job.train_data)} train / {len(job.test_data)} test sequences of {job.train_data.steps} steps "
          f"at {res[0]}x{res[1]} ({(job.train_data.nbytes() + job.test_data.nbytes()) / 2**20:.0f} MiB as float32"
-         + (", streamed from disk" if tcfg.stream_data else ", in RAM") + f", {timings['load']:.1f} s)")
+         + (f", {where}" if stream_train else ", in RAM") + f", {timings['load']:.1f} s)")
     job.val_data = (job.test_data if tcfg.val_sequences is None
                     else job.test_data.select(slice(0, tcfg.val_sequences)))
 
@@ -391,6 +436,18 @@ def stage_resume(job: Job) -> None:
          f"device {job.device}, {torch.get_num_threads()} threads")
 
 
+def stage_distribute(job: Job) -> None:
+    """Under torchrun: the model under DDP (:class:`~densephys.training.distributed.Replicas`),
+    after the resume so that every rank starts from the checkpoint's parameters."""
+    ranks = job.ranks
+    if not ranks.distributed:
+        return
+    job.replicas = Replicas(job.model, ranks, job.device)
+    _log(f"torchrun: {ranks.world_size} ranks ({ranks.backend}), {per_rank_batch(job.train.batch_size, ranks.world_size)} "
+         f"of the {job.train.batch_size} sequences of each batch per rank; rank 0 validates and writes the run folder"
+         + (f"; {job.replicas.note}" if job.replicas.note else ""))
+
+
 def _macs(job: Job) -> int | None:
     if not isinstance(job.model_config, DensePhysNetConfig):
         return None
@@ -408,9 +465,11 @@ def stage_fit(job: Job) -> None:
         job.scheduler.step()
         job.epoch += 1
         job.epoch_batches = 0
-        job.history["val"].append(_validate_epoch(job, epoch_s))
+        if job.ranks.is_main:  # the others go on to the next epoch and wait for rank 0 in its first step
+            job.history["val"].append(_validate_epoch(job, epoch_s))
         job.train_seconds += time.perf_counter() - t_epoch
-        _save_checkpoint(job)
+        if job.ranks.is_main:
+            _save_checkpoint(job)
     job.timings["train"] = time.perf_counter() - t0
 
 
@@ -448,8 +507,9 @@ def _train_epoch(job: Job, t_epoch: float) -> None:
     for b, idx in enumerate(iterate_batches(len(data), tcfg.batch_size, generator=gen)):
         if b < done:  # trained before the checkpoint this run resumed from
             continue
-        batch = data.training_input(idx, job.device)
-        value, stats = _optimizer_step(job, batch)
+        mine, real = shard(idx, job.ranks)  # this rank's part of the batch (all of it for one process)
+        batch = data.training_input(mine, job.device)
+        value, stats = _optimizer_step(job, batch, real)
         job.epoch_batches = b + 1
         job.frames += idx.numel() * data.steps
         running.add(value, idx.numel() * data.steps, stats, batch, model.predicts_flow)
@@ -457,21 +517,26 @@ def _train_epoch(job: Job, t_epoch: float) -> None:
             running.flush(job)
         bar.update(1)
         bar.set_postfix(loss=f"{value:.4f}")
-        if every and job.epoch_batches % every == 0 and job.epoch_batches < steps_per_epoch:
+        if every and job.epoch_batches % every == 0 and job.epoch_batches < steps_per_epoch and job.ranks.is_main:
             _save_checkpoint(job, train_seconds=job.train_seconds + time.perf_counter() - t_epoch)
     bar.close()
 
 
-def _optimizer_step(job: Job, batch) -> tuple[float, dict]:
+def _optimizer_step(job: Job, batch, real: bool = True) -> tuple[float, dict]:
     """The loss of ``batch``, its gradient and one optimizer step; a non-finite loss or gradient
-    norm stops the run before the step. Returns the loss value and the model's loss statistics."""
-    tcfg, model = job.train, job.model
+    norm stops the run before the step. Returns the loss value and the model's loss statistics.
+    Under torchrun ``batch`` is this rank's part (``real``: False for a stand-in that weighs
+    nothing), the value and statistics are the global batch's and DDP averages the gradients."""
+    tcfg, model, replicas = job.train, job.model, job.replicas
     with torch.autocast(device_type=job.device.type, dtype=torch.bfloat16, enabled=tcfg.amp == "bf16"):
-        loss, stats = model.training_loss(batch)
+        loss, stats = model.training_loss(batch) if replicas is None else replicas.training_loss(batch)
     loss = loss.float()
     if tcfg.debug_nan_at_step is not None and job.global_step + 1 == tcfg.debug_nan_at_step:
         loss = loss * float("nan")  # test hook (see TrainConfig)
-    value = float(loss.detach())
+    if replicas is None:
+        value = float(loss.detach())
+    else:  # the global loss, so that every rank stops at the same step
+        loss, value, stats = replicas.reduce(loss, stats, batch, real)
     if not math.isfinite(value):
         _stop_non_finite(job, f"training loss ({value})")
     job.optimizer.zero_grad(set_to_none=True)
@@ -503,7 +568,8 @@ class _RunningLog:
     def add(self, value: float, frames: int, stats: dict, batch, predicts_flow: bool) -> None:
         if predicts_flow and "mse" in stats:
             self.mse += float(stats["mse"])
-            self.zero += float(batch.get(keys.NEXT_FLOW).float().square().mean())
+            self.zero += (float(stats["zero_mse"]) if "zero_mse" in stats  # the global batch's, under torchrun
+                          else float(batch.get(keys.NEXT_FLOW).float().square().mean()))
         self.loss += value
         self.n += 1
         self.frames += frames
@@ -715,6 +781,7 @@ def stage_report(job: Job, flow: dict, probe: dict | None, examples: list[dict])
                   "config": dataclasses.asdict(job.model_config), "predicts_flow": bool(model.predicts_flow),
                   "parameters": sum(p.numel() for p in model.parameters()), "macs_per_frame": _macs(job)},
         "device": str(job.device), "threads": torch.get_num_threads(),
+        **({"world_size": job.ranks.world_size, "backend": job.ranks.backend} if job.ranks.distributed else {}),
         "timings_s": timings, "train_seconds_all_invocations": job.train_seconds,
         "train_frames_per_s": train_fps,
         "zero_flow_plateau": {"ratio": PLATEAU_RATIO, "left_at_step": left_zero_flow_at(job.history["train"])},
