@@ -241,8 +241,22 @@ def _rank_pid(launcher: int, rank: int) -> int | None:
 def test_the_main_job_under_torchrun_equals_one_process_and_resumes_after_a_rank_is_killed(smoke_data):
     from densephys.training.folders import load_checkpoint
 
+    import fcntl
+
+    from densephys.training.folders import LOCK
+
     base = smoke_data
     common = [f"data_dir={base}/data", f"run_dir={base}/runs", "model.norm=group", "probe.enabled=false"]
+    # a run folder locked by another process is refused on every rank
+    (base / "runs" / "two").mkdir(parents=True)
+    with open(base / "runs" / "two" / LOCK, "a+") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write("12345")
+        held.flush()
+        proc = _torchrun([*common, "run_name=two", "train.epochs=2"], base)
+    assert proc.returncode != 0
+    assert (proc.stdout + proc.stderr).count("is in use by another process (pid 12345)") == 2
+    assert not (base / "runs" / "two" / "checkpoint.pt").exists()
     proc = _torchrun([*common, "run_name=two", "train.epochs=2"], base)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     one, two = (load_checkpoint(base / "runs" / name / "checkpoint.pt") for name in ("one", "two"))

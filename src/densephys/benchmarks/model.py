@@ -30,6 +30,14 @@ Usage::
     python -m densephys.bench model threads=[1,2] amp=off json=out.json
     python -m densephys.bench model profile=true scales=cpu   # where one training step's time goes
     python -m densephys.bench model layers=true scales=cpu    # GFLOP/s of each conv layer alone
+    python -m densephys.bench model ddp=true scales=cpu       # 2 ranks x 1 thread vs 1 process x 2 threads
+
+``ddp=true`` times the main job's training step of the first scale (its batch, sequence length
+and model, float32) three ways on the CPU: one process on 1 thread, one process on ``ranks``
+threads, and ``ranks`` processes of 1 thread each under DDP (gloo, spawned here as torchrun
+would start them: each rank trains ``batch / ranks`` sequences of the global batch and DDP
+averages the gradients, :mod:`densephys.training.distributed`). Frames/s count the global
+batch; the last line is the scaling of the ranks against the one process with as many threads.
 
 Every option is a field of :class:`ModelOptions` (``python -m densephys.bench model --help``).
 """
@@ -46,7 +54,7 @@ import torch
 from densephys.io import write_json
 
 __all__ = ["ModelOptions", "model_benchmark", "time_train_step", "conv_gflops", "compose_scale", "profile_train_step",
-           "bench_layers", "layer_shapes", "bench_scale", "summary_line"]
+           "bench_layers", "layer_shapes", "bench_scale", "summary_line", "ddp_scaling", "time_ddp_step"]
 
 
 def compose_scale(scale: str, overrides: list[str] | None = None):
@@ -404,6 +412,9 @@ class ModelOptions:
         "help": "time each conv layer of the first scale's model alone instead (GFLOP/s per layer)"})
     profile: bool = dataclasses.field(default=False, metadata={
         "help": "profile one training step of the first scale's main job (torch.profiler) instead"})
+    ddp: bool = dataclasses.field(default=False, metadata={
+        "help": "time `ranks` DDP processes x 1 thread against 1 process x `ranks` threads instead (CPU, gloo)"})
+    ranks: int = dataclasses.field(default=2, metadata={"help": "processes of the ddp=true comparison"})
 
 
 def _write_json(path: str | None, res: Any) -> None:
@@ -474,6 +485,10 @@ def model_benchmark(o: ModelOptions) -> dict[str, Any]:
     summary lines (see the module docs), or the profile / the conv layers (``profile``, ``layers``)."""
     if o.profile:
         return _profile(o)
+    if o.ddp:
+        res = ddp_scaling(o.scales[0], ranks=o.ranks, iters=o.iters, batch=o.batch_size)
+        _write_json(o.json, res)
+        return res
     device = _bench_device(o)
     if o.layers:
         return _layers(o, device)
@@ -495,3 +510,98 @@ def model_benchmark(o: ModelOptions) -> dict[str, Any]:
     results["summary"] = summaries
     _write_json(o.json, results)
     return results
+
+
+# --------------------------------------------------------------------------------------------
+# ddp=true: ranks x 1 thread against 1 process x ranks threads
+# --------------------------------------------------------------------------------------------
+
+
+def time_ddp_step(mcfg, res: int, batch: int, steps: int, ranks, iters: int = 5, warmup: int = 2) -> float:
+    """Seconds of one training step of the main job on this rank's ``batch`` sequences under DDP
+    (:class:`~densephys.training.distributed.Replicas`: the loss, its all-reduced share, backward
+    with the gradients averaged, Adam); the process group must be joined."""
+    from densephys.models import DensePhysNet
+    from densephys.training.distributed import Replicas
+
+    device = torch.device("cpu")
+    torch.manual_seed(0)
+    net = DensePhysNet(mcfg).train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3, betas=(0.9, 0.95))
+    replicas = Replicas(net, ranks, device)
+    td = synthetic_sequences(batch, steps, res, device)
+
+    def step():
+        part = td.clone()
+        loss, stats = replicas.training_loss(part)
+        loss, _, _ = replicas.reduce(loss, stats, part, True)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return _timeit(step, iters, warmup, device)
+
+
+def _ddp_worker(rank: int, world: int, store: str, out: str, mcfg, res: int, batch: int, steps: int,
+                iters: int) -> None:
+    """One spawned rank of :func:`ddp_scaling`: 1 thread, gloo; rank 0 writes the median step time."""
+    import torch.distributed as dist
+
+    from densephys.training.distributed import Ranks
+
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{store}", rank=rank, world_size=world)
+    try:
+        t = time_ddp_step(mcfg, res, batch // world, steps, Ranks(rank=rank, world_size=world, backend="gloo"),
+                          iters=iters)
+        times = [None] * world
+        dist.all_gather_object(times, t)
+        if rank == 0:
+            write_json(out, {"step_s": max(times)})
+    finally:
+        dist.destroy_process_group()
+
+
+def ddp_scaling(scale: str = "cpu", ranks: int = 2, iters: int = 5, batch: int | None = None) -> dict[str, Any]:
+    """Frames/s of the ``scale``'s training step (float32, its configured memory format) on 1
+    process x 1 thread, 1 process x ``ranks`` threads and ``ranks`` DDP processes x 1 thread
+    (gloo, spawned); prints the three and the scaling. Returns the figures."""
+    import tempfile
+
+    import torch.multiprocessing as mp
+
+    from densephys.config import model_config_from, train_config_from
+    from densephys.data.splits import steps_per_sequence
+    from densephys.io import read_json
+    from densephys.training.distributed import per_rank_batch
+
+    cfg = compose_scale(scale)
+    res, steps = int(cfg.env.task.resolution), steps_per_sequence(cfg)
+    mcfg = dataclasses.replace(model_config_from(cfg.model), image_size=(res, res))
+    batch = batch or train_config_from(cfg.train).batch_size
+    per_rank_batch(batch, ranks)
+    frames = batch * steps
+    before = torch.get_num_threads()
+    one = {}
+    for threads in (1, ranks):
+        torch.set_num_threads(threads)
+        one[threads] = time_train_step(mcfg, res, res, batch, torch.device("cpu"), iters=iters, steps=steps)
+    torch.set_num_threads(before)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = f"{tmp}/ddp.json"
+        mp.spawn(_ddp_worker, args=(ranks, f"{tmp}/store", out, mcfg, res, batch, steps, iters), nprocs=ranks,
+                 join=True)
+        t_ddp = read_json(out)["step_s"]
+    fps = {"1x1": frames / one[1], f"1x{ranks}": frames / one[ranks], f"{ranks}x1": frames / t_ddp}
+    result = {"scale": scale, "batch": batch, "steps": steps, "ranks": ranks, "resolution": res,
+              "frames_per_s": fps, "scaling_vs_threads": fps[f"{ranks}x1"] / fps[f"1x{ranks}"],
+              "scaling_vs_one_thread": fps[f"{ranks}x1"] / fps["1x1"]}
+    print(f"\nDDP on the CPU ({scale} scale: global batch {batch} of {steps}-step sequences at {res}x{res}, float32; "
+          f"median of {iters} steps):")
+    print(f"  1 process  x 1 thread : {fps['1x1']:8.1f} frames/s")
+    print(f"  1 process  x {ranks} threads: {fps[f'1x{ranks}']:8.1f} frames/s ({fps[f'1x{ranks}'] / fps['1x1']:.2f}x one thread)")
+    print(f"  {ranks} ranks    x 1 thread : {fps[f'{ranks}x1']:8.1f} frames/s ({result['scaling_vs_one_thread']:.2f}x one "
+          f"thread; batch {batch // ranks} per rank, gloo)")
+    print(f"ddp scaling: {ranks} ranks x 1 thread = {result['scaling_vs_threads']:.2f} x the frames/s of 1 process x "
+          f"{ranks} threads ({scale} scale)")
+    return result

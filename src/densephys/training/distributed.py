@@ -125,10 +125,10 @@ def _rank_device(ranks: Ranks, device: torch.device) -> torch.device:
 
 
 @contextlib.contextmanager
-def process_group(device: torch.device, env: dict | None = None) -> Iterator[tuple[Ranks, torch.device]]:
+def process_group(device: torch.device | None, env: dict | None = None) -> Iterator[tuple[Ranks, torch.device]]:
     """Join torchrun's process group for the block (gloo on the CPU, nccl on CUDA); yields this
-    process's :class:`Ranks` and device. One process (no torchrun, or ``--nproc_per_node=1``):
-    yields ``Ranks()`` and ``device`` and does nothing else. SIGTERM (torchrun stopping the ranks
+    process's :class:`Ranks` and device (``device`` must be given then). One process (no
+    torchrun, or ``--nproc_per_node=1``): yields ``Ranks()`` and ``device`` and does nothing else. SIGTERM (torchrun stopping the ranks
     after one failed) raises :class:`RankStopped` while the block runs."""
     import torch.distributed as dist
 
@@ -136,6 +136,8 @@ def process_group(device: torch.device, env: dict | None = None) -> Iterator[tup
     if not ranks.distributed:
         yield ranks, device
         return
+    if device is None:
+        raise ValueError("process_group: several ranks need the device, to choose the backend")
     device = _rank_device(ranks, device)
     backend = "nccl" if device.type == "cuda" else "gloo"
     if device.type == "cuda":

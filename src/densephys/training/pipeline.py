@@ -65,6 +65,12 @@ Steps an interrupted invocation logged after its last checkpoint are logged agai
 numbers) by the resumed one; ``history.json`` holds only those of the checkpoint.
 ``train.debug_nan_at_step`` is a **test hook**: it turns the loss at that global step into NaN.
 
+Several processes: ``torchrun --standalone --nproc_per_node=N -m densephys.train ...`` trains
+with DistributedDataParallel (gloo on the CPU, nccl on CUDA): ``train.batch_size`` is the global
+batch (it must divide by ``N``), each rank trains its slice of every global batch of the same
+shuffled order, and rank 0 alone collects, validates, probes and writes the run folder
+(:mod:`densephys.training.distributed`; docs/distributed.md). One process is unchanged.
+
 Config validation: the composed config is in hydra's struct mode, so ``train.epoch=3`` fails
 naming the key; the ``model``, ``train`` and ``probe`` nodes are also checked against the
 model's config dataclass (:func:`densephys.models.build_config`; e.g.
@@ -94,7 +100,7 @@ from densephys.config import (ConfigError, ProbeConfig, TrainConfig, model_confi
 from densephys.io import console, write_json
 from densephys.models import DensePhysNetConfig, build_model, flops_per_frame
 from densephys.training.distributed import (DistributedError, Ranks, Replicas, barrier, collective_errors, on_main,
-                                            per_rank_batch, process_group, shard)
+                                            per_rank_batch, process_group, ranks_from_environment, shard)
 from densephys.training.folders import (CHECKPOINT, HISTORY, METRICS, RunInUseError, acquire_run_lock,
                                         config_differences, format_differences, load_checkpoint,
                                         release_run_lock, run_folder, save_checkpoint)
@@ -176,15 +182,17 @@ def run(cfg: DictConfig) -> dict:
     the lock for all, writes the run folder and returns the metrics; the other ranks train their
     part of each batch and return ``{}``.
     """
-    tcfg = train_config_from(cfg.train)
-    with process_group(resolve_device(tcfg.device)) as (ranks, device):
+    device = None  # one process: resolved after the lock is taken, as the config is read
+    if ranks_from_environment().distributed:  # the process group's backend depends on the device
+        device = resolve_device(train_config_from(cfg.train).device)
+    with process_group(device) as (ranks, device):
         folder = run_folder(cfg)
         folder.mkdir(parents=True, exist_ok=True)
         holder = f"{os.getpid()}, rank 0 of a torchrun of {ranks.world_size}" if ranks.distributed else None
         lock = on_main(ranks, acquire_run_lock, folder, holder)
         quiet = _QUIET.set(not ranks.is_main)
         try:
-            with thread_limits(tcfg.num_threads), collective_errors(ranks, lambda: _checkpoint_state(folder)):
+            with thread_limits(train_config_from(cfg.train).num_threads), collective_errors(ranks, lambda: _checkpoint_state(folder)):
                 return _run(cfg, ranks, device)
         finally:
             _QUIET.reset(quiet)
