@@ -146,14 +146,15 @@ def process_group(device: torch.device | None, env: dict | None = None) -> Itera
     dist.init_process_group(backend, timeout=TIMEOUT, **({"device_id": device} if backend == "nccl" else {}))
 
     def stopped(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the report of the stop is written in peace
         raise RankStopped(f"{ranks.describe()} was stopped by {signal.Signals(signum).name} (torchrun stops every "
                           "rank when one fails: its summary above names the rank that failed first)")
 
     previous = signal.signal(signal.SIGTERM, stopped)
     try:
         yield ranks, device
+        signal.signal(signal.SIGTERM, previous)  # after a failure SIGTERM stays ignored: the error gets printed
     finally:
-        signal.signal(signal.SIGTERM, previous)
         with contextlib.suppress(Exception):  # a broken group may not close cleanly
             dist.destroy_process_group()
 
@@ -327,6 +328,8 @@ def collective_errors(ranks: Ranks, checkpoint_state: Callable[[], str]) -> Iter
     except RuntimeError as e:
         if not (ranks.distributed and _is_collective_failure(e)):
             raise
+        # torchrun's SIGTERM follows a peer's death closely: let it not cut this report short
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         first = str(e).splitlines()[0][:300]
         raise DistributedError(f"{ranks.describe()}: a collective operation failed, so another rank has died or "
                                f"hung ({first}). {checkpoint_state()} Rerun the same command to resume.") from None
