@@ -283,3 +283,15 @@ def test_the_main_job_under_torchrun_equals_one_process_and_resumes_after_a_rank
     proc = _torchrun([*common, "run_name=killed", "train.epochs=60", "train.checkpoint_every=1"], base)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert f"resumed from {ckpt}" in proc.stdout and load_checkpoint(ckpt)["global_step"] == 120
+
+
+@pytest.mark.slow
+def test_bench_model_ddp_prints_the_scaling_of_ranks_against_threads(capsys):
+    from densephys.benchmarks.model import ddp_scaling
+
+    res = ddp_scaling("smoke", ranks=2, iters=1)
+    assert set(res["frames_per_s"]) == {"1x1", "1x2", "2x1"} and all(v > 0 for v in res["frames_per_s"].values())
+    assert res["scaling_vs_threads"] == pytest.approx(res["frames_per_s"]["2x1"] / res["frames_per_s"]["1x2"])
+    assert "ddp scaling: 2 ranks x 1 thread =" in capsys.readouterr().out
+    with pytest.raises(ConfigError, match=r"train\.batch_size=5"):
+        ddp_scaling("smoke", ranks=2, iters=1, batch=5)
