@@ -6,7 +6,8 @@
 - ``planner``: milliseconds per planned slide of DensePhysNet's planner and of the simulated reference;
 - ``data``: peak memory of one epoch of the streamed data path;
 - ``model``: training throughput of the model against this machine's convolution ceiling
-  (:mod:`densephys.benchmarks.model`);
+  (:mod:`densephys.benchmarks.model`); ``ddp=true``: 2 DDP ranks x 1 thread against 1 process x
+  2 threads;
 - ``explore``: seconds per information-seeking step by candidate and sample counts
   (:mod:`densephys.benchmarks.explore`).
 
