@@ -768,6 +768,12 @@ class DensePhysNet(TensorDictModuleBase):
             stats["what_if_mse"] = what_if_mse
         return loss, {"loss": loss.detach(), **stats}
 
+    def loss_weight(self, tensordict: TensorDictBase) -> float:
+        """What :meth:`training_loss` divides by, up to a constant (the weight of a batch in a mean
+        over several, for DDP's shards): the sequences, or the sum of the pixel weights."""
+        weight = self._pixel_weight(tensordict)
+        return float(tensordict.batch_size[0]) if weight is None else float(weight.double().sum())
+
     def _pixel_weight(self, tensordict: TensorDictBase) -> torch.Tensor | None:
         """``[B, T, 1, H, W]`` per-pixel loss weight (``object_weight`` on objects), None when 1."""
         w = float(self.config.object_weight)
