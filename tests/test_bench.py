@@ -55,3 +55,12 @@ def test_the_benchmark_gets_the_parsed_options(monkeypatch):
     monkeypatch.setitem(BENCHMARKS, "physics", (BENCHMARKS["physics"][0], got.append))
     assert main(["physics", "shapes=4", "grid=2"]) == 0
     assert got[0].shapes == 4 and got[0].grid == 2
+
+
+def test_bench_model_times_the_what_if_training_step(capsys):
+    from densephys.benchmarks.model import what_if_cost
+
+    out = what_if_cost("smoke", counts=(2,), iters=1)
+    assert set(out["frames_per_s"]) == {0, 2} and all(v > 0 for v in out["frames_per_s"].values())
+    assert "what-if K=2" in capsys.readouterr().out
+    assert parse_options(ModelOptions, ["what_if=[1,3]"]).what_if == [1, 3]

@@ -102,9 +102,10 @@ def conv_gflops(batch: int, channels: int, height: int, width: int, device: torc
     return flops / t / 1e9
 
 
-def synthetic_sequences(batch: int, steps: int, res: int, device: torch.device | str = "cpu"):
+def synthetic_sequences(batch: int, steps: int, res: int, device: torch.device | str = "cpu", what_if: int = 0):
     """A ``[batch, steps]`` tensordict shaped like the training data (depth, action vector,
-    is_init, segmentation, next flow), random but plausible (a table at 0.7 m)."""
+    is_init, segmentation, next flow; with ``what_if = K``, K what-if actions and their flows),
+    random but plausible (a table at 0.7 m)."""
     from tensordict import TensorDict
 
     from densephys import keys
@@ -114,17 +115,22 @@ def synthetic_sequences(batch: int, steps: int, res: int, device: torch.device |
     seg[..., res // 3: res // 2, res // 3: res // 2] = 1
     is_init = torch.zeros(batch, steps, 1, dtype=torch.bool)
     is_init[:, 0] = True
-    return TensorDict({keys.DEPTH: 0.7 - 0.03 * torch.rand(batch, steps, 1, res, res),
-                       keys.ACTION_VECTOR: torch.rand(batch, steps, ACTION_VECTOR_DIM), keys.IS_INIT: is_init,
-                       keys.SEGMENTATION: seg, keys.NEXT: {keys.FLOW: torch.randn(batch, steps, 2, res, res)}},
-                      [batch, steps], device=device)
+    td = TensorDict({keys.DEPTH: 0.7 - 0.03 * torch.rand(batch, steps, 1, res, res),
+                     keys.ACTION_VECTOR: torch.rand(batch, steps, ACTION_VECTOR_DIM), keys.IS_INIT: is_init,
+                     keys.SEGMENTATION: seg, keys.NEXT: {keys.FLOW: torch.randn(batch, steps, 2, res, res)}},
+                    [batch, steps], device=device)
+    if what_if:
+        td.set(keys.WHAT_IF_ACTION_VECTOR, torch.rand(batch, steps, what_if, ACTION_VECTOR_DIM, device=device))
+        td.set(keys.NEXT_WHAT_IF_FLOW, torch.randn(batch, steps, what_if, 2, res, res, device=device))
+    return td
 
 
 def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.device,
-                    iters: int = 5, warmup: int = 2, steps: int = 1, amp: bool = False) -> float:
+                    iters: int = 5, warmup: int = 2, steps: int = 1, amp: bool = False, what_if: int = 0) -> float:
     """Seconds of one training step of the main job (``training_loss`` on ``batch`` sequences of
     ``steps`` interactions, the memory carried between them, then backward and Adam), with the
-    forward under bfloat16 autocast if ``amp``. Frames per step: ``batch x steps``."""
+    forward under bfloat16 autocast if ``amp`` and ``what_if`` what-if actions per step in the
+    loss. Frames per step: ``batch x steps``."""
     from densephys.models import DensePhysNet
 
     if height != width:
@@ -133,7 +139,7 @@ def time_train_step(mcfg, height: int, width: int, batch: int, device: torch.dev
     net = DensePhysNet(mcfg).to(device)
     net.train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3, betas=(0.9, 0.95))
-    td = synthetic_sequences(batch, steps, height, device)
+    td = synthetic_sequences(batch, steps, height, device, what_if)
 
     def step():
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
@@ -415,6 +421,8 @@ class ModelOptions:
     ddp: bool = dataclasses.field(default=False, metadata={
         "help": "time `ranks` DDP processes x 1 thread against 1 process x `ranks` threads instead (CPU, gloo)"})
     ranks: int = dataclasses.field(default=2, metadata={"help": "processes of the ddp=true comparison"})
+    what_if: list[int] = dataclasses.field(default_factory=list, metadata={
+        "help": "time the training step of the first scale with these what-if counts against none (e.g. [1,3])"})
 
 
 def _write_json(path: str | None, res: Any) -> None:
@@ -489,6 +497,11 @@ def model_benchmark(o: ModelOptions) -> dict[str, Any]:
         res = ddp_scaling(o.scales[0], ranks=o.ranks, iters=o.iters, batch=o.batch_size)
         _write_json(o.json, res)
         return res
+    if o.what_if:
+        torch.set_num_threads((o.threads or [torch.get_num_threads()])[0])
+        res = what_if_cost(o.scales[0], o.what_if, iters=o.iters, batch=o.batch_size)
+        _write_json(o.json, res)
+        return res
     device = _bench_device(o)
     if o.layers:
         return _layers(o, device)
@@ -510,6 +523,24 @@ def model_benchmark(o: ModelOptions) -> dict[str, Any]:
     results["summary"] = summaries
     _write_json(o.json, results)
     return results
+
+
+def what_if_cost(scale: str = "cpu", counts=(3,), iters: int = 5, batch: int | None = None) -> dict[str, Any]:
+    """Training frames/s of ``scale``'s model with K what-if actions per step in the loss, for K = 0
+    and each of ``counts`` (the executed frames; one thread per torch's setting). Prints a line per K."""
+    from densephys.config import model_config_from
+    from densephys.data.splits import steps_per_sequence
+
+    cfg = compose_scale(scale)
+    mcfg = model_config_from(cfg.model)
+    res, b, steps = int(cfg.env.task.resolution), batch or int(cfg.train.batch_size), steps_per_sequence(cfg)
+    out = {}
+    for k in (0, *counts):
+        seconds = time_train_step(mcfg, res, res, b, torch.device("cpu"), iters=iters, steps=steps, what_if=k)
+        out[k] = b * steps / seconds
+        print(f"what-if K={k}: {out[k]:.1f} training frames/s ({out[0] / out[k]:.2f}x the time of K=0; "
+              f"scale={scale}, batch {b} x {steps} steps, {torch.get_num_threads()} thread(s))", flush=True)
+    return {"scale": scale, "frames_per_s": out}
 
 
 # --------------------------------------------------------------------------------------------
