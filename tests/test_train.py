@@ -619,3 +619,22 @@ def test_what_if_supervision_trains_and_k0_is_the_papers_loss(smoke_run):
     assert not (smoke_run["run_dir"] / "wi-three" / "checkpoint.pt").exists()
     with pytest.raises(DatasetMismatchError, match=r"task.what_if_actions: 2 -> 0"):
         run(_compose(_overrides(smoke_run, "wi-mismatch", f"data_dir={wi_data}")))
+
+
+def test_a_run_scored_on_its_own_datasets_gives_its_own_probe(smoke_run, tmp_path):
+    """``sim2real score=``: the same model, data and probe config give the run's own numbers."""
+    from densephys.sim2real import main as sim2real
+
+    torch.set_num_threads(1)
+    data = smoke_run["data_dir"] / "slide_collide-smoke"
+    run(_compose(_overrides(smoke_run, "scored", "train.num_threads=1")))
+    folder = smoke_run["run_dir"] / "scored"
+    out = tmp_path / "score"
+    assert sim2real([f"score={folder}", f"train={data / 'train'}", f"test={data / 'test'}", f"results={out}"]) == 0
+    got = json.loads(out.with_suffix(".json").read_text())
+    own = json.loads((folder / "metrics.json").read_text())
+    assert got["val"]["epe"] == pytest.approx(own["val"]["epe"], rel=1e-6)
+    for prop in ("friction", "mass"):
+        assert got["probe"]["last_step"]["R_p"][prop]["d_err"] == pytest.approx(
+            own["probe"]["last_step"]["R_p"][prop]["d_err"], rel=1e-6)
+    assert sim2real([f"score={folder}", f"train={data / 'train'}"]) == 2  # test= missing

@@ -13,6 +13,10 @@ Options (``key=value``): dataset, start (first finished sequence), sequences (``
 noises (``none`` exports lossless .npy, ``kinect`` 16-bit millimetre PNG), work_dir, results.
 ``export_to=<folder>`` only exports (with the first of ``noises``) and measures nothing: simulated
 data on estimated flow is that export, then ``python -m densephys.collect source=folder``.
+``score=<run folder> train=<dataset> test=<dataset>`` scores a trained run on other datasets (for
+example imported noisy ones): its flow error on ``test`` and its property probe, fit on ``train``
+(:func:`densephys.training.score.score_run`); prints them and writes ``<results>.json``
+(``results`` then defaults to ``<run folder>/score``).
 """
 
 from __future__ import annotations
@@ -36,6 +40,9 @@ class CheckOptions:
     work_dir: str = "data/sim2real"
     results: str = "results/cpu/real_path"
     export_to: str | None = None
+    score: str | None = None
+    train: str | None = None
+    test: str | None = None
 
 
 def _rows(opts: CheckOptions, log) -> list[dict]:
@@ -69,6 +76,32 @@ def _rows(opts: CheckOptions, log) -> list[dict]:
     return rows
 
 
+def _score(opts: CheckOptions, args: list[str], log) -> int:
+    """``score=<run>``: the run's flow error and probe on ``train`` / ``test`` (module docs)."""
+    from pathlib import Path
+
+    from densephys.io import write_json
+    from densephys.training.score import score_run
+
+    missing = [n for n in ("train", "test") if not getattr(opts, n)]
+    if missing:
+        print(f"error: score={opts.score} needs {' and '.join(f'{n}=<dataset>' for n in missing)}", file=sys.stderr)
+        return 2
+    try:
+        res = score_run(opts.score, opts.train, opts.test)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    flow, rp = res["val"] or {}, res["probe"]["last_step"]["R_p"]
+    log(f"{opts.score} on {opts.test}: EPE {flow.get('epe', float('nan')):.3f} px (zero flow "
+        f"{flow.get('zero_flow_epe', float('nan')):.3f}); R_p D_err friction {rp['friction']['d_err']:.2f} mass "
+        f"{rp['mass']['d_err']:.2f} ({res['probe']['protocol']})")
+    out = Path(opts.results if "results=" in " ".join(args) else Path(opts.score) / "score").with_suffix(".json")
+    write_json(out, dict(res, command=" ".join(["python -m densephys.sim2real", *args])), indent=1)
+    log(f"written: {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from densephys.io import console
     from densephys.overrides import OptionError, check_overrides, parse_options
@@ -84,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     from densephys.analysis.estimated_flow import write_check_table
 
     log = console("densephys.sim2real")
+    if opts.score:
+        return _score(opts, args, log)
     if opts.export_to:
         from densephys.data.depth_noise import NOISE_MODELS
         from densephys.data.export import export_folder

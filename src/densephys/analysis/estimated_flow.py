@@ -294,9 +294,7 @@ _NOT_RUN = [
     "`python -m densephys.train env=slide_collide data_dir=data_estimated run_dir=runs_estimated "
     "train.seed=$seed` (exact flow: the same without data_dir / run_dir). Its validation EPE is against the "
     "estimated flow of the imported test split. |",
-    "| clean-trained model evaluated on imported noisy data | not run, not wired | export the test split with "
-    "`noises=[kinect]` and import it as above; scoring a finished run's checkpoint on another dataset needs an "
-    "entry point that `densephys.evaluate` / `densephys.train` do not have today (see docs/real-data.md) |",
+    "| clean-trained model evaluated on imported noisy data | not run | export both splits with `noises=[kinect]` and import them as above, then `python -m densephys.sim2real score=runs/slide_collide-cpu/densephysnet-e7-s$seed train=<imported train> test=<imported test>` (its flow error and probe on them, against the run's own metrics.json) |",
 ]
 
 

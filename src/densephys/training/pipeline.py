@@ -770,7 +770,7 @@ def stage_probe(job: Job, final: dict) -> dict | None:
     if not job.probe.enabled:
         return None
     t0 = time.perf_counter()
-    probe = _run_probe(job.model, job.probe, job.train, job.train_data, final, extract_representations,
+    probe = run_probe(job.model, job.probe, job.train, job.train_data, final, extract_representations,
                        probe_properties)
     job.timings["probe"] = time.perf_counter() - t0
     _log("probe D_err (last step): "
@@ -836,7 +836,10 @@ def _ckpt_step(path: Path) -> int | str:
         return "?"
 
 
-def _run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, train_data, final, extract, probe_fn):
+def run_probe(model, pcfg: ProbeConfig, tcfg: TrainConfig, train_data, final, extract, probe_fn):
+    """The property probe of ``probe_fn`` on the representations ``final`` of the scored sequences
+    (``extract``'s output), its decoders fit on ``train_data`` or on part of ``final`` as
+    ``pcfg.train_split`` says; returns the probe's record (``metrics.json``'s ``probe``)."""
     if pcfg.test_sequences is not None:
         final = {k: (v[: pcfg.test_sequences] if isinstance(v, (np.ndarray, torch.Tensor)) else v)
                  for k, v in final.items()}
