@@ -16,6 +16,8 @@ Experiments (``conf/experiment/<name>.yaml`` plus a module of :mod:`densephys.ex
 - ``objects`` (4.4): DensePhysNet trained on 2-object scenes, D_err per object with 2, 3, 4.
 - ``novel_task`` (4.4): decoded friction and mass choose the mass and speed of a cube launched at
   the object, in SAPIEN; scored with the true properties.
+- ``exploration`` (beyond the paper): random against information-seeking interactions, read by a
+  Bayesian ideal observer and by R_p's decoders (D_err per step), and the novel task after them.
 
 One command runs a whole experiment: every ``(run, seed)`` of the experiment is a run of the
 main job in its own run folder (the default ``run_name``: ``<env>-<scale>/<model>-e<epochs>-s<seed>``),

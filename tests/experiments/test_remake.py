@@ -27,3 +27,6 @@ def test_the_decoding_figure_floor_is_the_ideal_observers_random_curve(tmp_path)
     (tmp_path / "exploration.json").write_text(json.dumps({"trials": 20, "rows": rows}))
     # after 1 and 2 interactions (the decoding figure's steps 0 and 1), not the prior
     assert ideal_observer_floor(tmp_path) == {"friction": [6.0, 4.0], "mass": [9.0, 6.5], "objects": 20}
+    # experiment=exploration's results nest the same table under "tables"
+    (tmp_path / "exploration.json").write_text(json.dumps({"tables": {"trials": 20, "rows": rows}}))
+    assert ideal_observer_floor(tmp_path) == {"friction": [6.0, 4.0], "mass": [9.0, 6.5], "objects": 20}

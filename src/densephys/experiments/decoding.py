@@ -130,12 +130,13 @@ ORACLE_NOTE = ["Exact-motion oracle: the same 30-way linear probe (same train se
 
 def ideal_observer_floor(out_dir: Path) -> dict | None:
     """The ideal observer's D_err after 1, 2, ... random interactions (friction, mass), from
-    ``<out_dir>/exploration.json`` (``python -m densephys.experiments.exploration``), if it is there:
-    the per-step floor of the decoding figure."""
+    ``<out_dir>/exploration.json`` (``experiment=exploration``, or the stand-alone table it
+    replaced), if it is there: the per-step floor of the decoding figure."""
     path = Path(out_dir) / "exploration.json"
     if not path.exists():
         return None
     table = json.loads(path.read_text())
+    table = table.get("tables", table)  # the suite's format nests the rows under "tables"
     curve = table["rows"]["random"]["d_err_mean"][1:]  # [k = 1..steps][friction, mass]
     return {"friction": [c[0] for c in curve], "mass": [c[1] for c in curve], "objects": table["trials"]}
 
