@@ -61,6 +61,7 @@ def clean_registries():
     from densephys.models import MODELS
     from densephys.policies.planners import PLANNERS
 
+    experiments.available_experiments()  # the built-ins loaded first, so that the snapshot holds them
     before = (dict(MODELS), dict(PLANNERS), dict(experiments._REGISTRY))
     yield
     for registry, old in zip((MODELS, PLANNERS, experiments._REGISTRY), before):
