@@ -89,6 +89,20 @@ def bare_render_seconds(resolution: int, n: int = 30) -> float:
     return float(np.median(times))
 
 
+def _timed_rollouts(env, policy, sequences: int, steps: int) -> float:
+    """Wall seconds of ``sequences`` seeded rollouts of ``steps`` after one warm-up rollout (shader
+    compilation); ``env.timings`` and the task's PhysX seconds then hold those rollouts' alone."""
+    env.rollout(steps, policy)
+    env.timings.clear()
+    env.task.physx_seconds = 0.0
+    t0 = time.perf_counter()
+    for s in range(sequences):
+        env.set_seed(1000 + s)
+        policy.set_seed(1000 + s)
+        env.rollout(steps, policy)
+    return time.perf_counter() - t0
+
+
 def bench_env(resolutions=(64, 160), sequences: int = 20, steps: int = 9) -> list[dict]:
     """Run the env benchmark; returns one row of figures per resolution (and prints the table)."""
     import torch
@@ -102,15 +116,7 @@ def bench_env(resolutions=(64, 160), sequences: int = 20, steps: int = 9) -> lis
     for res in resolutions:
         env = make_env("slide_collide", resolution=res, seed=0)
         policy = BalancedRandomPolicy(env.config)
-        env.rollout(steps, policy)  # warm-up (shader compilation)
-        env.timings.clear()
-        env.task.physx_seconds = 0.0
-        t0 = time.perf_counter()
-        for s in range(sequences):
-            env.set_seed(1000 + s)
-            policy.set_seed(1000 + s)
-            env.rollout(steps, policy)
-        wall = time.perf_counter() - t0
+        wall = _timed_rollouts(env, policy, sequences, steps)
         tm = dict(env.timings)
         physx_s = env.task.physx_seconds
         render_s = bare_render_seconds(res)
@@ -151,14 +157,7 @@ def bench_what_if(counts=(3,), resolution: int = 64, sequences: int = 10, steps:
     for k in (0, *counts):
         env = make_env("slide_collide", resolution=resolution, seed=0, what_if_actions=k)
         policy = BalancedRandomPolicy(env.config)
-        env.rollout(steps, policy)  # warm-up (shader compilation)
-        env.timings.clear()
-        t0 = time.perf_counter()
-        for s in range(sequences):
-            env.set_seed(1000 + s)
-            policy.set_seed(1000 + s)
-            env.rollout(steps, policy)
-        out[k] = sequences * steps / (time.perf_counter() - t0)
+        out[k] = sequences * steps / _timed_rollouts(env, policy, sequences, steps)
         what_if_ms = 1e3 * env.timings["what_if"] / (sequences * steps)
         env.close()
         print(f"what-if K={k}: {out[k]:.1f} interactions/s ({out[0] / out[k]:.2f}x the time of K=0; "

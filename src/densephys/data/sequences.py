@@ -130,8 +130,10 @@ class Sequences:
     def select(self, idx: torch.Tensor | slice) -> "Sequences":
         """The sequences ``idx`` (a streamed what-if flow stays on disk)."""
         def pick(x):
-            if x is None or (x is self.what_if_flow and isinstance(x, StreamedField)):
-                return None if x is None else StreamedField(x.source[idx], x.dtype)
+            if x is None:
+                return None
+            if x is self.what_if_flow and isinstance(x, StreamedField):
+                return StreamedField(x.source[idx], x.dtype)
             return x[idx]
 
         return Sequences(**{f.name: pick(getattr(self, f.name)) for f in dataclasses.fields(self)})
