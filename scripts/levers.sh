@@ -3,7 +3,7 @@
 # per-epoch probe (probe.curve=true) for each lever at one seed, run after run; resumable (a run
 # that finished is skipped by the trainer, one stopped mid-epoch resumes where it stopped).
 #   bash scripts/levers.sh SEED [LEVER ...] [-- extra overrides]
-# LEVER is one of: default ev cos evcos bn wi evwi (default ev cos bn when none is named); wi and evwi
+# LEVER is one of: default ev cos evcos bn wi evwi ex (default ev cos bn when none is named); wi and evwi
 # (what-if supervision, 3 what-ifs per step) read their own dataset, data/wi3 (collected on first use). Two queues in parallel on the
 # 2-core machine: `bash scripts/levers.sh 0 -- train.num_threads=1 &` and the same with seed 1.
 # Runs: runs/slide_collide-cpu/densephysnet-<lever>-e7-s<SEED>; logs: runs/logs/<lever>-s<SEED>.log.
@@ -28,7 +28,8 @@ for lever in "${levers[@]}"; do
     evcos) over=(model.memory=evidence train.lr_schedule=cosine train.lr_min=1e-5) ;;
     wi) over=(data_dir=data/wi3 env.task.what_if_actions=3) ;;
     evwi) over=(data_dir=data/wi3 env.task.what_if_actions=3 model.memory=evidence) ;;
-    *) echo "unknown lever '$lever' (expected default, bn, ev, cos, evcos, wi or evwi)" >&2; exit 2 ;;
+    ex) over=(model.expected_flow=true) ;;
+    *) echo "unknown lever '$lever' (expected default, bn, ev, cos, evcos, wi, evwi or ex)" >&2; exit 2 ;;
   esac
   name=slide_collide-cpu/densephysnet-$lever-e7-s$seed
   echo "[levers] $(date -u +%H:%M:%S) $name ${over[*]:-} ${extra[*]:-}"

@@ -142,10 +142,11 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
 
 @pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean", "evidence"])
 @pytest.mark.parametrize("train", [False, True])
-@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "gate_reads_memory"])
+@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "expected_flow", "gate_reads_memory"])
 def test_step_mode_equals_sequence_mode(memory, train, extra):
     net = _make_net(dataclasses.replace(TINY, memory=memory, downsample=2, previous_depth=extra == "previous_depth",
-                                        observed_flow=extra == "observed_flow",
+                                        observed_flow=extra in ("observed_flow", "expected_flow"),
+                                        expected_flow=extra == "expected_flow",
                                         gate_reads_memory=extra == "gate_reads_memory"))
     net.train(train)
     steps = 4
@@ -204,6 +205,59 @@ def test_previous_depth_travels_in_the_state_and_reaches_the_encoder(channels_la
         dataclasses.replace(cfg, image_size=(33, 32))
     assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, previous_depth=False), H, W) == (
         c * 11 * 11 * (H // 2) * (W // 2))
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+@pytest.mark.parametrize("previous_depth", [False, True])
+def test_expected_flow_is_the_last_prediction_placed_where_the_observed_motion_is(channels_last, previous_depth):
+    cfg = dataclasses.replace(TINY, observed_flow=True, expected_flow=True, previous_depth=previous_depth,
+                              downsample=2, norm="group", channels_last=channels_last)
+    net = DensePhysNet(cfg).eval()
+    extra = 4 * int(previous_depth) + 8
+    assert net.state_shape() == (cfg.channels + extra, H // 2, W // 2)
+    assert net.image_encoder[0].in_channels == 5 + int(previous_depth)
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with net.set_recurrent_mode(True):
+        out = net(td.clone())
+    # the last 8 channels of each next state are that step's predicted flow, packed, exactly
+    for t in range(3):
+        unpacked = F.pixel_shuffle(out["next", keys.MODEL_STATE][:, t, -8:], 2)
+        torch.testing.assert_close(unpacked, out[keys.PRED_FLOW][:, t], rtol=0, atol=0)
+    # the encoder reads them splatted by the observed flow: a perfect prediction gives channels equal
+    # to the observed ones, pixel for pixel
+    depth = torch.ones(1, 1, H, W)
+    flow = torch.zeros(1, 2, H, W)
+    flow[:, 0, 10:14, 8:12] = 5.0
+    flow[:, 1, 10:14, 8:12] = -2.0
+    state = torch.zeros(1, *net.state_shape())
+    state[:, -8:] = F.pixel_unshuffle(flow, 2)
+    seen = {}
+    hook = net.image_encoder[0].register_forward_hook(lambda m, i, o: seen.update(x=i[0].detach().clone()))
+    net.step(depth, torch.rand(1, ACTION_VECTOR_DIM), state=state, observed_flow=flow)
+    first = 1 + int(previous_depth)
+    observed, expected = seen["x"][:, first:first + 2], seen["x"][:, first + 2:first + 4]
+    assert observed.abs().max() > 0
+    torch.testing.assert_close(expected, observed, rtol=0, atol=0)
+    # a prediction of no motion reads zeros; a sequence start zeroes both
+    net.step(depth, torch.rand(1, ACTION_VECTOR_DIM), state=torch.zeros_like(state), observed_flow=flow)
+    assert seen["x"][:, first + 2:first + 4].abs().max() == 0
+    net.step(depth, torch.rand(1, ACTION_VECTOR_DIM), state=state, observed_flow=flow,
+             is_init=torch.ones(1, dtype=torch.bool))
+    assert seen["x"][:, first:first + 4].abs().max() == 0
+    hook.remove()
+    # what it expected changes the next step only; the plain observed-flow model is unchanged by the option
+    td2 = td.clone()
+    td2[keys.DEPTH][:, 0, :, 5:12, 5:12] -= 0.03  # another scene at step 0: another prediction
+    with net.set_recurrent_mode(True):
+        out2 = net(td2.clone())
+    assert not torch.allclose(out2[keys.R_V][:, 1], out[keys.R_V][:, 1])
+    with pytest.raises(ValueError, match="expected_flow=True needs observed_flow=True"):
+        dataclasses.replace(cfg, observed_flow=False)
+    with pytest.raises(ValueError, match="expected_flow needs image_size divisible by downsample"):
+        dataclasses.replace(cfg, image_size=(33, 32), previous_depth=False)
+    with pytest.raises(ValueError, match="expected_flow must be a bool"):
+        dataclasses.replace(cfg, expected_flow="yes")
 
 
 @pytest.mark.parametrize("channels_last", [False, True])

@@ -179,6 +179,16 @@ class DensePhysNetConfig:
             key is absent. The paper's model must recover the motion by comparing its memory with
             the current image; this gives it directly (the motion is an observation, not the flow
             the model is trained to predict, which is that of the coming interaction).
+        expected_flow: also feed the model's own prediction of the last interaction's motion (two
+            more encoder channels, beside ``observed_flow``'s, which it needs; not in the paper):
+            the flow this module predicted at the previous step, detached, travels in the state
+            (packed space-to-depth at the feature resolution, ``2 * downsample**2`` channels after
+            ``previous_depth``'s) and is forward-splatted by the *observed* flow, so that each
+            value lies on the same pixel as the observed motion it predicted. The encoder then sees
+            what it expected beside what happened: their difference is the evidence about the
+            properties (an object that slid further than predicted has less friction than the
+            memory said), as a filter's innovation. Zeros at a sequence start. Needs ``H`` and ``W``
+            divisible by ``downsample``.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -207,13 +217,14 @@ class DensePhysNetConfig:
     object_weight: float = 1.0
     previous_depth: bool = False
     observed_flow: bool = False
+    expected_flow: bool = False
     gate_reads_memory: bool = False
 
     @property
     def encoder_in_channels(self) -> int:
-        """Input channels of the image encoder: the depth, plus the previous depth and the two
-        observed-flow channels where enabled."""
-        return 1 + int(self.previous_depth) + 2 * int(self.observed_flow)
+        """Input channels of the image encoder: the depth, plus the previous depth, the two
+        observed-flow and the two expected-flow channels where enabled."""
+        return 1 + int(self.previous_depth) + 2 * int(self.observed_flow) + 2 * int(self.expected_flow)
 
     def __post_init__(self) -> None:
         # hydra / yaml give lists: store tuples so the config stays hashable and frozen
@@ -262,13 +273,19 @@ class DensePhysNetConfig:
             raise ValueError(
                 f"DensePhysNetConfig.object_weight must be a positive finite number, got {self.object_weight!r}"
             )
-        for name in ("previous_depth", "observed_flow", "gate_reads_memory"):
+        for name in ("previous_depth", "observed_flow", "expected_flow", "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
-        if self.previous_depth and any(v % self.downsample for v in self.image_size):
+        for name in ("previous_depth", "expected_flow"):
+            if getattr(self, name) and any(v % self.downsample for v in self.image_size):
+                raise ValueError(
+                    f"DensePhysNetConfig.{name} needs image_size divisible by downsample "
+                    f"({self.downsample}), got {self.image_size!r}"
+                )
+        if self.expected_flow and not self.observed_flow:
             raise ValueError(
-                f"DensePhysNetConfig.previous_depth needs image_size divisible by downsample "
-                f"({self.downsample}), got {self.image_size!r}"
+                "DensePhysNetConfig.expected_flow=True needs observed_flow=True (the expected "
+                "motion is placed, and read, beside the observed one), got observed_flow=False"
             )
         if not isinstance(self.channels_last, bool):
             raise ValueError(
@@ -799,8 +816,10 @@ class DensePhysNet(TensorDictModuleBase):
 
     def state_shape(self, height: int | None = None, width: int | None = None) -> torch.Size:
         """Shape ``[C, H', W']`` of the state for images of ``height x width`` (default: config);
-        ``[C + downsample**2, H', W']`` with ``previous_depth``."""
-        extra = self.config.downsample**2 if self.config.previous_depth else 0
+        ``downsample**2`` more channels with ``previous_depth`` and ``2 * downsample**2`` with
+        ``expected_flow`` (the memory first, then the previous depth, then the expected flow)."""
+        cfg = self.config
+        extra = cfg.downsample**2 * (int(cfg.previous_depth) + 2 * int(cfg.expected_flow))
         return torch.Size((self.memory_channels + extra, *self.config.feature_size(height, width)))
 
     @property
@@ -883,9 +902,13 @@ class DensePhysNet(TensorDictModuleBase):
             next_state = forward_splat(memory, flow_feat)
         else:
             next_state = r_a
+        packed = []
         if self.config.previous_depth:  # this frame's depth, packed, for the next step's encoder
-            packed = F.pixel_unshuffle(x, self.config.downsample).to(next_state.dtype)
-            next_state = torch.cat([next_state, packed], 1)
+            packed.append(F.pixel_unshuffle(x, self.config.downsample).to(next_state.dtype))
+        if self.config.expected_flow:  # this step's prediction, packed, for the next step's encoder
+            packed.append(F.pixel_unshuffle(flow.detach(), self.config.downsample).to(next_state.dtype))
+        if packed:
+            next_state = torch.cat([next_state, *packed], 1)
             if self.config.channels_last:
                 next_state = next_state.contiguous(memory_format=torch.channels_last)
         return DensePhysNetOutput(flow, r_v, r_p, r_a, next_state, r_m)
@@ -967,18 +990,18 @@ class DensePhysNet(TensorDictModuleBase):
             )
         x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
         c = self.memory_channels
+        memory, inputs = state[:, :c], [x]
         if cfg.previous_depth:
-            previous = F.pixel_shuffle(state[:, c:], cfg.downsample).to(x.dtype)  # [N, 1, H, W]
-            encoder_in = torch.cat([x, previous], 1)
-            if cfg.channels_last:
-                encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
-            memory = state[:, :c]
-        else:
-            encoder_in, memory = x, state
+            d2 = cfg.downsample**2
+            inputs.append(F.pixel_shuffle(state[:, c:c + d2], cfg.downsample).to(x.dtype))  # [N, 1, H, W]
         if cfg.observed_flow:
-            encoder_in = torch.cat([encoder_in, self._observed_motion(observed_flow, reset, x)], 1)
-            if cfg.channels_last:
-                encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
+            expected = None
+            if cfg.expected_flow:  # [N, 2, H, W] input pixels, the last step's prediction
+                expected = F.pixel_shuffle(state[:, -2 * cfg.downsample**2:], cfg.downsample)
+            inputs.extend(self._observed_motion(observed_flow, reset, x, expected))
+        encoder_in = torch.cat(inputs, 1) if len(inputs) > 1 else x
+        if cfg.channels_last and len(inputs) > 1:
+            encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
         r_v = self.image_encoder(encoder_in)  # [N, C, H', W']
         if cfg.memory != "evidence":
             return r_v, self.aggregator(r_v, memory), x, memory
@@ -990,17 +1013,20 @@ class DensePhysNet(TensorDictModuleBase):
         mean = mean + conf / weight * (evidence - mean)
         return r_v, mean, x, torch.cat([mean, weight], 1)
 
-    def _observed_motion(self, flow, reset, x) -> torch.Tensor:
+    def _observed_motion(self, flow, reset, x, expected=None) -> list[torch.Tensor]:
         """The encoder's observed-flow channels ``[N, 2, H, W]`` in ``x``'s dtype (see
-        ``DensePhysNetConfig.observed_flow``)."""
+        ``DensePhysNetConfig.observed_flow``), and with ``expected`` (the last step's predicted flow,
+        ``[N, 2, H, W]``) its two channels, splatted by the same observed flow
+        (``DensePhysNetConfig.expected_flow``)."""
         n, _, h, w = x.shape
         if flow is None:
-            return x.new_zeros(n, 2, h, w)
+            flow = x.new_zeros(n, 2, h, w, dtype=torch.float32)
         flow = flow.to(device=x.device, dtype=torch.float32).reshape(n, 2, h, w)
+        fields = [flow] if expected is None else [flow, expected.to(device=x.device, dtype=torch.float32)]
         if reset is not None:
-            flow = torch.where(reset, torch.zeros_like(flow), flow)
-        moved = forward_splat(flow, flow) / (OBSERVED_FLOW_SCALE * w)
-        return moved.to(x.dtype)
+            fields = [torch.where(reset, torch.zeros_like(f), f) for f in fields]
+        moved = forward_splat(torch.cat(fields, 1), fields[0]) / (OBSERVED_FLOW_SCALE * w)
+        return list(moved.to(x.dtype).split(2, 1))
 
     def _motion(self, r_p, action_vector, size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(R_a, flow in feature pixels, flow in input pixels)`` of ``R_p`` under an action."""
