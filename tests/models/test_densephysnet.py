@@ -21,6 +21,7 @@ from densephys.models import (
     flops_per_frame,
     forward_splat,
     normalize_depth,
+    object_mean_error,
 )
 from densephys.models.densephysnet import Aggregator
 
@@ -853,3 +854,75 @@ def test_what_if_loss_is_the_sum_of_the_per_action_losses(w):
     assert "what_if_mse" in stats
     loss.backward()  # the what-ifs reach the encoder's gradient
     assert net.image_encoder[0].weight.grad.abs().sum() > 0
+
+
+def test_object_mean_error_is_the_mean_part_of_the_objects_squared_error():
+    g = torch.Generator().manual_seed(3)
+    b, t, h = 2, 3, 12
+    seg = torch.zeros(b, t, h, h, dtype=torch.uint8)
+    seg[..., 2:5, 2:6] = 1  # 12 pixels
+    seg[..., 7:9, 7:10] = 2  # 6 pixels
+    target = torch.randn(b, t, 2, h, h, generator=g)
+    # an error that is zero-mean on every object (and anything on the background): no mean part
+    noise = torch.randn(b, t, 2, h, h, generator=g)
+    for k in (1, 2):
+        m = (seg == k).unsqueeze(2)
+        mean = (noise * m).sum((-2, -1), keepdim=True) / m.sum((-2, -1), keepdim=True)
+        noise = torch.where(m, noise - mean, noise)
+    assert float(object_mean_error(target + noise, target, seg)) == pytest.approx(0.0, abs=1e-6)
+    # a constant offset d on object 1: n_1 |d|^2 per frame, over the pixels and channels of every frame
+    d = torch.tensor([0.5, -2.0])
+    pred = target + noise + (seg == 1).unsqueeze(2) * d.view(1, 1, 2, 1, 1)
+    expected = 12 * float(d.square().sum()) * b * t / (b * t * 2 * h * h)
+    assert float(object_mean_error(pred, target, seg)) == pytest.approx(expected, rel=1e-5)
+    # the part never exceeds the plain MSE's share of the object pixels
+    rough = torch.randn(b, t, 2, h, h, generator=g)
+    assert float(object_mean_error(rough, target, seg)) <= float(((rough - target).square() * (seg > 0).unsqueeze(2)).mean())
+    # no object: zero
+    assert float(object_mean_error(rough, target, torch.zeros_like(seg))) == 0.0
+
+
+def test_object_mean_weight_adds_the_mean_part_and_zero_is_the_papers_loss():
+    b, t, h = 2, 3, 16
+    g = torch.Generator().manual_seed(1)
+    seg = torch.zeros(b, t, h, h, dtype=torch.uint8)
+    seg[..., 4:8, 4:8] = 1
+    td = TensorDict({keys.DEPTH: torch.rand(b, t, 1, h, h, generator=g) * 0.05 + 0.65,
+                     keys.ACTION_VECTOR: torch.rand(b, t, 27, generator=g),
+                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
+                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, h, h, generator=g)}}, [b, t])
+    cfg = DensePhysNetConfig(channels=8, num_res_blocks=1, image_size=(h, h), norm="group")
+    torch.manual_seed(0)
+    plain = DensePhysNet(cfg)
+    torch.manual_seed(0)
+    weighted = DensePhysNet(dataclasses.replace(cfg, object_mean_weight=3.0))
+    base, base_stats = plain.training_loss(td.clone())
+    loss, stats = weighted.training_loss(td.clone())
+    with plain.set_recurrent_mode(True), torch.no_grad():
+        pred = plain(td.clone())[keys.PRED_FLOW]
+    part = float(object_mean_error(pred, td[keys.NEXT_FLOW], seg))
+    assert part > 0
+    assert float(loss) == pytest.approx(float(base) + 3.0 * part, rel=1e-5)
+    assert float(stats["object_mean_mse"]) == pytest.approx(part, rel=1e-5)
+    assert "object_mean_mse" not in base_stats
+    with pytest.raises(ValueError, match="object_mean_weight must be a finite number >= 0"):
+        dataclasses.replace(cfg, object_mean_weight=-1.0)
+    # with what-ifs, every action's loss gets its own mean part
+    k = 2
+    wi = td.clone()
+    wi[keys.WHAT_IF_ACTION_VECTOR] = torch.rand(b, t, k, 27, generator=g)
+    wi[keys.NEXT, keys.WHAT_IF] = TensorDict({keys.FLOW: torch.randn(b, t, k, 2, h, h, generator=g)}, [b, t])
+    with torch.no_grad():
+        base_wi, _ = plain.training_loss(wi.clone())
+        loss_wi, _ = weighted.training_loss(wi.clone())
+        state, parts = None, [part]
+        flows = []
+        for s in range(t):
+            step = plain.step(wi[keys.DEPTH][:, s], wi[keys.ACTION_VECTOR][:, s], state, wi[keys.IS_INIT][:, s])
+            flows.append(plain.step_candidates(wi[keys.DEPTH][:, s], wi[keys.WHAT_IF_ACTION_VECTOR][:, s], state,
+                                               wi[keys.IS_INIT][:, s]))
+            state = step.next_state
+        flows = torch.stack(flows, 1)
+    for j in range(k):
+        parts.append(float(object_mean_error(flows[:, :, j], wi[keys.NEXT_WHAT_IF_FLOW][:, :, j], seg)))
+    assert float(loss_wi) == pytest.approx(float(base_wi) + 3.0 * sum(parts), rel=1e-5)

@@ -11,6 +11,7 @@ from densephys.models.densephysnet import (
     flops_per_frame,
     forward_splat,
     normalize_depth,
+    object_mean_error,
 )
 from densephys.models.registry import (
     MODELS,
@@ -39,4 +40,5 @@ __all__ = [
     "flops_per_frame",
     "forward_splat",
     "normalize_depth",
+    "object_mean_error",
 ]

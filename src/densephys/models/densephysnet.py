@@ -110,6 +110,7 @@ __all__ = [
     "flops_per_frame",
     "forward_splat",
     "normalize_depth",
+    "object_mean_error",
 ]
 
 MEMORY_MODES = ("paper", "warp", "warp_both", "warp_mean", "evidence")
@@ -198,6 +199,15 @@ class DensePhysNetConfig:
             1.0 is the paper's plain MSE (the default). Larger values are a remedy for the
             zero-flow plateau at the start of training, where predicting no motion is a good
             fit of the ~95% background pixels.
+        object_mean_weight: extra weight of each object's *mean* flow error in the loss (not in
+            the paper; 0, the default, is the paper's loss). The squared error over an object's
+            pixels is its mean error squared times its pixel count plus the spread around that
+            mean (edges, rotation); the interaction's outcome that the properties set (how far
+            the object slid, how fast the collision pushed it) lies in the mean, the spread is
+            mostly the shape. The loss adds ``object_mean_weight`` times that mean part,
+            ``sum_k n_k |mean_k(pred - target)|^2`` over the objects of the segmentation at t,
+            normalised as the plain MSE is (per pixel and flow channel), so that 1 doubles the
+            mean part's weight. Needs ``keys.SEGMENTATION`` in the batch.
     """
 
     channels: int = 32
@@ -219,6 +229,7 @@ class DensePhysNetConfig:
     observed_flow: bool = False
     expected_flow: bool = False
     gate_reads_memory: bool = False
+    object_mean_weight: float = 0.0
 
     @property
     def encoder_in_channels(self) -> int:
@@ -272,6 +283,11 @@ class DensePhysNetConfig:
                 or not math.isfinite(self.object_weight) or self.object_weight <= 0):
             raise ValueError(
                 f"DensePhysNetConfig.object_weight must be a positive finite number, got {self.object_weight!r}"
+            )
+        if (isinstance(self.object_mean_weight, bool) or not isinstance(self.object_mean_weight, (int, float))
+                or not math.isfinite(self.object_mean_weight) or self.object_mean_weight < 0):
+            raise ValueError(
+                f"DensePhysNetConfig.object_mean_weight must be a finite number >= 0, got {self.object_mean_weight!r}"
             )
         for name in ("previous_depth", "observed_flow", "expected_flow", "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
@@ -598,6 +614,31 @@ class ActionEncoder(nn.Module):
         return self.mlp(action).view(-1, self.channels, k, k)
 
 
+def object_mean_error(pred: torch.Tensor, target: torch.Tensor, segmentation: torch.Tensor) -> torch.Tensor:
+    """The objects' mean-flow part of the squared error, per pixel and flow channel:
+    ``sum_k n_k |mean_k(pred - target)|^2 / (frames * 2 * H * W)`` over the objects ``k`` of
+    ``segmentation`` (ids > 0; ``n_k`` their pixel counts), in float32.
+
+    The squared error over an object's pixels is this term plus the spread of the error around
+    its mean, so it is at most the plain MSE's share of the object pixels (see
+    ``DensePhysNetConfig.object_mean_weight``).
+
+    Args:
+        pred, target: ``[..., 2, H, W]`` flow.
+        segmentation: ``[..., H, W]`` integer ids (0 background), broadcastable to ``pred``'s
+            leading dims.
+    """
+    diff = pred.float() - target.to(device=pred.device, dtype=torch.float32)
+    lead = diff.shape[:-3]
+    ids = segmentation.to(device=pred.device).long().expand(*lead, *diff.shape[-2:])
+    n = int(ids.max()) + 1 if ids.numel() else 1
+    onehot = F.one_hot(ids, n)[..., 1:].to(diff.dtype)  # [..., H, W, n-1], the objects only
+    sums = torch.einsum("...chw,...hwk->...ck", diff, onehot)  # [..., 2, n-1]
+    counts = onehot.sum((-3, -2)).unsqueeze(-2)  # [..., 1, n-1]
+    part = (sums.square() / counts.clamp_min(1)).sum()
+    return part / diff.numel()
+
+
 # --------------------------------------------------------------------------------------------
 # the module
 # --------------------------------------------------------------------------------------------
@@ -777,10 +818,18 @@ class DensePhysNet(TensorDictModuleBase):
         weight = self._pixel_weight(tensordict)
         loss, mse = self._flow_loss(out.get(keys.PRED_FLOW), tensordict.get(keys.NEXT_FLOW), weight)
         stats = {"mse": mse}
+        mean_weight = float(self.config.object_mean_weight)
+        seg = tensordict.get(keys.SEGMENTATION) if mean_weight > 0 else None
+        if seg is not None:
+            mean_part = object_mean_error(out.get(keys.PRED_FLOW), tensordict.get(keys.NEXT_FLOW), seg)
+            loss = loss + mean_weight * mean_part
+            stats["object_mean_mse"] = mean_part.detach()
         if candidates is not None:
             pred, target = out.get(keys.PRED_WHAT_IF_FLOW), tensordict.get(keys.NEXT_WHAT_IF_FLOW)
             w = None if weight is None else weight.unsqueeze(-4)  # [B, T, 1, 1, H, W], over the K
             what_if, what_if_mse = self._flow_loss(pred, target, w, per=pred.shape[-4])
+            if seg is not None:
+                what_if = what_if + mean_weight * pred.shape[-4] * object_mean_error(pred, target, seg.unsqueeze(-3))
             loss = loss + what_if
             stats["what_if_mse"] = what_if_mse
         return loss, {"loss": loss.detach(), **stats}
