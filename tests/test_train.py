@@ -638,3 +638,24 @@ def test_a_run_scored_on_its_own_datasets_gives_its_own_probe(smoke_run, tmp_pat
         assert got["probe"]["last_step"]["R_p"][prop]["d_err"] == pytest.approx(
             own["probe"]["last_step"]["R_p"][prop]["d_err"], rel=1e-6)
     assert sim2real([f"score={folder}", f"train={data / 'train'}"]) == 2  # test= missing
+
+
+def test_the_supervised_upper_bound_trains_on_labels_only_when_asked(smoke_run):
+    """``model.property_head_weight > 0`` is the one run that reads labels: the batches carry them,
+    the loss adds the cross-entropy; the default never gets them."""
+    from densephys.data.sequences import load_sequences
+    from densephys.data.splits import dataset_path
+
+    torch.set_num_threads(1)
+    cfg = _compose(_overrides(smoke_run, "supervised", "model.property_head_weight=1.0"))
+    data = load_sequences(dataset_path(cfg, "train"))
+    td = data.training_input(torch.arange(2), labels=True)
+    assert td.get(("physics", "friction_bin")).shape == (2, data.steps, data.friction_bin.shape[1])
+    assert torch.equal(td.get(("physics", "mass_bin"))[:, -1], data.mass_bin[:2])
+    assert "physics" not in data.training_input(torch.arange(2)).keys()
+    sup = run(cfg)
+    hist = load_checkpoint(smoke_run["run_dir"] / "supervised" / "checkpoint.pt")["history"]["train"]
+    assert math.isfinite(sup["val"]["epe"]) and hist
+    # the two 30-way cross-entropies are in the loss: ~2 ln 30 = 6.8 at the start, against a flow MSE
+    # of about zero flow's (~1 at smoke scale)
+    assert hist[0]["loss"] > 0.8 * 2 * math.log(30)

@@ -926,3 +926,49 @@ def test_object_mean_weight_adds_the_mean_part_and_zero_is_the_papers_loss():
     for j in range(k):
         parts.append(float(object_mean_error(flows[:, :, j], wi[keys.NEXT_WHAT_IF_FLOW][:, :, j], seg)))
     assert float(loss_wi) == pytest.approx(float(base_wi) + 3.0 * sum(parts), rel=1e-5)
+
+
+def test_property_head_is_an_opt_in_supervised_loss_on_the_objects_mean_r_p():
+    b, t, h = 2, 3, 16
+    g = torch.Generator().manual_seed(2)
+    seg = torch.zeros(b, t, h, h, dtype=torch.uint8)
+    seg[..., 4:8, 4:8] = 1
+    seg[1, ..., 10:14, 8:12] = 2
+    friction = torch.tensor([[3, -1], [17, 29]])
+    mass = torch.tensor([[0, -1], [8, 12]])
+    td = TensorDict({keys.DEPTH: torch.rand(b, t, 1, h, h, generator=g) * 0.05 + 0.65,
+                     keys.ACTION_VECTOR: torch.rand(b, t, 27, generator=g),
+                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
+                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, h, h, generator=g)},
+                     keys.PHYSICS: {keys.FRICTION_BIN: friction.unsqueeze(1).expand(b, t, 2),
+                                    keys.MASS_BIN: mass.unsqueeze(1).expand(b, t, 2)}}, [b, t])
+    cfg = DensePhysNetConfig(channels=8, num_res_blocks=1, image_size=(h, h), norm="group", downsample=2)
+    plain = DensePhysNet(cfg)
+    assert not plain.reads_labels
+    torch.manual_seed(0)
+    sup = DensePhysNet(dataclasses.replace(cfg, property_head_weight=0.5))
+    assert sup.reads_labels
+    loss, stats = sup.training_loss(td.clone())
+    # the loss is the flow loss plus 0.5 x the cross-entropies, computed by hand from R_p
+    with sup.set_recurrent_mode(True), torch.no_grad():
+        out = sup(td.clone())
+    flow_loss = float((out[keys.PRED_FLOW] - td[keys.NEXT_FLOW]).square().mean())
+    logits, fb, mb = [], [], []
+    for i in range(b):
+        for s in range(t):
+            for k, (x0, x1, y0, y1) in enumerate(((4, 8, 4, 8), (10, 14, 8, 12))):
+                if friction[i, k] < 0:
+                    continue
+                cells = out[keys.R_P][i, s][:, x0 // 2:x1 // 2, y0 // 2:y1 // 2]  # objects on whole 2x2 cells
+                logits.append(sup.property_head(cells.mean((-2, -1))))
+                fb.append(friction[i, k]); mb.append(mass[i, k])
+    logits = torch.stack(logits)
+    ce = F.cross_entropy(logits[:, :30], torch.stack(fb)) + F.cross_entropy(logits[:, 30:], torch.stack(mb))
+    assert float(stats["property_ce"]) == pytest.approx(float(ce), rel=1e-5)
+    assert float(loss) == pytest.approx(flow_loss + 0.5 * float(ce), rel=1e-5)
+    loss.backward()
+    assert sup.image_encoder[0].weight.grad.abs().sum() > 0  # the labels reach the encoder
+    with pytest.raises(KeyError, match="training_input\\(labels=True\\)"):
+        sup.training_loss(td.exclude(keys.PHYSICS))
+    with pytest.raises(ValueError, match="property_head_weight must be a finite number >= 0"):
+        dataclasses.replace(cfg, property_head_weight=float("nan"))

@@ -149,10 +149,14 @@ class Sequences:
         return _to_device(self._cpu_input(idx)[0], device)
 
     def training_input(self, idx: torch.Tensor | slice, device: torch.device | str = "cpu",
-                       what_if: int = 0) -> TensorDict:
+                       what_if: int = 0, labels: bool = False) -> TensorDict:
         """:meth:`model_input` plus the supervision ``("next", keys.FLOW)`` (for ``training_loss``);
         with ``what_if = k > 0`` also the first k what-if actions of each step,
-        ``keys.WHAT_IF_ACTION_VECTOR`` ``[B, T, k, A]``, and their flows, ``keys.NEXT_WHAT_IF_FLOW``."""
+        ``keys.WHAT_IF_ACTION_VECTOR`` ``[B, T, k, A]``, and their flows, ``keys.NEXT_WHAT_IF_FLOW``;
+        with ``labels`` the property labels ``(keys.PHYSICS, keys.FRICTION_BIN)`` and
+        ``(keys.PHYSICS, keys.MASS_BIN)`` ``[B, T, S]`` (the same at every step; -1 for an empty
+        slot), for a model trained on them (the supervised upper bound; no self-supervised model
+        reads them)."""
         if not 0 <= what_if <= self.what_if_count:
             raise ValueError(f"what_if={what_if}: these sequences hold {self.what_if_count} what-if action(s) per "
                              "step; expected 0..that (collect with env.task.what_if_actions >= what_if)")
@@ -161,6 +165,10 @@ class Sequences:
         if what_if:
             td.set(keys.WHAT_IF_ACTION_VECTOR, self.what_if_action[idx][:, :, :what_if])
             td.set(keys.NEXT_WHAT_IF_FLOW, self.what_if_flow[idx][:, :, :what_if])
+        if labels:
+            t = self.steps
+            for key, value in ((keys.FRICTION_BIN, self.friction_bin[idx]), (keys.MASS_BIN, self.mass_bin[idx])):
+                td.set((keys.PHYSICS, key), value.unsqueeze(1).expand(-1, t, -1).contiguous())
         return _to_device(td, device)
 
     def _cpu_input(self, idx) -> tuple[TensorDict, torch.Tensor]:

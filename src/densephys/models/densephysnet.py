@@ -101,6 +101,7 @@ from torch import nn
 
 from densephys import keys
 from densephys.actions import ACTION_VECTOR_DIM
+from densephys.envs.properties import NUM_BINS
 
 __all__ = [
     "DensePhysNet",
@@ -208,6 +209,12 @@ class DensePhysNetConfig:
             ``sum_k n_k |mean_k(pred - target)|^2`` over the objects of the segmentation at t,
             normalised as the plain MSE is (per pixel and flow channel), so that 1 doubles the
             mean part's weight. Needs ``keys.SEGMENTATION`` in the batch.
+        property_head_weight: **the supervised upper bound, not self-supervised** (never a default):
+            with a weight > 0 a linear head reads each object's mean R_p (over its cells in the
+            segmentation at t) at every step and the loss adds this weight times the 30-way
+            cross-entropies of its friction and mass bins (the labels of
+            ``Sequences.training_input(labels=True)``). It says what this network and budget could
+            hold if told the properties; the probe still reads R_p with its own decoders.
     """
 
     channels: int = 32
@@ -230,6 +237,7 @@ class DensePhysNetConfig:
     expected_flow: bool = False
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
+    property_head_weight: float = 0.0
 
     @property
     def encoder_in_channels(self) -> int:
@@ -284,11 +292,11 @@ class DensePhysNetConfig:
             raise ValueError(
                 f"DensePhysNetConfig.object_weight must be a positive finite number, got {self.object_weight!r}"
             )
-        if (isinstance(self.object_mean_weight, bool) or not isinstance(self.object_mean_weight, (int, float))
-                or not math.isfinite(self.object_mean_weight) or self.object_mean_weight < 0):
-            raise ValueError(
-                f"DensePhysNetConfig.object_mean_weight must be a finite number >= 0, got {self.object_mean_weight!r}"
-            )
+        for name in ("object_mean_weight", "property_head_weight"):
+            value = getattr(self, name)
+            if (isinstance(value, bool) or not isinstance(value, (int, float))
+                    or not math.isfinite(value) or value < 0):
+                raise ValueError(f"DensePhysNetConfig.{name} must be a finite number >= 0, got {value!r}")
         for name in ("previous_depth", "observed_flow", "expected_flow", "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
@@ -717,6 +725,12 @@ class DensePhysNet(TensorDictModuleBase):
     reads_what_if: bool = True
     """Its :meth:`training_loss` supervises what-if actions (``train.what_if``) when the batch has them."""
 
+    @property
+    def reads_labels(self) -> bool:
+        """Whether :meth:`training_loss` reads the property labels (``property_head_weight > 0``:
+        the supervised upper bound); the pipeline then asks ``training_input(labels=True)``."""
+        return self.property_head is not None
+
     def __init__(
         self,
         config: DensePhysNetConfig | None = None,
@@ -752,6 +766,7 @@ class DensePhysNet(TensorDictModuleBase):
         self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels,
                                      cfg.gate_reads_memory)
         self.confidence = nn.Conv2d(c, c, 1) if cfg.memory == "evidence" else None
+        self.property_head = nn.Linear(c, 2 * NUM_BINS) if cfg.property_head_weight > 0 else None
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
         widths = (c, *cfg.predictor_channels, 2)
         self.motion_predictor = _conv_stack(
@@ -814,7 +829,8 @@ class DensePhysNet(TensorDictModuleBase):
             with ``"what_if_mse"`` (the mean over the K what-ifs) when they are supervised.
         """
         candidates = tensordict.get(keys.WHAT_IF_ACTION_VECTOR, None)
-        out = self._forward_sequence(tensordict, keep=("flow",), candidates=candidates)
+        keep = ("flow", "r_p") if self.property_head is not None else ("flow",)
+        out = self._forward_sequence(tensordict, keep=keep, candidates=candidates)
         weight = self._pixel_weight(tensordict)
         loss, mse = self._flow_loss(out.get(keys.PRED_FLOW), tensordict.get(keys.NEXT_FLOW), weight)
         stats = {"mse": mse}
@@ -832,7 +848,39 @@ class DensePhysNet(TensorDictModuleBase):
                 what_if = what_if + mean_weight * pred.shape[-4] * object_mean_error(pred, target, seg.unsqueeze(-3))
             loss = loss + what_if
             stats["what_if_mse"] = what_if_mse
+        if self.property_head is not None:
+            ce = self.property_loss(out.get(keys.R_P), tensordict)
+            loss = loss + float(self.config.property_head_weight) * ce
+            stats["property_ce"] = ce.detach()
         return loss, {"loss": loss.detach(), **stats}
+
+    def property_loss(self, r_p: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
+        """``property_head_weight > 0``: the mean 30-way cross-entropy of friction plus that of
+        mass, over every object of every step, from the head on the object's mean ``R_p``
+        ``[B, T, C, H', W']`` (its cells weighted by the fraction of their pixels in the object's
+        segmentation at t). The labels are ``(keys.PHYSICS, keys.FRICTION_BIN / MASS_BIN)``
+        ``[B, T, S]``; a missing key is refused, naming it."""
+        labels = {}
+        for key in (keys.FRICTION_BIN, keys.MASS_BIN):
+            value = tensordict.get((keys.PHYSICS, key), None)
+            if value is None:
+                raise KeyError(f"property_head_weight > 0 trains on labels, but the batch has no "
+                               f"{(keys.PHYSICS, key)!r}: build it with Sequences.training_input(labels=True)")
+            labels[key] = value.reshape(-1, value.shape[-1]).to(r_p.device)  # [N, S]
+        feats = r_p.float().flatten(0, 1)  # [N, C, H', W']
+        seg = tensordict.get(keys.SEGMENTATION).reshape(-1, *tensordict.get(keys.SEGMENTATION).shape[-2:])
+        slots = labels[keys.FRICTION_BIN].shape[-1]
+        onehot = F.one_hot(seg.to(feats.device).long(), slots + 1)[..., 1:].permute(0, 3, 1, 2).float()  # [N, S, H, W]
+        cells = F.adaptive_avg_pool2d(onehot, feats.shape[-2:])  # [N, S, H', W'] fraction of each cell
+        mass = cells.sum((-2, -1))  # [N, S]
+        pooled = torch.einsum("nchw,nshw->nsc", feats, cells) / mass.clamp_min(1e-6).unsqueeze(-1)  # [N, S, C]
+        logits = self.property_head(pooled)  # [N, S, 2 * bins]
+        present = (mass > 0) & (labels[keys.FRICTION_BIN] >= 0)
+        if not bool(present.any()):
+            return logits.sum() * 0.0
+        logits = logits[present]
+        return (F.cross_entropy(logits[:, :NUM_BINS], labels[keys.FRICTION_BIN][present])
+                + F.cross_entropy(logits[:, NUM_BINS:], labels[keys.MASS_BIN][present]))
 
     def loss_weight(self, tensordict: TensorDictBase) -> float:
         """What :meth:`training_loss` divides by, up to a constant (the weight of a batch in a mean

@@ -232,6 +232,7 @@ class Job:
     scheduler: Any = None
     epoch: int = 0
     what_if: int = 0  # what-if actions per step in the loss (train.what_if resolved against the data)
+    labels: bool = False  # the loss reads the property labels (the supervised upper bound only)
     epoch_batches: int = 0  # batches of epoch ``epoch + 1`` already trained (a mid-epoch checkpoint)
     global_step: int = 0
     train_seconds: float = 0.0
@@ -376,6 +377,10 @@ def stage_model(job: Job) -> None:
     job.scheduler = make_scheduler(job.optimizer, tcfg)
     job.run_id = new_run_id()
     job.what_if = resolve_what_if(job)
+    job.labels = bool(getattr(job.model, "reads_labels", False))
+    if job.labels:
+        _log("SUPERVISED: the loss reads the property labels (model.property_head_weight > 0): an upper "
+             "bound, not the paper's self-supervised model")
 
 
 def resolve_what_if(job: Job) -> int:
@@ -539,7 +544,7 @@ def _train_epoch(job: Job, t_epoch: float) -> None:
         if b < done:  # trained before the checkpoint this run resumed from
             continue
         mine, real = shard(idx, job.ranks)  # this rank's part of the batch (all of it for one process)
-        batch = data.training_input(mine, job.device, what_if=job.what_if)
+        batch = data.training_input(mine, job.device, what_if=job.what_if, labels=job.labels)
         value, stats = _optimizer_step(job, batch, real)
         job.epoch_batches = b + 1
         job.frames += idx.numel() * data.steps

@@ -113,7 +113,7 @@ def evaluate_loss(model, data: Sequences, batch_size: int = 32, progress: bool =
     bar = tqdm(total=n, desc=desc, unit="seq", disable=not progress, dynamic_ncols=True, leave=False)
     try:
         for idx in iterate_batches(n, batch_size, shuffle=False):
-            loss, _ = model.training_loss(data.training_input(idx, device))
+            loss, _ = model.training_loss(data.training_input(idx, device, labels=bool(getattr(model, "reads_labels", False))))
             total += float(loss) * len(idx)
             bar.update(len(idx))
     finally:
