@@ -161,3 +161,18 @@ def test_labels_are_optional_and_unknown_properties_allowed(exported, tmp_path):
     td = load_dataset(import_folder(bad, tmp_path / "ds"))
     assert (td[keys.PHYSICS, keys.MASS_BIN] == -1).all() and td[keys.PHYSICS, keys.MASS].isnan().all()
     assert td[keys.PHYSICS, keys.PRESENT][:, :, 0].all()
+
+
+def test_the_flow_is_estimated_on_the_slots_grown_into_the_holes_beside_them():
+    from densephys.data.importer import grow_into_holes
+
+    slots = np.zeros((1, 8, 8), np.int32)
+    slots[0, 2:5, 2:5] = 1
+    holes = np.zeros((1, 8, 8), bool)
+    holes[0, 5, 3] = True  # beside the object: grown into
+    holes[0, 7, 7] = True  # far from it: stays background
+    holes[0, 3, 3] = True  # inside (already the object's): unchanged
+    grown = grow_into_holes(slots, holes)
+    expected = slots.copy()
+    expected[0, 5, 3] = 1
+    assert np.array_equal(grown, expected) and grown.dtype == slots.dtype

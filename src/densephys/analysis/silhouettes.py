@@ -6,6 +6,12 @@ table are foreground; connected components of at least ``min_area`` pixels are t
 (this removes speckle); an optional morphological opening (``open_kernel``, odd sizes only: an
 even kernel's anchor shifts the mask by a pixel) removes thin noise on real depth images. The
 default is no opening: at 32-64 px objects are a few pixels wide and a 3x3 opening erases them.
+
+A pixel without a reading (depth 0: a real camera loses pixels along depth edges, see
+:mod:`densephys.data.depth_noise`) is neither table nor object by its own value: it takes the
+majority of the readings in its 3x3 neighbourhood (foreground where more than half of its valid
+neighbours are), and stays background where it has none. Read as a depth of 0 it would be "nearer
+than the table" and every dropped table pixel beside an object would join the silhouette.
 """
 
 from __future__ import annotations
@@ -36,7 +42,14 @@ def silhouettes(depth, background=None, min_height: float = 0.005, min_area: int
         raise ValueError(f"open_kernel must be odd (or 0 / 1 for no opening), got {open_kernel}: "
                          "an even kernel shifts the silhouette by a pixel")
     bg = np.median(d[d > 0]) if background is None else np.asarray(background, dtype=np.float32)
-    fg = ((bg - d) > min_height).astype(np.uint8)
+    valid = d > 0
+    fg = (valid & ((bg - d) > min_height)).astype(np.float32)
+    if not valid.all():  # no reading: the majority of the valid 3x3 neighbours
+        box = (3, 3)
+        votes = cv2.boxFilter(fg, -1, box, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        seen = cv2.boxFilter(valid.astype(np.float32), -1, box, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        fg = np.where(valid, fg, (2 * votes > seen) & (seen > 0))
+    fg = fg.astype(np.uint8)
     if open_kernel > 1:
         fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((open_kernel, open_kernel), np.uint8))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)

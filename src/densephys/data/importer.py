@@ -23,8 +23,8 @@ The folder (one sequence; or one sub-folder per sequence, all with the same numb
                               "material" (unknown: null / -1; bins from mass and friction if absent)
 
 What is estimated from the images alone: the silhouettes (:func:`densephys.analysis.silhouettes.silhouettes`,
-OpenCV background subtraction, after filling pixels without a reading by OpenCV inpainting:
-the stored depth is the filled one), their
+OpenCV background subtraction on the frames as read, a pixel without a reading taking its
+neighbours' side; the stored depth is filled by OpenCV inpainting), their
 slots (:func:`densephys.analysis.estimated_flow.track_silhouettes`) and the flow of each
 interaction (:class:`densephys.analysis.estimated_flow.FlowEstimator`), stored as
 ``("next", "flow")`` and so, one step later, as the observed flow the model reads. Poses are
@@ -286,7 +286,10 @@ def _read_sequence(folder: Path, background, silhouette_kw: dict, max_objects: i
     afile, acts = read_actions(folder, len(frames) - 1)
     positions = _first_positions(folder)
     depth = np.stack([fill_holes(f) for f in frames])
-    comps = [silhouettes(d, background=background, **silhouette_kw) for d in depth]
+    # the silhouettes from the frames as read: a lost pixel takes its valid neighbours' side (the
+    # inpainted depth between an object and the table would put every lost table pixel beside it
+    # in the object); the model reads the filled depth
+    comps = [silhouettes(f, background=background, **silhouette_kw) for f in frames]
     n_slots = len(positions) if positions is not None else int(comps[0].max())
     if max_objects is not None and n_slots > max_objects:
         raise FolderError(f"{folder}: {n_slots} objects in frame 0, more than max_objects={max_objects}")
@@ -295,14 +298,27 @@ def _read_sequence(folder: Path, background, silhouette_kw: dict, max_objects: i
         if a["object"] >= n_slots or not (slots[t] == a["object"] + 1).any():
             raise FolderError(f"{afile}: action {t}: field 'object' is {a['object']}, but frame {t} has no "
                               f"silhouette of that slot ({n_slots} object(s) found in frame 0)")
-    return {"folder": folder, "depth": depth, "slots": slots, "actions": acts, "num_slots": n_slots,
+    return {"folder": folder, "depth": depth, "slots": slots, "flow_slots": grow_into_holes(slots, frames <= 0),
+            "actions": acts, "num_slots": n_slots,
             "labels": _read_labels(folder, n_slots), "holes": float((frames <= 0).mean()),
             "missing": int(sum((~np.isin(np.arange(1, n_slots + 1), s)).sum() for s in slots))}
 
 
+def grow_into_holes(slots: np.ndarray, holes: np.ndarray) -> np.ndarray:
+    """Slot images ``[T, H, W]`` grown by one pixel into the pixels without a reading (``holes``):
+    where the flow is estimated. A lost pixel beside an object may be the object's or the table's
+    (the silhouette keeps the side its neighbours vote for); it moves with the object, as its
+    pixels may, rather than keep a flow of 0 on an object pixel."""
+    kernel = np.ones((3, 3), np.uint8)
+    grown = [np.where(h & (s == 0), cv2.dilate(s.astype(np.uint8), kernel), s).astype(s.dtype)
+             for s, h in zip(slots, holes)]
+    return np.stack(grown)
+
+
 def _estimate(seq: dict, estimator, intrinsic, background) -> np.ndarray:
-    """``[T, 2, H, W]`` estimated flow of each interaction of a sequence."""
-    d, s = seq["depth"], seq["slots"]
+    """``[T, 2, H, W]`` estimated flow of each interaction of a sequence (on its slots grown into
+    the holes beside them, :func:`grow_into_holes`)."""
+    d, s = seq["depth"], seq["flow_slots"]
     k = None if intrinsic is None else np.asarray(intrinsic)
     return np.stack([estimator(d[t], d[t + 1], s[t], s[t + 1], k, background) for t in range(len(d) - 1)])
 
