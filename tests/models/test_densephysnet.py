@@ -143,11 +143,13 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
 
 @pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean", "evidence"])
 @pytest.mark.parametrize("train", [False, True])
-@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "expected_flow", "gate_reads_memory"])
+@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "expected_flow", "previous_action",
+                                   "gate_reads_memory"])
 def test_step_mode_equals_sequence_mode(memory, train, extra):
     net = _make_net(dataclasses.replace(TINY, memory=memory, downsample=2, previous_depth=extra == "previous_depth",
                                         observed_flow=extra in ("observed_flow", "expected_flow"),
                                         expected_flow=extra == "expected_flow",
+                                        previous_action=extra == "previous_action",
                                         gate_reads_memory=extra == "gate_reads_memory"))
     net.train(train)
     steps = 4
@@ -972,3 +974,40 @@ def test_property_head_is_an_opt_in_supervised_loss_on_the_objects_mean_r_p():
         sup.training_loss(td.exclude(keys.PHYSICS))
     with pytest.raises(ValueError, match="property_head_weight must be a finite number >= 0"):
         dataclasses.replace(cfg, property_head_weight=float("nan"))
+
+
+@pytest.mark.parametrize("expected_flow", [False, True])
+def test_previous_action_travels_in_the_state_and_modulates_the_next_r_v(expected_flow):
+    cfg = dataclasses.replace(TINY, downsample=2, norm="group", observed_flow=True, expected_flow=expected_flow,
+                              previous_action=True)
+    net = DensePhysNet(cfg).eval()
+    extra = 8 * int(expected_flow) + ACTION_VECTOR_DIM
+    assert net.state_shape() == (net.memory_channels + extra, H // 2, W // 2)
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with net.set_recurrent_mode(True):
+        out = net(td.clone())
+    # the last action_dim channels of each next state are that step's action vector, everywhere
+    for t in range(3):
+        carried = out["next", keys.MODEL_STATE][:, t, -ACTION_VECTOR_DIM:]
+        torch.testing.assert_close(carried, td[keys.ACTION_VECTOR][:, t, :, None, None].expand_as(carried),
+                                   rtol=0, atol=0)
+    # the FiLM starts as the identity: R_v equals that of the same weights without the option
+    plain = DensePhysNet(dataclasses.replace(cfg, previous_action=False)).eval()
+    plain.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("action_film")})
+    with plain.set_recurrent_mode(True):
+        ref = plain(td.clone())
+    torch.testing.assert_close(out[keys.R_V], ref[keys.R_V])
+    # trained away from it, the previous action changes the next step's R_v only
+    torch.nn.init.normal_(net.action_film[-1].weight, std=0.5)
+    td2 = td.clone()
+    td2[keys.ACTION_VECTOR][:, 1] = torch.rand(2, ACTION_VECTOR_DIM)
+    with net.set_recurrent_mode(True):
+        a, b = net(td.clone()), net(td2.clone())
+    torch.testing.assert_close(a[keys.R_V][:, :2], b[keys.R_V][:, :2])
+    assert not torch.allclose(a[keys.R_V][:, 2], b[keys.R_V][:, 2])
+    # at a sequence start there is no previous action, whatever the state holds
+    first = net(td[:, 0].clone().set(keys.MODEL_STATE, torch.randn(2, *net.state_shape())))
+    torch.testing.assert_close(first[keys.R_V], a[keys.R_V][:, 0])
+    with pytest.raises(ValueError, match="previous_action must be a bool"):
+        dataclasses.replace(cfg, previous_action=1)

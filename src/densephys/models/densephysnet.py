@@ -191,6 +191,13 @@ class DensePhysNetConfig:
             properties (an object that slid further than predicted has less friction than the
             memory said), as a filter's innovation. Zeros at a sequence start. Needs ``H`` and ``W``
             divisible by ``downsample``.
+        previous_action: the action of the last interaction (the one whose motion ``observed_flow``
+            shows) modulates ``R_v`` feature-wise, ``R_v (1 + gamma(a)) + beta(a)`` with ``gamma``,
+            ``beta`` from a small MLP whose last layer starts at zero (not in the paper). How far a
+            push at a given speed slid the object is what tells its friction; the paper's encoder
+            sees the motion but not the push that caused it. The action vector travels in the state,
+            broadcast over the map as ``action_dim`` channels after every other part; zeros at a
+            sequence start.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -235,6 +242,7 @@ class DensePhysNetConfig:
     previous_depth: bool = False
     observed_flow: bool = False
     expected_flow: bool = False
+    previous_action: bool = False
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
     property_head_weight: float = 0.0
@@ -297,7 +305,7 @@ class DensePhysNetConfig:
             if (isinstance(value, bool) or not isinstance(value, (int, float))
                     or not math.isfinite(value) or value < 0):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a finite number >= 0, got {value!r}")
-        for name in ("previous_depth", "observed_flow", "expected_flow", "gate_reads_memory"):
+        for name in ("previous_depth", "observed_flow", "expected_flow", "previous_action", "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("previous_depth", "expected_flow"):
@@ -500,6 +508,8 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
         macs += c * c * hw  # the confidence's 1x1
     if cfg.gate_reads_memory:
         macs += c * c * hw  # the gate's 1x1 on the memory
+    if cfg.previous_action:
+        macs += cfg.action_dim * 64 + 64 * 2 * c + c * hw  # the FiLM MLP and its scale of R_v
     macs += cfg.num_res_blocks * 2 * c * c * 9 * hw  # residual blocks
     dims = (cfg.action_dim, *cfg.action_hidden, c * cfg.kernel_size**2)
     macs += sum(a * b for a, b in zip(dims[:-1], dims[1:]))  # action encoder
@@ -767,6 +777,11 @@ class DensePhysNet(TensorDictModuleBase):
                                      cfg.gate_reads_memory)
         self.confidence = nn.Conv2d(c, c, 1) if cfg.memory == "evidence" else None
         self.property_head = nn.Linear(c, 2 * NUM_BINS) if cfg.property_head_weight > 0 else None
+        self.action_film = None
+        if cfg.previous_action:  # starts as the identity: R_v (1 + 0) + 0
+            self.action_film = nn.Sequential(nn.Linear(cfg.action_dim, 64), nn.ReLU(inplace=True), nn.Linear(64, 2 * c))
+            nn.init.zeros_(self.action_film[-1].weight)
+            nn.init.zeros_(self.action_film[-1].bias)
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
         widths = (c, *cfg.predictor_channels, 2)
         self.motion_predictor = _conv_stack(
@@ -913,10 +928,12 @@ class DensePhysNet(TensorDictModuleBase):
 
     def state_shape(self, height: int | None = None, width: int | None = None) -> torch.Size:
         """Shape ``[C, H', W']`` of the state for images of ``height x width`` (default: config);
-        ``downsample**2`` more channels with ``previous_depth`` and ``2 * downsample**2`` with
-        ``expected_flow`` (the memory first, then the previous depth, then the expected flow)."""
+        ``downsample**2`` more channels with ``previous_depth``, ``2 * downsample**2`` with
+        ``expected_flow`` and ``action_dim`` with ``previous_action`` (the memory first, then the
+        previous depth, the expected flow and the previous action)."""
         cfg = self.config
         extra = cfg.downsample**2 * (int(cfg.previous_depth) + 2 * int(cfg.expected_flow))
+        extra += cfg.action_dim * int(cfg.previous_action)
         return torch.Size((self.memory_channels + extra, *self.config.feature_size(height, width)))
 
     @property
@@ -1004,6 +1021,9 @@ class DensePhysNet(TensorDictModuleBase):
             packed.append(F.pixel_unshuffle(x, self.config.downsample).to(next_state.dtype))
         if self.config.expected_flow:  # this step's prediction, packed, for the next step's encoder
             packed.append(F.pixel_unshuffle(flow.detach(), self.config.downsample).to(next_state.dtype))
+        if self.config.previous_action:  # this step's action, broadcast, for the next step's R_v
+            a = action_vector.to(device=next_state.device, dtype=next_state.dtype)
+            packed.append(a[:, :, None, None].expand(-1, -1, *next_state.shape[-2:]))
         if packed:
             next_state = torch.cat([next_state, *packed], 1)
             if self.config.channels_last:
@@ -1086,20 +1106,24 @@ class DensePhysNet(TensorDictModuleBase):
                 f"{tuple(expected)} for {h}x{w} images"
             )
         x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
-        c = self.memory_channels
+        c, d2 = self.memory_channels, cfg.downsample**2
         memory, inputs = state[:, :c], [x]
         if cfg.previous_depth:
-            d2 = cfg.downsample**2
             inputs.append(F.pixel_shuffle(state[:, c:c + d2], cfg.downsample).to(x.dtype))  # [N, 1, H, W]
+            c += d2
         if cfg.observed_flow:
             expected = None
             if cfg.expected_flow:  # [N, 2, H, W] input pixels, the last step's prediction
-                expected = F.pixel_shuffle(state[:, -2 * cfg.downsample**2:], cfg.downsample)
+                expected = F.pixel_shuffle(state[:, c:c + 2 * d2], cfg.downsample)
+                c += 2 * d2
             inputs.extend(self._observed_motion(observed_flow, reset, x, expected))
         encoder_in = torch.cat(inputs, 1) if len(inputs) > 1 else x
         if cfg.channels_last and len(inputs) > 1:
             encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
         r_v = self.image_encoder(encoder_in)  # [N, C, H', W']
+        if cfg.previous_action:  # the push that caused the observed motion, feature-wise
+            gamma, beta = self.action_film(state[:, c:c + cfg.action_dim, 0, 0].to(r_v.dtype)).chunk(2, 1)
+            r_v = r_v * (1 + gamma[:, :, None, None]) + beta[:, :, None, None]
         if cfg.memory != "evidence":
             return r_v, self.aggregator(r_v, memory), x, memory
         c = cfg.channels
