@@ -285,16 +285,29 @@ def score_import(source: str, imported: str) -> dict:
 
 _TARGETS = {"none": 1.0, "kinect": 1.5}
 _NOT_RUN = [
-    "## Not run (CPU-hours this session did not have)", "",
+    "## Still to run (CPU-hours no session has had yet)", "",
     "| row | status | commands |", "|---|---|---|",
     "| DensePhysNet trained on estimated vs exact flow, seeds 0-2 | not run | for s in train test: `python -m "
     "densephys.sim2real dataset=data/slide_collide-cpu/$s sequences=null noises=[none] "
     "export_to=data/folders/slide_collide-cpu/$s` then `python -m densephys.collect source=folder "
-    "path=data/folders/slide_collide-cpu/$s out=data_estimated/slide_collide-cpu/$s`; then for seed in 0 1 2: "
-    "`python -m densephys.train env=slide_collide data_dir=data_estimated run_dir=runs_estimated "
+    "path=data/folders/slide_collide-cpu/$s out=data/estimated/slide_collide-cpu/$s`; then for seed in 0 1 2: "
+    "`python -m densephys.train env=slide_collide data_dir=data/estimated run_dir=runs/estimated "
     "train.seed=$seed` (exact flow: the same without data_dir / run_dir). Its validation EPE is against the "
     "estimated flow of the imported test split. |",
-    "| clean-trained model evaluated on imported noisy data | not run | export both splits with `noises=[kinect]` and import them as above, then `python -m densephys.sim2real score=runs/slide_collide-cpu/densephysnet-e7-s$seed train=<imported train> test=<imported test>` (its flow error and probe on them, against the run's own metrics.json) |",
+    "| clean-trained model evaluated on imported noisy data | one run, not the default (below) | export both "
+    "splits with `noises=[kinect] export_to=data/folders_kinect/slide_collide-cpu/$s` and import them to "
+    "`data/kinect/slide_collide-cpu/$s` as above, then `python -m densephys.sim2real score=<run folder> "
+    "train=data/kinect/slide_collide-cpu/train test=data/kinect/slide_collide-cpu/test` and the same with "
+    "`data/slide_collide-cpu` (clean) for the run's own numbers on those sequences |",
+    "",
+    "First reading of the second row (2026-12-21): the what-if run of seed 0 "
+    "(`runs/slide_collide-cpu/densephysnet-wi-e7-s0`, the only finished cpu checkpoint then), scored on the "
+    "2000 + 400 sequences of `data/slide_collide-cpu`, clean and through the Kinect-style noise "
+    "(`results/cpu/real_path_scores/wi-s0-{clean,kinect}.json`): R_p D_err friction / mass 8.44 / 7.44 clean, "
+    "8.23 / 7.65 noisy; flow EPE 2.40 px against the exact flow, 2.16 px against the imported data's estimated "
+    "flow (zero flow 9.46 / 9.43). The gap is within the probe's noise, but this model's R_p decodes near "
+    "predict-the-middle on both, so it says little about the gap a representation that holds the properties "
+    "would show.",
 ]
 
 
