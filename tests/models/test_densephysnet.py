@@ -1011,3 +1011,9 @@ def test_previous_action_travels_in_the_state_and_modulates_the_next_r_v(expecte
     torch.testing.assert_close(first[keys.R_V], a[keys.R_V][:, 0])
     with pytest.raises(ValueError, match="previous_action must be a bool"):
         dataclasses.replace(cfg, previous_action=1)
+
+
+def test_the_property_head_has_the_label_grids_bins():
+    from densephys.envs.properties import NUM_BINS
+
+    assert DensePhysNetConfig().property_bins == NUM_BINS

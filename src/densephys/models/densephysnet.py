@@ -101,7 +101,6 @@ from torch import nn
 
 from densephys import keys
 from densephys.actions import ACTION_VECTOR_DIM
-from densephys.envs.properties import NUM_BINS
 
 __all__ = [
     "DensePhysNet",
@@ -222,6 +221,8 @@ class DensePhysNetConfig:
             cross-entropies of its friction and mass bins (the labels of
             ``Sequences.training_input(labels=True)``). It says what this network and budget could
             hold if told the properties; the probe still reads R_p with its own decoders.
+        property_bins: bins of each property's labels for that head (the label grid's,
+            ``densephys.envs.properties.NUM_BINS``; models do not import the envs).
     """
 
     channels: int = 32
@@ -246,6 +247,7 @@ class DensePhysNetConfig:
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
     property_head_weight: float = 0.0
+    property_bins: int = 30
 
     @property
     def encoder_in_channels(self) -> int:
@@ -259,7 +261,7 @@ class DensePhysNetConfig:
             value = getattr(self, name)
             if isinstance(value, (list, tuple)):
                 object.__setattr__(self, name, tuple(value))
-        for name in ("channels", "downsample", "action_dim", "kernel_size", "norm_groups"):
+        for name in ("channels", "downsample", "action_dim", "kernel_size", "norm_groups", "property_bins"):
             _check_int(name, getattr(self, name), minimum=1)
         _check_int("num_res_blocks", self.num_res_blocks, minimum=0)
         _check_int_tuple("encoder_kernels", self.encoder_kernels, odd=True, min_len=1)
@@ -295,6 +297,10 @@ class DensePhysNetConfig:
                     f"DensePhysNetConfig.norm_groups must divide every normalised width "
                     f"(channels and predictor_channels {widths}), got {self.norm_groups!r}"
                 )
+        self._check_options()
+
+    def _check_options(self) -> None:
+        """The loss weights and the options beyond the paper (part of ``__post_init__``)."""
         if (isinstance(self.object_weight, bool) or not isinstance(self.object_weight, (int, float))
                 or not math.isfinite(self.object_weight) or self.object_weight <= 0):
             raise ValueError(
@@ -776,7 +782,7 @@ class DensePhysNet(TensorDictModuleBase):
         self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels,
                                      cfg.gate_reads_memory)
         self.confidence = nn.Conv2d(c, c, 1) if cfg.memory == "evidence" else None
-        self.property_head = nn.Linear(c, 2 * NUM_BINS) if cfg.property_head_weight > 0 else None
+        self.property_head = nn.Linear(c, 2 * cfg.property_bins) if cfg.property_head_weight > 0 else None
         self.action_film = None
         if cfg.previous_action:  # starts as the identity: R_v (1 + 0) + 0
             self.action_film = nn.Sequential(nn.Linear(cfg.action_dim, 64), nn.ReLU(inplace=True), nn.Linear(64, 2 * c))
@@ -893,9 +899,9 @@ class DensePhysNet(TensorDictModuleBase):
         present = (mass > 0) & (labels[keys.FRICTION_BIN] >= 0)
         if not bool(present.any()):
             return logits.sum() * 0.0
-        logits = logits[present]
-        return (F.cross_entropy(logits[:, :NUM_BINS], labels[keys.FRICTION_BIN][present])
-                + F.cross_entropy(logits[:, NUM_BINS:], labels[keys.MASS_BIN][present]))
+        logits, bins = logits[present], self.config.property_bins
+        return (F.cross_entropy(logits[:, :bins], labels[keys.FRICTION_BIN][present])
+                + F.cross_entropy(logits[:, bins:], labels[keys.MASS_BIN][present]))
 
     def loss_weight(self, tensordict: TensorDictBase) -> float:
         """What :meth:`training_loss` divides by, up to a constant (the weight of a batch in a mean
