@@ -819,20 +819,26 @@ def test_training_loss_is_the_plain_mse_or_the_object_weighted_mean():
         DensePhysNet(object_weight=0.0)
 
 
+def _loss_batch(b: int, t: int, h: int, g: torch.Generator) -> tuple[TensorDict, torch.Tensor]:
+    """``[b, t]`` training sequences of ``h x h`` random depth, actions and flows, one 4x4 object."""
+    seg = torch.zeros(b, t, h, h, dtype=torch.uint8)
+    seg[..., 4:8, 4:8] = 1
+    td = TensorDict({keys.DEPTH: torch.rand(b, t, 1, h, h, generator=g) * 0.05 + 0.65,
+                     keys.ACTION_VECTOR: torch.rand(b, t, 27, generator=g),
+                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
+                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, h, h, generator=g)}}, [b, t])
+    return td, seg
+
+
 @pytest.mark.parametrize("w", [1.0, 5.0])
 def test_what_if_loss_is_the_sum_of_the_per_action_losses(w):
     """K + 1 actions from one R_p: the loss is the executed action's plus each what-if's, each
     what-if predicted as ``step_candidates`` predicts it, and the memory moves with the executed one."""
     b, t, h, k = 2, 3, 16, 3
     g = torch.Generator().manual_seed(1)
-    seg = torch.zeros(b, t, h, h, dtype=torch.uint8)
-    seg[..., 4:8, 4:8] = 1
-    td = TensorDict({keys.DEPTH: torch.rand(b, t, 1, h, h, generator=g) * 0.05 + 0.65,
-                     keys.ACTION_VECTOR: torch.rand(b, t, 27, generator=g),
-                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
-                     keys.WHAT_IF_ACTION_VECTOR: torch.rand(b, t, k, 27, generator=g),
-                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, h, h, generator=g),
-                                 keys.WHAT_IF: {keys.FLOW: torch.randn(b, t, k, 2, h, h, generator=g)}}}, [b, t])
+    td, seg = _loss_batch(b, t, h, g)
+    td[keys.WHAT_IF_ACTION_VECTOR] = torch.rand(b, t, k, 27, generator=g)
+    td[keys.NEXT, keys.WHAT_IF] = TensorDict({keys.FLOW: torch.randn(b, t, k, 2, h, h, generator=g)}, [b, t])
     td[keys.IS_INIT][:, 0] = True
     net = DensePhysNet(channels=8, num_res_blocks=1, image_size=(h, h), norm="group", object_weight=w)
     loss, stats = net.training_loss(td.clone())
@@ -887,12 +893,7 @@ def test_object_mean_error_is_the_mean_part_of_the_objects_squared_error():
 def test_object_mean_weight_adds_the_mean_part_and_zero_is_the_papers_loss():
     b, t, h = 2, 3, 16
     g = torch.Generator().manual_seed(1)
-    seg = torch.zeros(b, t, h, h, dtype=torch.uint8)
-    seg[..., 4:8, 4:8] = 1
-    td = TensorDict({keys.DEPTH: torch.rand(b, t, 1, h, h, generator=g) * 0.05 + 0.65,
-                     keys.ACTION_VECTOR: torch.rand(b, t, 27, generator=g),
-                     keys.IS_INIT: torch.zeros(b, t, 1, dtype=torch.bool), keys.SEGMENTATION: seg,
-                     keys.NEXT: {keys.FLOW: torch.randn(b, t, 2, h, h, generator=g)}}, [b, t])
+    td, seg = _loss_batch(b, t, h, g)
     cfg = DensePhysNetConfig(channels=8, num_res_blocks=1, image_size=(h, h), norm="group")
     torch.manual_seed(0)
     plain = DensePhysNet(cfg)
