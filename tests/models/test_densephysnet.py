@@ -956,16 +956,19 @@ def test_property_head_is_an_opt_in_supervised_loss_on_the_objects_mean_r_p():
     with sup.set_recurrent_mode(True), torch.no_grad():
         out = sup(td.clone())
     flow_loss = float((out[keys.PRED_FLOW] - td[keys.NEXT_FLOW]).square().mean())
-    logits, fb, mb = [], [], []
+    pooled, fb, mb = [], [], []
     for i in range(b):
         for s in range(t):
             for k, (x0, x1, y0, y1) in enumerate(((4, 8, 4, 8), (10, 14, 8, 12))):
                 if friction[i, k] < 0:
                     continue
                 cells = out[keys.R_P][i, s][:, x0 // 2:x1 // 2, y0 // 2:y1 // 2]  # objects on whole 2x2 cells
-                logits.append(sup.property_head(cells.mean((-2, -1))))
+                pooled.append(cells.mean((-2, -1)))
                 fb.append(friction[i, k]); mb.append(mass[i, k])
-    logits = torch.stack(logits)
+    # each channel standardised over the batch's objects (biased variance, BatchNorm's), then linear
+    pooled = torch.stack(pooled)
+    z = (pooled - pooled.mean(0)) / (pooled.var(0, unbiased=False) + 1e-5).sqrt()
+    logits = F.linear(z, sup.property_head[-1].weight, sup.property_head[-1].bias)
     ce = F.cross_entropy(logits[:, :30], torch.stack(fb)) + F.cross_entropy(logits[:, 30:], torch.stack(mb))
     assert float(stats["property_ce"]) == pytest.approx(float(ce), rel=1e-5)
     assert float(loss) == pytest.approx(flow_loss + 0.5 * float(ce), rel=1e-5)

@@ -217,7 +217,8 @@ class DensePhysNetConfig:
             mean part's weight. Needs ``keys.SEGMENTATION`` in the batch.
         property_head_weight: **the supervised upper bound, not self-supervised** (never a default):
             with a weight > 0 a linear head reads each object's mean R_p (over its cells in the
-            segmentation at t) at every step and the loss adds this weight times the 30-way
+            segmentation at t; standardised per channel over the batch's objects by a BatchNorm1d
+            without affine, as the probe's decoders standardise theirs) at every step and the loss adds this weight times the 30-way
             cross-entropies of its friction and mass bins (the labels of
             ``Sequences.training_input(labels=True)``). It says what this network and budget could
             hold if told the properties; the probe still reads R_p with its own decoders.
@@ -782,7 +783,11 @@ class DensePhysNet(TensorDictModuleBase):
         self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels,
                                      cfg.gate_reads_memory)
         self.confidence = nn.Conv2d(c, c, 1) if cfg.memory == "evidence" else None
-        self.property_head = nn.Linear(c, 2 * cfg.property_bins) if cfg.property_head_weight > 0 else None
+        self.property_head = None
+        if cfg.property_head_weight > 0:  # standardised per channel over the batch's objects, as the probe's
+            # decoders standardise their features: R_p varies little from object to object at init
+            # (std ~0.02), and a plain linear head on it moved its logits by ~0.01 in 500 steps
+            self.property_head = nn.Sequential(nn.BatchNorm1d(c, affine=False), nn.Linear(c, 2 * cfg.property_bins))
         self.action_film = None
         if cfg.previous_action:  # starts as the identity: R_v (1 + 0) + 0
             self.action_film = nn.Sequential(nn.Linear(cfg.action_dim, 64), nn.ReLU(inplace=True), nn.Linear(64, 2 * c))
@@ -895,11 +900,10 @@ class DensePhysNet(TensorDictModuleBase):
         cells = F.adaptive_avg_pool2d(onehot, feats.shape[-2:])  # [N, S, H', W'] fraction of each cell
         mass = cells.sum((-2, -1))  # [N, S]
         pooled = torch.einsum("nchw,nshw->nsc", feats, cells) / mass.clamp_min(1e-6).unsqueeze(-1)  # [N, S, C]
-        logits = self.property_head(pooled)  # [N, S, 2 * bins]
         present = (mass > 0) & (labels[keys.FRICTION_BIN] >= 0)
         if not bool(present.any()):
-            return logits.sum() * 0.0
-        logits, bins = logits[present], self.config.property_bins
+            return pooled.sum() * 0.0
+        logits, bins = self.property_head(pooled[present]), self.config.property_bins  # [P, 2 * bins]
         return (F.cross_entropy(logits[:, :bins], labels[keys.FRICTION_BIN][present])
                 + F.cross_entropy(logits[:, bins:], labels[keys.MASS_BIN][present]))
 
