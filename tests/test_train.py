@@ -659,3 +659,6 @@ def test_the_supervised_upper_bound_trains_on_labels_only_when_asked(smoke_run):
     # the two 30-way cross-entropies are in the loss: ~2 ln 30 = 6.8 at the start, against a flow MSE
     # of about zero flow's (~1 at smoke scale)
     assert hist[0]["loss"] > 0.8 * 2 * math.log(30)
+    # the history keeps the cross-entropy itself beside the total (log_every 1: one step's)
+    assert all(e["property_ce"] == pytest.approx(2 * math.log(30), abs=1.0) for e in hist)
+    assert all(e["loss"] > e["property_ce"] for e in hist)

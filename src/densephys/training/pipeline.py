@@ -17,7 +17,8 @@ Stages, each timed (``metrics.json["timings_s"]``):
    MSE on the flow of each step), Adam (``train.betas``), lr ``train.lr`` x ``train.lr_decay``
    per epoch; after each epoch a validation on the test split (novel shapes) and a checkpoint.
    Every ``train.log_every`` steps ``history.json`` records the mean loss and, for a model with a
-   flow MSE, ``flow_ratio``: that MSE over zero flow's on the same batches;
+   flow MSE, ``flow_ratio``: that MSE over zero flow's on the same batches, and the mean of the
+   loss parts a model reports (``LOGGED_LOSS_PARTS``: ``property_ce``, ``object_mean_mse``, ``what_if_mse``);
    ``metrics.json["zero_flow_plateau"]["left_at_step"]`` is the first step where it fell below
    ``PLATEAU_RATIO`` (0.9; runs can sit at zero flow for a while: :func:`left_zero_flow_at`).
    The validation of a model that predicts flow (``predicts_flow``: densephysnet, forward) is
@@ -588,6 +589,11 @@ def _optimizer_step(job: Job, batch, real: bool = True) -> tuple[float, dict]:
     return value, stats
 
 
+# parts of a model's training loss, beside the total, that the history and the logger keep (their mean
+# over the logged steps): the supervised bound's cross-entropy, the object-mean part, the what-ifs' MSE
+LOGGED_LOSS_PARTS = ("property_ce", "object_mean_mse", "what_if_mse")
+
+
 class _RunningLog:
     """The training losses since the last logged step: their mean, the frames per second and the
     flow MSE against zero flow's on the same batches, written to the history, the logger and the
@@ -600,12 +606,16 @@ class _RunningLog:
     def _reset(self, now: float) -> None:
         self.loss, self.n, self.frames, self.t = 0.0, 0, 0, now
         self.mse, self.zero = 0.0, 0.0  # plain flow MSE and the zero-flow MSE of the same batches
+        self.parts: dict[str, float] = {}  # the loss's other parts a model reports (e.g. property_ce)
 
     def add(self, value: float, frames: int, stats: dict, batch, predicts_flow: bool) -> None:
         if predicts_flow and "mse" in stats:
             self.mse += float(stats["mse"])
             self.zero += (float(stats["zero_mse"]) if "zero_mse" in stats  # the global batch's, under torchrun
                           else float(batch.get(keys.NEXT_FLOW).float().square().mean()))
+        for name in LOGGED_LOSS_PARTS:
+            if name in stats:
+                self.parts[name] = self.parts.get(name, 0.0) + float(stats[name])
         self.loss += value
         self.n += 1
         self.frames += frames
@@ -617,6 +627,7 @@ class _RunningLog:
         entry = {"step": job.global_step, "epoch": job.epoch + 1, "loss": mean, "lr": self.lr, "frames_per_s": fps}
         if self.zero > 0:
             entry["flow_ratio"] = self.mse / self.zero
+        entry.update({name: total / self.n for name, total in self.parts.items()})
         job.history["train"].append(entry)
         job.logger.log({f"train/{k}": v for k, v in entry.items() if k != "step"}, step=job.global_step)
         if not job.train.progress:
