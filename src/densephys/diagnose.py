@@ -6,7 +6,8 @@ Prints, and writes to ``<run folder>/diagnostics.json``, the three measurements 
 (``test``: novel shapes, the split the probe scores): the aggregator's gate on object and
 background cells per step, the change of the last step's flow when another sequence's memory is
 swapped in, and the validation loss split into the objects' interior, a 2-px ring and the
-background, also with each object's mean flow made exact.
+background, also with each object's mean flow made exact; for the supervised bound
+(``model.property_head_weight > 0``) also its head's cross-entropy and D_err per step.
 """
 
 from __future__ import annotations
@@ -40,6 +41,13 @@ def parse(args: list[str]) -> DiagnoseConfig:
     return out
 
 
+def _print_property_head(head: dict) -> None:
+    print(f"supervised head (labels in training), per step; uniform prior: CE {head['prior_ce']:.3f}, D_err ~10:")
+    for name in ("friction", "mass"):
+        print(f"  {name:8s} CE    " + " ".join(f"{v:.3f}" for v in head[f"{name}_ce"]))
+        print(f"  {name:8s} D_err " + " ".join(f"{v:.2f}" for v in head[f"{name}_d_err"]))
+
+
 def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
@@ -56,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from omegaconf import OmegaConf
 
-    from densephys.analysis.diagnostics import gate_by_region, loss_split, memory_swap
+    from densephys.analysis.diagnostics import gate_by_region, loss_split, memory_swap, property_head_by_step
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
     from densephys.io import write_json
@@ -80,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     split = loss_split(model, data, dcfg.batch_size)
     res = {"run": str(folder), "split": dcfg.split, "sequences": len(data), "gate": gate, "memory_swap": swap,
            "loss_split": split}
+    if getattr(model, "property_head", None) is not None:
+        res["property_head"] = property_head_by_step(model, data, dcfg.batch_size)
     write_json(folder / "diagnostics.json", res)
     print(f"{folder}: {len(data)} {dcfg.split}-split sequences of {data.steps} steps")
     print("gate (1 = overwrite with this frame, 0 = keep the memory), per step:")
@@ -93,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"MSE {split['mse_by_region'][r]:.3f})" for r in ("interior", "ring", "background")))
     print(f"with each object's mean flow made exact: MSE {split['mse_mean_replaced']:.4f} "
           f"({100 * split['translation_share']:.0f}% of the loss is the objects' mean motion)")
+    if "property_head" in res:
+        _print_property_head(res["property_head"])
     print(f"written: {folder / 'diagnostics.json'}")
     return 0
 

@@ -1,11 +1,22 @@
-"""densephys.analysis.diagnostics and the ``densephys.diagnose`` app: gate, memory swap, loss split."""
+"""densephys.analysis.diagnostics and the ``densephys.diagnose`` app: gate, memory swap, loss split,
+the supervised bound's head per step."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from densephys.analysis.diagnostics import _mean_replaced, gate_by_region, loss_split, memory_swap, region_masks
+import dataclasses
+import math
+
+from densephys.analysis.diagnostics import (
+    _mean_replaced,
+    gate_by_region,
+    loss_split,
+    memory_swap,
+    property_head_by_step,
+    region_masks,
+)
 from densephys.data.sequences import Sequences
 from densephys.diagnose import main, parse
 from densephys.models import DensePhysNet, DensePhysNetConfig
@@ -85,6 +96,30 @@ def test_loss_split_total_is_the_training_mse_and_the_shares_add_up():
     assert sum(split["share"].values()) == pytest.approx(1.0)
     assert sum(split["pixels"].values()) == pytest.approx(1.0)
     assert 0.0 <= split["mse_mean_replaced"] <= split["mse"]
+
+
+def test_the_property_head_per_step_is_the_priors_when_uniform_and_a_distance_when_certain():
+    data = _sequences()
+    torch.manual_seed(0)
+    net = DensePhysNet(dataclasses.replace(CFG, property_head_weight=1.0)).eval()
+    linear = net.property_head[-1]
+    with torch.no_grad():
+        linear.weight.zero_()
+        linear.bias.zero_()
+    y = data.friction_bin[:, 0].float()  # one object per sequence, the same bin for both properties here
+    uniform_d_err = float(sum((torch.arange(30.0) - y[:, None]).abs().sum(1) / 30) / N)
+    flat = property_head_by_step(net, data, batch_size=2)
+    assert flat["objects"] == [N] * T
+    for name in ("friction", "mass"):
+        assert flat[f"{name}_ce"] == pytest.approx([math.log(30)] * T, rel=1e-6)
+        assert flat[f"{name}_d_err"] == pytest.approx([uniform_d_err] * T, rel=1e-5)
+    with torch.no_grad():  # all the probability on bin 7 (friction) and bin 20 (mass), whatever R_p holds
+        linear.bias[7] = linear.bias[30 + 20] = 100.0
+    sure = property_head_by_step(net, data, batch_size=2)
+    assert sure["friction_d_err"] == pytest.approx([float((y - 7).abs().mean())] * T, abs=1e-4)
+    assert sure["mass_d_err"] == pytest.approx([float((y - 20).abs().mean())] * T, abs=1e-4)
+    with pytest.raises(ValueError, match="property_head_weight > 0"):
+        property_head_by_step(_net(), data)
 
 
 @pytest.mark.parametrize("args, match", [(["sequences=1", "run=x"], "sequences must be >= 2"),

@@ -14,8 +14,13 @@ measurements on a run's model and a dataset, each a question with a number for a
   rotation and spread; what goes is the error of the object's translation, the part mass and
   friction govern).
 
-``python -m densephys.diagnose run=<run folder> [split=test] [sequences=200]`` prints all three
-(:mod:`densephys.diagnose`).
+- :func:`property_head_by_step` (the supervised bound only, ``model.property_head_weight > 0``):
+  its property head's cross-entropy and D_err (the paper's formula, the head's softmax as p) per
+  step and property, against the uniform prior's ``ln 30`` and ~10 bins. It says what the labels
+  taught the network to read off R_p, step by step.
+
+``python -m densephys.diagnose run=<run folder> [split=test] [sequences=200]`` prints all of them
+that apply (:mod:`densephys.diagnose`).
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from densephys import keys
 from densephys.analysis.probes import mask_to_rep_resolution
 from densephys.data.sequences import Sequences, iterate_batches
 
-__all__ = ["gate_by_region", "memory_swap", "loss_split", "region_masks", "RING_PX"]
+__all__ = ["gate_by_region", "memory_swap", "loss_split", "property_head_by_step", "region_masks", "RING_PX"]
 
 RING_PX = 2
 """Half-width of the ring about each object's outline in :func:`loss_split`, in pixels."""
@@ -193,3 +198,36 @@ def loss_split(model, data: Sequences, batch_size: int = 50, ring: int = RING_PX
         "mse_mean_replaced": replaced_sq / denom,
         "translation_share": 1.0 - replaced_sq / max(total_sq, 1e-30),
     }
+
+
+@torch.no_grad()
+def property_head_by_step(model, data: Sequences, batch_size: int = 50) -> dict[str, Any]:
+    """The supervised bound's head read step by step (eval mode, step mode, observed flow as the
+    env gives it): per step, the mean cross-entropy and D_err ``sum_i p_i |i - y|`` of friction and
+    of mass over the objects present.
+
+    Returns ``{"friction_ce", "mass_ce", "friction_d_err", "mass_d_err": [T], "prior_ce": ln bins,
+    "objects": [T] counts}``.
+    """
+    _check_model(model)
+    if getattr(model, "property_head", None) is None:
+        raise ValueError("property_head_by_step needs a model trained with model.property_head_weight > 0")
+    model.eval()
+    bins = model.config.property_bins
+    grid = torch.arange(bins, dtype=torch.float32)
+    names = ("friction_ce", "mass_ce", "friction_d_err", "mass_d_err")
+    sums = {k: np.zeros(data.steps) for k in names}
+    counts = np.zeros(data.steps)
+    for idx in iterate_batches(len(data), batch_size, shuffle=False):
+        td = data.training_input(idx, labels=True)
+        outs, _, _ = _steps(model, td)
+        for t, out in enumerate(outs):
+            logits, friction, mass = model.property_logits(out.r_p.unsqueeze(1), td[:, t:t + 1])
+            for name, part, y in (("friction", logits[:, :bins], friction), ("mass", logits[:, bins:], mass)):
+                sums[f"{name}_ce"][t] += float(F.cross_entropy(part.float(), y, reduction="sum"))
+                p = part.float().softmax(-1)
+                sums[f"{name}_d_err"][t] += float((p * (grid - y[:, None].float()).abs()).sum())
+            counts[t] += len(friction)
+    out = {k: (v / np.maximum(counts, 1)).tolist() for k, v in sums.items()}
+    out.update(prior_ce=float(np.log(bins)), objects=counts.astype(int).tolist())
+    return out

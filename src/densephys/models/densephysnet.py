@@ -883,9 +883,21 @@ class DensePhysNet(TensorDictModuleBase):
     def property_loss(self, r_p: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
         """``property_head_weight > 0``: the mean 30-way cross-entropy of friction plus that of
         mass, over every object of every step, from the head on the object's mean ``R_p``
-        ``[B, T, C, H', W']`` (its cells weighted by the fraction of their pixels in the object's
-        segmentation at t). The labels are ``(keys.PHYSICS, keys.FRICTION_BIN / MASS_BIN)``
-        ``[B, T, S]``; a missing key is refused, naming it."""
+        ``[B, T, C, H', W']`` (:meth:`property_logits`)."""
+        logits, friction, mass = self.property_logits(r_p, tensordict)
+        if logits.shape[0] == 0:
+            return r_p.sum() * 0.0
+        bins = self.config.property_bins
+        return F.cross_entropy(logits[:, :bins], friction) + F.cross_entropy(logits[:, bins:], mass)
+
+    def property_logits(self, r_p: torch.Tensor, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """The property head's logits ``[P, 2 * bins]`` (friction's, then mass's) and the friction
+        and mass bins ``[P]`` of the ``P`` objects present in ``R_p`` ``[B, T, C, H', W']`` (each
+        object's mean over its cells, weighted by the fraction of their pixels in its segmentation
+        at t). The labels are ``(keys.PHYSICS, keys.FRICTION_BIN / MASS_BIN)`` ``[B, T, S]``; a
+        missing key is refused, naming it."""
+        if self.property_head is None:
+            raise ValueError("property_logits needs model.property_head_weight > 0 (the supervised bound's head)")
         labels = {}
         for key in (keys.FRICTION_BIN, keys.MASS_BIN):
             value = tensordict.get((keys.PHYSICS, key), None)
@@ -902,10 +914,8 @@ class DensePhysNet(TensorDictModuleBase):
         pooled = torch.einsum("nchw,nshw->nsc", feats, cells) / mass.clamp_min(1e-6).unsqueeze(-1)  # [N, S, C]
         present = (mass > 0) & (labels[keys.FRICTION_BIN] >= 0)
         if not bool(present.any()):
-            return pooled.sum() * 0.0
-        logits, bins = self.property_head(pooled[present]), self.config.property_bins  # [P, 2 * bins]
-        return (F.cross_entropy(logits[:, :bins], labels[keys.FRICTION_BIN][present])
-                + F.cross_entropy(logits[:, bins:], labels[keys.MASS_BIN][present]))
+            return pooled.new_zeros(0, 2 * self.config.property_bins), *(v.new_zeros(0) for v in labels.values())
+        return self.property_head(pooled[present]), labels[keys.FRICTION_BIN][present], labels[keys.MASS_BIN][present]
 
     def loss_weight(self, tensordict: TensorDictBase) -> float:
         """What :meth:`training_loss` divides by, up to a constant (the weight of a batch in a mean
