@@ -6,7 +6,9 @@ train and test splits of an env (collect them first, e.g. with the main job) and
 
 - the friction and mass bins of object 0 decoded from *exact* motion features instead of a
   learned representation, by the paper's linear classifier (D_err) and by boosted trees, on the
-  basic and the rich feature sets (:func:`densephys.analysis.motion.oracle_probe`);
+  basic and the rich feature sets, and on the basic set with the slides of every speed pooled
+  (speed-blind: what the motions say to a reader that does not know the push speed)
+  (:func:`densephys.analysis.motion.oracle_probe`);
 - what the properties are worth to a predictor of the motions
   (:func:`densephys.analysis.motion.property_value`): the error of each step's predicted centroid
   displacement from the action and the object's start pose and footprint, without and with the
@@ -50,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{' '.join(args)})", file=sys.stderr)
             return 2
     train_td, test_td = load_dataset(paths["train"]), load_dataset(paths["test"])
-    for features in ("centroid", "rich"):
+    for features in ("centroid", "rich", "speed_blind"):
         res = oracle_probe(train_td, test_td, num_train=cfg.probe.train_sequences, features=features)
         print(f"oracle on exact {features} motion features, {cfg.env.name}-{cfg.scale.name} "
               f"(fit on {res['num_train']} train-split sequences, scored on {res['num_test']} test-split ones):")

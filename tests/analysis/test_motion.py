@@ -9,10 +9,10 @@ from densephys import actions as A
 from densephys.analysis.motion import motion_features, oracle_probe, property_value
 
 
-def _fake(n, rng, informative=True):
+def _fake(n, rng, informative=True, random_speeds=False):
     t = 6
     typ = np.tile([A.SLIDE, A.SLIDE, A.COLLIDE, A.SLIDE, A.COLLIDE, A.SLIDE], (n, 1))
-    speed = np.tile([0, 1, 0, 2, 0, 3], (n, 1))
+    speed = rng.integers(0, A.NUM_SPEEDS, (n, t)) * (typ == A.SLIDE) if random_speeds else np.tile([0, 1, 0, 2, 0, 3], (n, 1))
     mass_bin = rng.integers(0, 30, n)
     fric_bin = rng.integers(0, 30, n)
     # slides go further at low friction, collisions further for light objects
@@ -49,6 +49,23 @@ def test_oracle_probe_reads_exact_motions_and_not_noise():
         assert good[prop]["trees_abs_bin_error"] < 1.0, good
         assert good[prop]["linear_d_err"] < bad[prop]["linear_d_err"] - 2, (good, bad)
         assert bad[prop]["linear_d_err"] > 9.0
+
+
+def test_the_speed_blind_oracle_loses_friction_when_the_speeds_vary_and_keeps_mass():
+    rng = np.random.default_rng(4)
+    td = _fake(3, rng, random_speeds=True)
+    f, _ = motion_features(td, by_speed=False)
+    assert f.shape == (3, 3)
+    d = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, 0].numpy()
+    np.testing.assert_allclose(f[:, 0], np.log(d[:, [0, 1, 3, 5]] + 1e-4).mean(1), rtol=1e-5)  # every slide
+    train, test = _fake(600, rng, random_speeds=True), _fake(200, rng, random_speeds=True)
+    aware = oracle_probe(train, test, num_train=None)
+    blind = oracle_probe(train, test, num_train=None, features="speed_blind")
+    # a slide's length here is (1 + speed) / (1 + friction / 10): unknown speeds blur the friction
+    assert aware["friction"]["trees_abs_bin_error"] < 1.0
+    assert blind["friction"]["trees_abs_bin_error"] > aware["friction"]["trees_abs_bin_error"] + 1.0
+    # collisions do not depend on the speed: mass reads the same either way
+    assert abs(blind["mass"]["trees_abs_bin_error"] - aware["mass"]["trees_abs_bin_error"]) < 0.3
 
 
 def test_property_value_is_the_motion_the_properties_explain():

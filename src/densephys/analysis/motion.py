@@ -6,7 +6,8 @@ representation: per sequence, the mean log displacement of the object's centroid
 of interaction (slides at each of the 4 speeds, slow pushes, collisions; the missing kinds get
 the training mean), with their squares and pairwise products. The *rich* feature set adds, per
 kind, the mean displacement along and across the push (the slide direction, or +-x for a
-collision) and the mean absolute yaw change. Two decoders on each:
+collision) and the mean absolute yaw change; the *speed-blind* set pools the slides of every speed
+into one kind (what the motions say without the push speed). Two decoders on each:
 
 - the paper's 30-way linear classifier (:func:`densephys.analysis.probes.decode_properties`, D_err), fit on
   the same number of train-split sequences as the main job's probe (``probe.train_sequences``);
@@ -41,12 +42,14 @@ from densephys import keys
 __all__ = ["motion_features", "rich_motion_features", "oracle_probe", "property_value", "redrawn_fraction"]
 
 
-def motion_features(td) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """``[N, 6]`` mean log centroid displacement per interaction kind (NaN where absent), labels."""
+def motion_features(td, by_speed: bool = True) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``[N, 6]`` mean log centroid displacement per interaction kind (NaN where absent), labels.
+    With ``by_speed=False`` the slides of every speed are one kind (``[N, 3]``): the motions as seen
+    by a reader that does not know how fast each push was."""
     p0 = td.get(keys.OBJECT_POSE)[:, :, 0, :2].numpy()
     p1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, :2].numpy()
     disp = np.log(np.linalg.norm(p1 - p0, axis=-1) + 1e-4)
-    kinds = _kinds(td)
+    kinds = _kinds(td, by_speed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # mean of an empty kind: NaN
         feats = np.stack([np.nanmean(np.where(k, disp, np.nan), 1) for k in kinds], 1)
@@ -58,12 +61,13 @@ def motion_features(td) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return feats, labels
 
 
-def _kinds(td) -> list[np.ndarray]:
+def _kinds(td, by_speed: bool = True) -> list[np.ndarray]:
     from densephys import actions as A
 
     typ = td.get(keys.ACTION_TYPE).numpy()
     speed = td.get(keys.ACTION_SPEED).numpy()
-    return [(typ == A.SLIDE) & (speed == s) for s in range(A.NUM_SPEEDS)] + [typ == A.SLOW_PUSH, typ == A.COLLIDE]
+    slides = [(typ == A.SLIDE) & (speed == s) for s in range(A.NUM_SPEEDS)] if by_speed else [typ == A.SLIDE]
+    return slides + [typ == A.SLOW_PUSH, typ == A.COLLIDE]
 
 
 def _yaw(q: np.ndarray) -> np.ndarray:
@@ -212,18 +216,21 @@ def _oracle_probe(train_td, test_td, num_train: int | None = 1000, C: float = 1.
                   features: str = "centroid") -> dict[str, Any]:
     """D_err (linear 30-way) and mean absolute bin error (boosted trees) from exact motions.
 
-    ``features``: ``centroid`` (:func:`motion_features`) or ``rich`` (those and
-    :func:`rich_motion_features`).
+    ``features``: ``centroid`` (:func:`motion_features`), ``rich`` (those and
+    :func:`rich_motion_features`) or ``speed_blind`` (the centroid features with the slides of all
+    speeds pooled: what the motions say to a reader that does not know the push speed, as
+    DensePhysNet's encoder does not).
     """
     from sklearn.ensemble import HistGradientBoostingRegressor
 
     from densephys.analysis.probes import decode_properties
 
-    if features not in ("centroid", "rich"):
-        raise ValueError(f"features must be 'centroid' or 'rich', got {features!r}")
+    if features not in ("centroid", "rich", "speed_blind"):
+        raise ValueError(f"features must be 'centroid', 'rich' or 'speed_blind', got {features!r}")
     train_td = train_td if num_train is None else train_td[:num_train]
-    ftr, ytr = motion_features(train_td)
-    fte, yte = motion_features(test_td)
+    by_speed = features != "speed_blind"
+    ftr, ytr = motion_features(train_td, by_speed)
+    fte, yte = motion_features(test_td, by_speed)
     if features == "rich":
         ftr = np.concatenate([ftr, rich_motion_features(train_td)], 1)
         fte = np.concatenate([fte, rich_motion_features(test_td)], 1)
