@@ -38,7 +38,7 @@ from densephys import keys
 
 __all__ = [
     "INTERACTIONS", "SLIDE", "COLLIDE", "SLOW_PUSH", "NUM_TYPES", "NUM_DIRECTIONS", "NUM_SPEEDS", "NUM_SIDES",
-    "ACTION_VECTOR_DIM", "ACTION_FIELDS", "FIELD_NAMES", "direction_angle", "object_centroids", "encode_action",
+    "ACTION_VECTOR_DIM", "PUSH_INDICES", "ACTION_FIELDS", "FIELD_NAMES", "direction_angle", "object_centroids", "encode_action",
 ]
 
 INTERACTIONS = ("slide", "collide", "slow_push")
@@ -55,6 +55,9 @@ _OFF_SPEED = _OFF_DIR + NUM_DIRECTIONS
 _OFF_SIDE = _OFF_SPEED + NUM_SPEEDS
 _OFF_POS = _OFF_SIDE + NUM_SIDES
 ACTION_VECTOR_DIM = _OFF_POS + 2
+PUSH_INDICES = tuple(range(_OFF_TYPE, _OFF_DIR)) + tuple(range(_OFF_SPEED, _OFF_SIDE))
+"""Indices of the type and speed one-hots in the action vector: what the push was and how fast,
+without where it went (the motion it caused shows that)."""
 
 FIELD_NAMES = tuple(k[1] for k in (keys.ACTION_TYPE, keys.ACTION_OBJECT, keys.ACTION_DIRECTION, keys.ACTION_SPEED,
                                    keys.ACTION_SIDE))

@@ -144,12 +144,13 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
 @pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean", "evidence"])
 @pytest.mark.parametrize("train", [False, True])
 @pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "expected_flow", "previous_action",
-                                   "gate_reads_memory"])
+                                   "push_input", "gate_reads_memory"])
 def test_step_mode_equals_sequence_mode(memory, train, extra):
     net = _make_net(dataclasses.replace(TINY, memory=memory, downsample=2, previous_depth=extra == "previous_depth",
                                         observed_flow=extra in ("observed_flow", "expected_flow"),
                                         expected_flow=extra == "expected_flow",
                                         previous_action=extra == "previous_action",
+                                        push_input=extra == "push_input",
                                         gate_reads_memory=extra == "gate_reads_memory"))
     net.train(train)
     steps = 4
@@ -1015,6 +1016,36 @@ def test_previous_action_travels_in_the_state_and_modulates_the_next_r_v(expecte
     torch.testing.assert_close(first[keys.R_V], a[keys.R_V][:, 0])
     with pytest.raises(ValueError, match="previous_action must be a bool"):
         dataclasses.replace(cfg, previous_action=1)
+
+
+@pytest.mark.parametrize("previous_action", [False, True])
+def test_push_input_gives_the_encoder_the_last_pushs_type_and_speed_on_every_pixel(previous_action):
+    from densephys.actions import PUSH_INDICES
+
+    cfg = dataclasses.replace(TINY, downsample=2, norm="group", observed_flow=True, push_input=True,
+                              previous_action=previous_action)
+    net = DensePhysNet(cfg).eval()
+    assert cfg.encoder_in_channels == 1 + 2 + 7 and len(PUSH_INDICES) == 7
+    assert net.state_shape() == (net.memory_channels + ACTION_VECTOR_DIM, H // 2, W // 2)  # one copy
+    seen = []
+    hook = net.image_encoder[0].register_forward_hook(lambda m, i, o: seen.append(i[0].detach().clone()))
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    try:
+        with net.set_recurrent_mode(True):
+            net(td.clone())
+    finally:
+        hook.remove()
+    assert len(seen) == 3  # one encoder pass per step
+    enc_in = torch.stack(seen, 1)  # [B, T, C_in, H, W]
+    torch.testing.assert_close(enc_in[:, 0, -7:], torch.zeros_like(enc_in[:, 0, -7:]), rtol=0, atol=0)
+    for t in (1, 2):  # the channels of step t are step t-1's type and speed one-hots, everywhere
+        want = td[keys.ACTION_VECTOR][:, t - 1, list(PUSH_INDICES)]
+        torch.testing.assert_close(enc_in[:, t, -7:], want[:, :, None, None].expand(-1, -1, H, W), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="push_input must be a bool"):
+        dataclasses.replace(cfg, push_input="yes")
+    with pytest.raises(ValueError, match="push_input .* needs action_dim=27"):
+        dataclasses.replace(cfg, action_dim=5)
 
 
 def test_the_property_head_has_the_label_grids_bins():

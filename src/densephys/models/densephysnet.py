@@ -100,7 +100,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from densephys import keys
-from densephys.actions import ACTION_VECTOR_DIM
+from densephys.actions import ACTION_VECTOR_DIM, PUSH_INDICES
 
 __all__ = [
     "DensePhysNet",
@@ -197,6 +197,14 @@ class DensePhysNetConfig:
             sees the motion but not the push that caused it. The action vector travels in the state,
             broadcast over the map as ``action_dim`` channels after every other part; zeros at a
             sequence start.
+        push_input: the last interaction's type and speed (the one-hots
+            ``densephys.actions.PUSH_INDICES`` of its action vector, 7 values) as broadcast input
+            channels of the image encoder (not in the paper). ``previous_action`` gives the push to
+            R_v after the encoder; with this the encoder's convs can relate the observed motion to
+            the push that caused it from their first layer (how far a slide went says the friction
+            only once its speed is known: ``python -m densephys.oracle``'s speed-blind row). It
+            travels in the state as ``previous_action``'s action channels (one copy when both are
+            on); zeros at a sequence start. Needs ``action_dim == ACTION_VECTOR_DIM``.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -245,6 +253,7 @@ class DensePhysNetConfig:
     observed_flow: bool = False
     expected_flow: bool = False
     previous_action: bool = False
+    push_input: bool = False
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
     property_head_weight: float = 0.0
@@ -253,8 +262,14 @@ class DensePhysNetConfig:
     @property
     def encoder_in_channels(self) -> int:
         """Input channels of the image encoder: the depth, plus the previous depth, the two
-        observed-flow and the two expected-flow channels where enabled."""
-        return 1 + int(self.previous_depth) + 2 * int(self.observed_flow) + 2 * int(self.expected_flow)
+        observed-flow, the two expected-flow and the push's channels where enabled."""
+        return (1 + int(self.previous_depth) + 2 * int(self.observed_flow) + 2 * int(self.expected_flow)
+                + len(PUSH_INDICES) * int(self.push_input))
+
+    @property
+    def carries_action(self) -> bool:
+        """Whether the state carries the last action (``previous_action`` or ``push_input``)."""
+        return self.previous_action or self.push_input
 
     def __post_init__(self) -> None:
         # hydra / yaml give lists: store tuples so the config stays hashable and frozen
@@ -312,9 +327,13 @@ class DensePhysNetConfig:
             if (isinstance(value, bool) or not isinstance(value, (int, float))
                     or not math.isfinite(value) or value < 0):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a finite number >= 0, got {value!r}")
-        for name in ("previous_depth", "observed_flow", "expected_flow", "previous_action", "gate_reads_memory"):
+        for name in ("previous_depth", "observed_flow", "expected_flow", "previous_action", "push_input",
+                     "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        if self.push_input and self.action_dim != ACTION_VECTOR_DIM:
+            raise ValueError(f"DensePhysNetConfig.push_input reads the action vector's type and speed one-hots, "
+                             f"so it needs action_dim={ACTION_VECTOR_DIM}, got action_dim={self.action_dim}")
         for name in ("previous_depth", "expected_flow"):
             if getattr(self, name) and any(v % self.downsample for v in self.image_size):
                 raise ValueError(
@@ -949,11 +968,11 @@ class DensePhysNet(TensorDictModuleBase):
     def state_shape(self, height: int | None = None, width: int | None = None) -> torch.Size:
         """Shape ``[C, H', W']`` of the state for images of ``height x width`` (default: config);
         ``downsample**2`` more channels with ``previous_depth``, ``2 * downsample**2`` with
-        ``expected_flow`` and ``action_dim`` with ``previous_action`` (the memory first, then the
-        previous depth, the expected flow and the previous action)."""
+        ``expected_flow`` and ``action_dim`` with ``previous_action`` or ``push_input`` (the memory
+        first, then the previous depth, the expected flow and the previous action)."""
         cfg = self.config
         extra = cfg.downsample**2 * (int(cfg.previous_depth) + 2 * int(cfg.expected_flow))
-        extra += cfg.action_dim * int(cfg.previous_action)
+        extra += cfg.action_dim * int(cfg.carries_action)
         return torch.Size((self.memory_channels + extra, *self.config.feature_size(height, width)))
 
     @property
@@ -1041,7 +1060,7 @@ class DensePhysNet(TensorDictModuleBase):
             packed.append(F.pixel_unshuffle(x, self.config.downsample).to(next_state.dtype))
         if self.config.expected_flow:  # this step's prediction, packed, for the next step's encoder
             packed.append(F.pixel_unshuffle(flow.detach(), self.config.downsample).to(next_state.dtype))
-        if self.config.previous_action:  # this step's action, broadcast, for the next step's R_v
+        if self.config.carries_action:  # this step's action, broadcast, for the next step's R_v / encoder
             a = action_vector.to(device=next_state.device, dtype=next_state.dtype)
             packed.append(a[:, :, None, None].expand(-1, -1, *next_state.shape[-2:]))
         if packed:
@@ -1128,6 +1147,10 @@ class DensePhysNet(TensorDictModuleBase):
         x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
         c, d2 = self.memory_channels, cfg.downsample**2
         memory, inputs = state[:, :c], [x]
+        carried = None  # [N, action_dim] the last action, carried after the other parts of the state
+        if cfg.carries_action:
+            at = c + d2 * (int(cfg.previous_depth) + 2 * int(cfg.expected_flow))
+            carried = state[:, at:at + cfg.action_dim, 0, 0]
         if cfg.previous_depth:
             inputs.append(F.pixel_shuffle(state[:, c:c + d2], cfg.downsample).to(x.dtype))  # [N, 1, H, W]
             c += d2
@@ -1137,12 +1160,15 @@ class DensePhysNet(TensorDictModuleBase):
                 expected = F.pixel_shuffle(state[:, c:c + 2 * d2], cfg.downsample)
                 c += 2 * d2
             inputs.extend(self._observed_motion(observed_flow, reset, x, expected))
+        if cfg.push_input:  # the last push's type and speed, on every pixel
+            push = carried[:, list(PUSH_INDICES)].to(x.dtype)
+            inputs.append(push[:, :, None, None].expand(-1, -1, h, w))
         encoder_in = torch.cat(inputs, 1) if len(inputs) > 1 else x
         if cfg.channels_last and len(inputs) > 1:
             encoder_in = encoder_in.contiguous(memory_format=torch.channels_last)
         r_v = self.image_encoder(encoder_in)  # [N, C, H', W']
         if cfg.previous_action:  # the push that caused the observed motion, feature-wise
-            gamma, beta = self.action_film(state[:, c:c + cfg.action_dim, 0, 0].to(r_v.dtype)).chunk(2, 1)
+            gamma, beta = self.action_film(carried.to(r_v.dtype)).chunk(2, 1)
             r_v = r_v * (1 + gamma[:, :, None, None]) + beta[:, :, None, None]
         if cfg.memory != "evidence":
             return r_v, self.aggregator(r_v, memory), x, memory
