@@ -8,41 +8,45 @@
 # 2-core machine: `bash scripts/levers.sh 0 -- train.num_threads=1 &` and the same with seed 1.
 # Runs: runs/slide_collide-cpu/densephysnet-<lever>-e7-s<SEED>; logs: runs/logs/<lever>-s<SEED>.log.
 # Compare with: .venv/bin/python scripts/curves.py runs/slide_collide-cpu/densephysnet-*-e7-s*
-# While a queue runs, change this file only by replacing it (write a copy, then mv): bash reads a
-# running script from its file as it goes, so an edit in place can run a half line after the loop.
-set -euo pipefail
-cd "$(dirname "$0")/.."
-PY=${DENSEPHYS_PYTHON:-.venv/bin/python}
-seed=$1; shift
-levers=(); extra=()
-while [ $# -gt 0 ]; do
-  if [ "$1" = "--" ]; then shift; extra=("$@"); break; fi
-  levers+=("$1"); shift
-done
-[ ${#levers[@]} -gt 0 ] || levers=(default ev cos bn)
-mkdir -p runs/logs
-for lever in "${levers[@]}"; do
-  case $lever in
-    default) over=() ;;
-    bn) over=(model.norm=batch) ;;
-    ev) over=(model.memory=evidence) ;;
-    cos) over=(train.lr_schedule=cosine train.lr_min=1e-5) ;;
-    evcos) over=(model.memory=evidence train.lr_schedule=cosine train.lr_min=1e-5) ;;
-    wi) over=(data_dir=data/wi3 env.task.what_if_actions=3) ;;
-    evwi) over=(data_dir=data/wi3 env.task.what_if_actions=3 model.memory=evidence) ;;
-    ex) over=(model.expected_flow=true) ;;
-    om) over=(model.object_mean_weight=4.0) ;;
-    exom) over=(model.expected_flow=true model.object_mean_weight=4.0) ;;
-    pa) over=(model.previous_action=true) ;;
-    pi) over=(model.push_input=true) ;;
-    sup) over=(model.property_head_weight=1.0) ;;
-    suppa) over=(model.property_head_weight=1.0 model.previous_action=true) ;;
-    suppi) over=(model.property_head_weight=1.0 model.push_input=true) ;;
-    *) echo "unknown lever '$lever' (expected default, bn, ev, cos, evcos, wi, evwi, ex, om, exom, pa, pi, sup, suppa or suppi)" >&2; exit 2 ;;
-  esac
-  name=slide_collide-cpu/densephysnet-$lever-e7-s$seed
-  echo "[levers] $(date -u +%H:%M:%S) $name ${over[*]:-} ${extra[*]:-}"
-  "$PY" -m densephys.train env=slide_collide train.seed="$seed" probe.curve=true logger.mode=offline \
-    train.progress=false run_name="$name" "${over[@]}" "${extra[@]}" > "runs/logs/$lever-s$seed.log" 2>&1 \
-    || echo "[levers] $name failed: see runs/logs/$lever-s$seed.log"
-done
+# The body is one function called on the last line: bash reads a running script from its file as
+# it goes, and a function is read whole before it runs, so an edit while a queue runs is safe.
+main() {
+  set -euo pipefail
+  cd "$(dirname "$0")/.."
+  PY=${DENSEPHYS_PYTHON:-.venv/bin/python}
+  seed=$1; shift
+  levers=(); extra=()
+  while [ $# -gt 0 ]; do
+    if [ "$1" = "--" ]; then shift; extra=("$@"); break; fi
+    levers+=("$1"); shift
+  done
+  [ ${#levers[@]} -gt 0 ] || levers=(default ev cos bn)
+  mkdir -p runs/logs
+  for lever in "${levers[@]}"; do
+    case $lever in
+      default) over=() ;;
+      bn) over=(model.norm=batch) ;;
+      ev) over=(model.memory=evidence) ;;
+      cos) over=(train.lr_schedule=cosine train.lr_min=1e-5) ;;
+      evcos) over=(model.memory=evidence train.lr_schedule=cosine train.lr_min=1e-5) ;;
+      wi) over=(data_dir=data/wi3 env.task.what_if_actions=3) ;;
+      evwi) over=(data_dir=data/wi3 env.task.what_if_actions=3 model.memory=evidence) ;;
+      ex) over=(model.expected_flow=true) ;;
+      om) over=(model.object_mean_weight=4.0) ;;
+      exom) over=(model.expected_flow=true model.object_mean_weight=4.0) ;;
+      pa) over=(model.previous_action=true) ;;
+      pi) over=(model.push_input=true) ;;
+      sup) over=(model.property_head_weight=1.0) ;;
+      suppa) over=(model.property_head_weight=1.0 model.previous_action=true) ;;
+      suppi) over=(model.property_head_weight=1.0 model.push_input=true) ;;
+      *) echo "unknown lever '$lever' (expected default, bn, ev, cos, evcos, wi, evwi, ex, om, exom, pa, pi, sup, suppa or suppi)" >&2; exit 2 ;;
+    esac
+    name=slide_collide-cpu/densephysnet-$lever-e7-s$seed
+    echo "[levers] $(date -u +%H:%M:%S) $name ${over[*]:-} ${extra[*]:-}"
+    "$PY" -m densephys.train env=slide_collide train.seed="$seed" probe.curve=true logger.mode=offline \
+      train.progress=false run_name="$name" "${over[@]}" "${extra[@]}" > "runs/logs/$lever-s$seed.log" 2>&1 \
+      || echo "[levers] $name failed: see runs/logs/$lever-s$seed.log"
+  done
+}
+
+main "$@"; exit $?
