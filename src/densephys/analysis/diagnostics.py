@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 
 from densephys import keys
-from densephys.analysis.probes import mask_to_rep_resolution
+from densephys.analysis.probes import d_err, mask_to_rep_resolution
 from densephys.data.sequences import Sequences, iterate_batches
 
 __all__ = ["gate_by_region", "memory_swap", "loss_split", "property_head_by_step", "region_masks", "RING_PX"]
@@ -214,7 +214,6 @@ def property_head_by_step(model, data: Sequences, batch_size: int = 50) -> dict[
         raise ValueError("property_head_by_step needs a model trained with model.property_head_weight > 0")
     model.eval()
     bins = model.config.property_bins
-    grid = torch.arange(bins, dtype=torch.float32)
     names = ("friction_ce", "mass_ce", "friction_d_err", "mass_d_err")
     sums = {k: np.zeros(data.steps) for k in names}
     counts = np.zeros(data.steps)
@@ -225,8 +224,8 @@ def property_head_by_step(model, data: Sequences, batch_size: int = 50) -> dict[
             logits, friction, mass = model.property_logits(out.r_p.unsqueeze(1), td[:, t:t + 1])
             for name, part, y in (("friction", logits[:, :bins], friction), ("mass", logits[:, bins:], mass)):
                 sums[f"{name}_ce"][t] += float(F.cross_entropy(part.float(), y, reduction="sum"))
-                p = part.float().softmax(-1)
-                sums[f"{name}_d_err"][t] += float((p * (grid - y[:, None].float()).abs()).sum())
+                if len(y):  # the paper's D_err of the head's softmax, a mean: times the count for the sum
+                    sums[f"{name}_d_err"][t] += d_err(part.float().softmax(-1).double().numpy(), y.numpy()) * len(y)
             counts[t] += len(friction)
     out = {k: (v / np.maximum(counts, 1)).tolist() for k, v in sums.items()}
     out.update(prior_ce=float(np.log(bins)), objects=counts.astype(int).tolist())

@@ -226,7 +226,8 @@ class DensePhysNetConfig:
         property_head_weight: **the supervised upper bound, not self-supervised** (never a default):
             with a weight > 0 a linear head reads each object's mean R_p (over its cells in the
             segmentation at t; standardised per channel over the batch's objects by a BatchNorm1d
-            without affine, as the probe's decoders standardise theirs) at every step and the loss adds this weight times the 30-way
+            without affine, as the probe's decoders standardise theirs) at every step and the loss
+            adds this weight times the 30-way
             cross-entropies of its friction and mass bins (the labels of
             ``Sequences.training_input(labels=True)``). It says what this network and budget could
             hold if told the properties; the probe still reads R_p with its own decoders.
