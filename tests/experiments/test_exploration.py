@@ -87,3 +87,22 @@ def test_bad_per_scale_settings_are_refused_naming_the_field(by_scale, message):
     with pytest.raises(ExperimentError, match=message):
         _params(exp, "smoke")
     assert _params(exp, "cpu")["candidates"] == 2
+
+
+@pytest.mark.parametrize("kind, only", [("random_collide", 1), ("information_collide", 1),
+                                        ("random_slide", 0), ("information_slide", 0)])
+def test_a_one_kind_exploration_acts_only_with_that_kind_and_is_read_every_step(env, kind, only):
+    from densephys.experiments.exploration import explore
+
+    p = {"steps": 2, "candidates": 6, "samples": 2, "stride": 29}
+    rec = explore(env, kind, p, seed=3, learned={})
+    assert [a["type"] for a in rec["actions"]] == [only, only]
+    assert len(rec["readings"]["ideal"]["d_err"]) == 3
+
+
+def test_an_unknown_exploration_kind_is_refused_naming_it(env):
+    from densephys.experiments import ExperimentError
+    from densephys.experiments.exploration import explore
+
+    with pytest.raises(ExperimentError, match="exploration kind 'collide_only'"):
+        explore(env, "collide_only", {"steps": 1, "candidates": 2, "samples": 2, "stride": 29}, seed=0, learned={})

@@ -35,6 +35,7 @@ first missing trial. Writes ``<results_dir>/<scale>/exploration.{md,json,png}``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -42,6 +43,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from densephys import actions as A
 from densephys import keys
 from densephys.analysis.observer import Belief, IdealObserver, ObserverConfig, motion_of, task_simulator
 from densephys.envs.properties import FRICTION_GRID, MASS_GRID
@@ -135,15 +137,30 @@ class _Readings:
         r["mean"].append(_mean(belief))
 
 
+KINDS = ("random", "information", "information_learned")
+"""The explorations of the experiment's rows (:data:`ROWS`)."""
+DIAGNOSTIC_KINDS = ("random_collide", "information_collide", "random_slide", "information_slide")
+"""Explorations restricted to one interaction kind (``scripts/exploration_kinds.py``): how much each
+kind can tell the ideal observer per interaction, whatever the policy."""
+
+
+def _only(kind: str) -> str | None:
+    """The one interaction type exploration ``kind`` is restricted to (``"collide"``, ``"slide"``), or None."""
+    return kind.rsplit("_", 1)[1] if kind in DIAGNOSTIC_KINDS else None
+
+
 def _choose(kind: str, td, rand, info, observer, beliefs: dict) -> dict:
     """The next action of exploration ``kind`` (written into ``td``), as an action dict."""
     from densephys.policies.information import write_action
 
-    if kind == "random":
+    if kind.startswith("random"):
         rand(td)
         return {name: int(td.get((keys.ACTION, name))) for name in ("type", "object", "direction", "speed", "side")}
-    belief = observer.belief if kind == "information" else next(iter(beliefs.values()))
+    belief = next(iter(beliefs.values())) if kind == "information_learned" else observer.belief
     cands = info.candidates(td.get(keys.OBJECT_POSE)[0, :2])
+    if _only(kind) is not None:
+        keep = [c for c in cands if c["type"] == A.INTERACTIONS.index(_only(kind))]
+        cands = keep or cands  # none in the workspace: fall back to every candidate
     action = cands[info.choose(belief, cands)]
     write_action(td, action, info.task.cfg.max_objects)
     return action
@@ -169,7 +186,10 @@ def explore(env, kind: str, p: dict, seed: int, learned: dict) -> dict:
     observer = None if kind == "information_learned" else IdealObserver(task_simulator(task), config, rng=rng)
     info = InformationSeekingPolicy(task, config, num_candidates=int(p["candidates"]), num_samples=int(p["samples"]),
                                     seed=seed)
-    rand, states = BalancedRandomPolicy(task.cfg, seed=seed), {s: None for s in learned}
+    if kind not in KINDS + DIAGNOSTIC_KINDS:
+        raise ExperimentError(f"exploration kind {kind!r}: expected one of {KINDS + DIAGNOSTIC_KINDS}")
+    rand_cfg = task.cfg if _only(kind) is None else dataclasses.replace(task.cfg, interactions=(_only(kind),))
+    rand, states = BalancedRandomPolicy(rand_cfg, seed=seed), {s: None for s in learned}
     poses, actions, seconds = [], [], {"choose": [], "predict": [], "read": []}
     for k in range(int(p["steps"]) + 1):
         poses.append(task.object_poses()[0].astype(np.float64).tolist())
