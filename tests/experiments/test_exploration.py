@@ -47,6 +47,8 @@ def test_the_experiment_runs_end_to_end_writes_its_table_and_resumes(smoke, monk
     # the three explorations start from the same scene
     assert rec["random"]["poses"][0] == rec["information"]["poses"][0] == rec["information_learned"][0]["poses"][0]
     assert {d["reader"] for d in rec["downstream"]} == {"ideal", 0}
+    assert {d["task"] for d in rec["downstream"]} == {"novel", "slide"}
+    assert "slide to target" in md and t["slide_radius_m"] > 0.05
 
     def no_trial(*a, **k):
         raise AssertionError("a cached trial was recomputed")
@@ -106,3 +108,20 @@ def test_an_unknown_exploration_kind_is_refused_naming_it(env):
 
     with pytest.raises(ExperimentError, match="exploration kind 'collide_only'"):
         explore(env, "collide_only", {"steps": 1, "candidates": 2, "samples": 2, "stride": 29}, seed=0, learned={})
+
+
+def test_slide_to_target_scores_an_estimate_by_its_slide_executed_with_the_true_properties(env):
+    from densephys.experiments.exploration import _Slides
+    from densephys.policies.planners import prior_properties
+
+    env.set_seed(5)
+    env.reset()
+    task = env.task
+    phys = task.physics()
+    truth = {"mass": float(phys["mass"][0]), "friction": float(phys["friction"][0])}
+    target = _Slides(task, [0.0, 0.0]).true_ends[37]  # exactly where slide 37 leaves the object
+    slides = _Slides(task, target)
+    assert slides.error(None) == 0.0 and slides.error(truth) == 0.0  # a what-if restores the scene bit for bit
+    assert slides.error(prior_properties()) >= 0.0
+    # the true values passed explicitly (physics() reads them back as float32) move the ends by < 1 mm
+    np.testing.assert_allclose(slides.ends(truth), slides.true_ends, atol=1e-3)

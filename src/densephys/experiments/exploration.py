@@ -65,7 +65,8 @@ LABELS = {"random": "balanced random, read by the ideal observer",
           "learned_random": "balanced random, read by R_p's decoders",
           "learned_information": "information-seeking (R_p's belief), read by R_p's decoders",
           "learned_reads_information": "information-seeking (ideal observer), read by R_p's decoders"}
-DOWNSTREAM = (("information", 3), ("random", 3), ("random", 7))  # (exploration, interactions) of the novel task
+DOWNSTREAM = (("information", 3), ("random", 3), ("random", 7))
+SLIDE_RADIUS_TRIALS = 20  # episodes that measure slide to target's disc (planning's radius_trials)  # (exploration, interactions) of the novel task
 
 
 def _params(exp: DictConfig, scale: str) -> dict:
@@ -220,7 +221,7 @@ def explore(env, kind: str, p: dict, seed: int, learned: dict) -> dict:
                       "mass": float(phys["mass"][0]), "shape_id": int(phys["shape_id"][0])}}
 
 
-def run_trial(env, p: dict, seed: int, learned: dict, hit_task=None, trange=None) -> dict:
+def run_trial(env, p: dict, seed: int, learned: dict, hit_task=None, trange=None, slide_radius=None) -> dict:
     """Every exploration of trial ``seed``: ``{"truth", "random", "information",
     "information_learned": {training seed: ...}, "downstream"}`` (each as :func:`explore`)."""
     rec = {"random": explore(env, "random", p, seed, learned), "information": explore(env, "information", p, seed, learned),
@@ -229,7 +230,7 @@ def run_trial(env, p: dict, seed: int, learned: dict, hit_task=None, trange=None
     rec["information"].pop("truth")
     for r in rec["information_learned"].values():
         r.pop("truth")
-    rec["downstream"] = None if hit_task is None else downstream(hit_task, rec, seed, trange)
+    rec["downstream"] = None if hit_task is None else downstream(hit_task, rec, seed, trange, slide_radius)
     return rec
 
 
@@ -249,12 +250,41 @@ def _downstream_points(rec: dict) -> list[tuple[str, int, str, list, dict]]:
     return out
 
 
-def downstream(hit_task, rec: dict, seed: int, trange) -> list[dict]:
+class _Slides:
+    """Slide to target at one placed pose of the cube task's scene (which has the paddle): the 64
+    slides' ends simulated with the true properties (once), and a property estimate scored by the
+    end that its chosen slide reaches with them (what executing it gives: a what-if restores the
+    scene bit for bit)."""
+
+    def __init__(self, task, target):
+        self.task, self.target = task, np.asarray(target, np.float64)
+        self.true_ends = self.ends(None)
+
+    def ends(self, est: dict | None) -> np.ndarray:
+        from densephys.policies.planners import NUM_CANDIDATES, slide_candidates
+
+        cands = slide_candidates()
+        props = {} if est is None else {"mass": est["mass"], "friction": est["friction"]}
+        return np.stack([self.task.what_if({n: int(cands.get(n)[i]) for n in A.FIELD_NAMES}, **props)[0, :2]
+                         for i in range(NUM_CANDIDATES)]).astype(np.float64)
+
+    def error(self, est: dict | None) -> float:
+        ends = self.true_ends if est is None else self.ends(est)
+        best = int(np.linalg.norm(ends - self.target, axis=1).argmin())
+        return float(np.linalg.norm(self.true_ends[best] - self.target))
+
+
+def downstream(hit_task, rec: dict, seed: int, trange, slide_radius: float | None = None) -> list[dict]:
     """The novel task at every downstream point of a trial: the object placed where that
     exploration left it, the target ``U(trange)`` m north of it (the same offset for every point),
     the hit chosen with the reader's posterior mean, scored with the true properties; beside it the
-    hit chosen with the true properties (the reference)."""
+    hit chosen with the true properties (the reference). With ``slide_radius`` (m), slide to target
+    too (``"task": "slide"``): a target drawn in that disc around the object (the trial's seed), the
+    slide of the 64 whose end, simulated with the estimate, lies nearest, scored by where it leaves
+    the object with the true properties; references the true properties and the prior mean."""
+    from densephys.envs import sample_target
     from densephys.experiments.novel_task import _Trial
+    from densephys.policies.planners import prior_properties
 
     truth = rec["truth"]
     offset = np.array([0.0, np.random.default_rng(seed).uniform(*trange)])
@@ -267,8 +297,16 @@ def downstream(hit_task, rec: dict, seed: int, trange) -> list[dict]:
         hit_task.place(truth["shape_id"], pose, truth["mass"], truth["friction"])
         t = _Trial(hit_task, pose[:2] + offset)
         for kind, k, reader, _, est in points:
-            out.append({"exploration": kind, "k": k, "reader": reader, "estimate": est,
+            out.append({"task": "novel", "exploration": kind, "k": k, "reader": reader, "estimate": est,
                         "error_m": t.error(est["mass"], est["friction"]), "true_error_m": t.error(None, None)})
+        if slide_radius is None:
+            continue
+        target = sample_target(np.random.default_rng(seed), pose[:2], slide_radius, hit_task.cfg.workspace_half)
+        slides = _Slides(hit_task, target)
+        true_m, prior_m = slides.error(None), slides.error(prior_properties())
+        for kind, k, reader, _, est in points:
+            out.append({"task": "slide", "exploration": kind, "k": k, "reader": reader, "estimate": est,
+                        "error_m": slides.error(est), "true_error_m": true_m, "prior_error_m": prior_m})
     return out
 
 
@@ -313,21 +351,25 @@ def paired_gap(trials: list[dict], a: str, b: str, step: int, seeds: list[int]) 
 
 
 def _downstream_rows(trials: list[dict]) -> list[dict]:
-    """Mean distance to the target (m) per (reader kind, exploration, k), with the true-properties
-    reference at the same poses; the R_p rows pool the seeds."""
+    """Mean distance to the target (m) per (task, reader kind, exploration, k), with the
+    true-properties (and for slides the prior mean's) reference at the same poses; the R_p rows pool
+    the seeds."""
     groups: dict[tuple, dict[str, list]] = {}
     for t in trials:
         for d in t.get("downstream") or []:
-            key = ("ideal" if d["reader"] == "ideal" else "learned", d["exploration"], d["k"])
-            g = groups.setdefault(key, {"error": [], "true": []})
+            key = (d.get("task", "novel"), "ideal" if d["reader"] == "ideal" else "learned", d["exploration"], d["k"])
+            g = groups.setdefault(key, {"error": [], "true": [], "prior": []})
             g["error"].append(d["error_m"])
             g["true"].append(d["true_error_m"])
+            if "prior_error_m" in d:
+                g["prior"].append(d["prior_error_m"])
     rows = []
-    for (reader, kind, k), g in groups.items():
+    for (task, reader, kind, k), g in groups.items():
         e, n = np.array(g["error"]), len(g["error"])
-        rows.append({"reader": reader, "exploration": kind, "k": k, "error_m": float(e.mean()),
+        rows.append({"task": task, "reader": reader, "exploration": kind, "k": k, "error_m": float(e.mean()),
                      "se_m": float(e.std(ddof=1) / np.sqrt(n)) if n > 1 else None, "n": n,
-                     "true_properties_m": float(np.mean(g["true"]))})
+                     "true_properties_m": float(np.mean(g["true"])),
+                     "prior_mean_m": float(np.mean(g["prior"])) if g["prior"] else None})
     return rows
 
 
@@ -392,7 +434,7 @@ def _targets(t: dict) -> list[str]:
                f"{secs['information']:.2f} s (choice + the prediction of every hypothesis), R_p's belief "
                f"{secs['learned_information']:.2f} s (read + choice): "
                + ("**yes**" if max(secs.values()) <= 5 else "**no**"))
-    down = {(d["reader"], d["exploration"], d["k"]): d for d in t["downstream"]}
+    down = {(d["reader"], d["exploration"], d["k"]): d for d in t["downstream"] if d.get("task", "novel") == "novel"}
     for reader in ("ideal", "learned"):
         info = next((d for (r, e, _), d in down.items() if r == reader and e == "information"), None)
         rand = sorted((d for (r, e, _), d in down.items() if r == reader and e == "random"), key=lambda d: d["k"])
@@ -417,16 +459,19 @@ def _lines(t: dict) -> list[str]:
         lines.append(f"| {r['label']} | " + " | ".join(_cell(m, se, k) for k in range(steps + 1))
                      + f" | {r['choose_seconds']:.2f} | {r['reader_seconds']:.2f} |")
     if t["downstream"]:
-        lines += ["", "| novel task: reader | exploration | interactions | distance to target (m) | "
-                  "true properties at the same poses (m) |", "|---|---|---|---|---|"]
-        for d in sorted(t["downstream"], key=lambda d: (d["reader"], d["exploration"] != "information", d["k"])):
+        lines += ["", "| task | reader | exploration | interactions | distance to target (m) | "
+                  "true properties at the same poses (m) | prior mean there (m) |", "|---|---|---|---|---|---|---|"]
+        for d in sorted(t["downstream"], key=lambda d: (d.get("task", "novel"), d["reader"],
+                                                       d["exploration"] != "information", d["k"])):
             se = f" ± {d['se_m']:.4f}" if d["se_m"] is not None else ""
-            lines.append(f"| {'ideal observer' if d['reader'] == 'ideal' else 'R_p decoders'} | {d['exploration']} | "
-                         f"{d['k']} | {d['error_m']:.4f}{se} | {d['true_properties_m']:.4f} |")
+            prior = "–" if d.get("prior_mean_m") is None else f"{d['prior_mean_m']:.4f}"
+            lines.append(f"| {'slide to target' if d.get('task') == 'slide' else 'novel task'} | "
+                         f"{'ideal observer' if d['reader'] == 'ideal' else 'R_p decoders'} | {d['exploration']} | "
+                         f"{d['k']} | {d['error_m']:.4f}{se} | {d['true_properties_m']:.4f} | {prior} |")
     return lines
 
 
-def _notes(t: dict, p: dict, trange) -> list[str]:
+def _notes(t: dict, p: dict, trange, radius=None) -> list[str]:
     notes = [f"{t['trials']} objects of novel shapes with grid properties, {t['steps']} interactions each. D_err "
              "(friction / mass, 30 bins; the paper's formula with the posterior as p) after k interactions, mean "
              "(± standard error) over the objects; at k = 0 the ideal observer's uniform prior (R_p's decoders read "
@@ -442,6 +487,12 @@ def _notes(t: dict, p: dict, trange) -> list[str]:
         notes += [f"Novel task: the cube hit (novel_task's 11 x 11 search) chosen with the reader's posterior mean where "
                   f"that exploration left the object, target {trange[0]:.3f}-{trange[1]:.3f} m north of it (the same "
                   "offset for every point of a trial), scored with the true properties.", ""]
+    if radius is not None:
+        notes += [f"Slide to target: a target uniform in the disc of {radius:.3f} m around the object (the mean distance "
+                  f"of the fastest slide over {SLIDE_RADIUS_TRIALS} episodes, planning's default radius; drawn with the "
+                  "trial's seed), the slide of the 64 whose end simulated with the reader's posterior mean lies nearest, "
+                  "scored by where it leaves the object with the true properties; the true properties' and the prior "
+                  "mean's choices are the references.", ""]
     return notes
 
 
@@ -481,17 +532,18 @@ def _task_config(run: RunResult):
     return TaskConfig.from_dict(task)
 
 
-def _run_trials(exp: DictConfig, results: list[RunResult], p: dict, env, hit_task, trange) -> list[dict]:
+def _run_trials(exp: DictConfig, results: list[RunResult], p: dict, env, hit_task, trange, radius) -> list[dict]:
     """Every trial, from the trial cache or run (the decoders fitted once, only if one is missing)."""
     # trial i depends on seed + i and the other settings, not on the count: more objects extend the cache
-    cache = trial_cache(exp, results, "all", {**{k: v for k, v in p.items() if k != "objects"}, "target_range": trange})
+    cache = trial_cache(exp, results, "all", {**{k: v for k, v in p.items() if k != "objects"}, "target_range": trange,
+                                              "slide_radius": radius})
     learned, t0 = None, time.perf_counter()
     for i in range(int(p["objects"])):
         if i in cache:
             continue
         if learned is None:
             learned = {r.seed: fit_step_decoders(r, int(p["steps"])) for r in results}
-        cache.put(i, run_trial(env, p, int(p["seed"]) + i, learned, hit_task, trange))
+        cache.put(i, run_trial(env, p, int(p["seed"]) + i, learned, hit_task, trange, radius))
         log(f"exploration: trial {i + 1}/{p['objects']} ({time.perf_counter() - t0:.0f} s)")
     return [cache[i] for i in range(int(p["objects"]))]
 
@@ -500,6 +552,7 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
     from densephys.envs import DensePhysEnv
     from densephys.envs.novel_task import CubeHitTask
     from densephys.experiments.novel_task import _first_test_shape, measure_target_range
+    from densephys.experiments.planning import measure_radius
 
     p = _params(exp, str(results[0].cfg.scale.name))
     for r in results:
@@ -510,16 +563,18 @@ def analyse(exp: DictConfig, results: list[RunResult], out_dir: Path, seeds: lis
     hit_task = CubeHitTask(task_config=env.config, obs_mode="none") if p["downstream"] else None
     try:
         trange = measure_target_range(hit_task, _first_test_shape(env.config)) if hit_task else None
-        trials = _run_trials(exp, results, p, env, hit_task, trange)
+        # slide to target's disc: the mean distance of the fastest slide (planning's default radius)
+        radius = measure_radius(env, trials=SLIDE_RADIUS_TRIALS, seed=int(p["seed"]))["mean"] if hit_task else None
+        trials = _run_trials(exp, results, p, env, hit_task, trange, radius)
     finally:
         env.close()
         if hit_task is not None:
             hit_task.close()
     t = tabulate(trials, sorted(r.seed for r in results))
-    t.update(settings=p, target_range_m=trange, seconds=time.perf_counter() - t_start,
+    t.update(settings=p, target_range_m=trange, slide_radius_m=radius, seconds=time.perf_counter() - t_start,
              motion_oracle=motion_oracle_of(out_dir))
     figures = {"exploration": _plot(out_dir, exp.name, t)}
-    return Analysis(t, _targets(t), _lines(t), _notes(t, p, trange), figures)
+    return Analysis(t, _targets(t), _lines(t), _notes(t, p, trange, radius), figures)
 
 
 register_experiment("exploration", analyse)

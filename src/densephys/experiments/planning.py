@@ -76,7 +76,7 @@ def measure_radius(env, trials: int, seed: int) -> dict:
     episode's start towards the workspace centre (a direction that stays inside)."""
     from densephys import actions as A
 
-    task = env.base_env.task
+    task = getattr(env, "base_env", env).task  # a TransformedEnv (planning) or the DensePhysEnv itself
     d = []
     for i in range(trials):
         env.set_seed(seed + 100_000 + i)
