@@ -20,7 +20,7 @@ seed: 2000                # episode seed of trial i: seed + i
 candidates: 12            # interactions scored per information-seeking step (collisions always among them)
 samples: 12               # belief samples simulated per candidate
 stride: 2                 # the ideal observer simulates every stride-th grid bin (and the last), interpolates the rest
-downstream: true          # the novel task after 3 information-seeking against 3 and 7 random interactions
+downstream: true          # the novel task and slide to target after 3 information-seeking against 3 and 7 random interactions
 by_scale:                 # per-scale replacements of the settings above
   smoke: {objects: 2, steps: 2, candidates: 2, samples: 2, stride: 29}
 # paper: the default {} (the paper explores at random only)

@@ -23,10 +23,12 @@ sequences' length). The rows: D_err (the paper's formula, the posterior as p) of
 mass per step, mean and standard error over the objects (the R_p rows also mean ± std over the
 training seeds).
 
-Downstream (``downstream``; :mod:`densephys.experiments.novel_task`'s cube hit): in each trial,
-the object where the exploration left it after 3 information-seeking interactions, and after 3
-and 7 random ones; the property estimate of each reader there (the posterior mean) chooses the
-cube hit, scored with the true properties; the true properties' search is the reference.
+Downstream (``downstream``): in each trial, the object where the exploration left it after 3
+information-seeking interactions, and after 3 and 7 random ones; the property estimate of each
+reader there (the posterior mean) chooses :mod:`densephys.experiments.novel_task`'s cube hit and,
+for slide to target (:mod:`densephys.experiments.planning`'s disc), the slide of the 64 whose end
+simulated with the estimate lies nearest the target; both are scored with the true properties, and
+the true properties' choices (and, for slides, the prior mean's) are the references.
 
 Trial ``i`` depends on ``seed + i``, the settings, the runs and the code alone; each is kept as it
 finishes (:func:`~densephys.experiments.records.trial_cache`), so a stopped run resumes at its
