@@ -1,7 +1,7 @@
 # Exploration that reveals friction and mass fastest (issue 35, beyond the paper): random against
 # information-seeking interactions, each read by a Bayesian ideal observer (the simulator itself)
 # and by the trained DensePhysNet's R_p decoders (the learned belief), D_err per step; and
-# downstream, the novel task after 3 information-seeking interactions against 3 and 7 random ones
+# downstream, the novel task and slide to target after 3 information-seeking interactions against 3 and 7 random ones
 # (densephys.experiments.exploration). The run is the decoding experiment's slide + collide
 # DensePhysNet (reused when finished).
 # Keys, defaults and meanings: densephys.config.ExperimentConfig (seeds, results_dir, jobs, ...),
