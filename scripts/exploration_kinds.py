@@ -5,7 +5,8 @@ balanced-random collisions or slides, and the information-seeking choice among c
 slides only, beside the experiment's own random and information-seeking explorations, on the
 same novel-shape objects (trial ``i`` is episode ``seed + i``, as in ``experiment=exploration``).
 Prints D_err per step (friction / mass, mean ± standard error over the objects) and writes the
-curves to ``--out`` (JSON).
+curves to ``--out`` (JSON). ``--known-friction``: the observer starts knowing each object's friction
+bin, so its mass row is what the interactions tell about mass once friction is pinned.
 
     .venv/bin/python scripts/exploration_kinds.py --objects 20 --steps 8 --out results/cpu/exploration_kinds.json
 
@@ -35,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=12)
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS)
+    ap.add_argument("--known-friction", action="store_true",
+                    help="the ideal observer starts knowing each object's friction bin (mass uniform)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     for name in ("objects", "steps", "candidates", "samples", "stride"):
@@ -54,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for i in tqdm(range(a.objects), desc="objects"):
         for kind in a.kinds:
-            rec = explore(env, kind, p, a.seed + i, {})
+            rec = explore(env, kind, p, a.seed + i, {}, known_friction=a.known_friction)
             d_err[kind].append(rec["readings"]["ideal"]["d_err"])
             collisions[kind].append(sum(int(x["type"]) == 1 for x in rec["actions"]))
     env.close()

@@ -125,3 +125,12 @@ def test_slide_to_target_scores_an_estimate_by_its_slide_executed_with_the_true_
     assert slides.error(prior_properties()) >= 0.0
     # the true values passed explicitly (physics() reads them back as float32) move the ends by < 1 mm
     np.testing.assert_allclose(slides.ends(truth), slides.true_ends, atol=1e-3)
+
+
+def test_an_observer_that_knows_friction_reads_it_exactly_from_the_start(env):
+    from densephys.experiments.exploration import explore
+
+    rec = explore(env, "random_collide", {"steps": 1, "candidates": 2, "samples": 2, "stride": 29}, seed=3,
+                  learned={}, known_friction=True)
+    d = np.array(rec["readings"]["ideal"]["d_err"])
+    assert (d[:, 0] == 0).all() and d[0, 1] > 5  # friction known at every step; mass still uniform at k = 0

@@ -169,12 +169,14 @@ def _choose(kind: str, td, rand, info, observer, beliefs: dict) -> dict:
     return action
 
 
-def explore(env, kind: str, p: dict, seed: int, learned: dict) -> dict:
+def explore(env, kind: str, p: dict, seed: int, learned: dict, known_friction: bool = False) -> dict:
     """One exploration ``kind`` (module docs) of episode ``seed`` for ``p["steps"]`` interactions,
     read at every step by the ideal observer (not for ``information_learned``) and by every
     ``learned`` reader (``{training seed: LearnedBelief}``): ``{"readings": {reader: {"d_err",
     "median", "mean"}}, "poses", "actions", "seconds": {"choose", "predict", "read"} per step,
-    "left_workspace", "truth"}``."""
+    "left_workspace", "truth"}``. ``known_friction`` (a diagnostic): the ideal observer starts
+    knowing the object's friction bin (its mass uniform), so its mass reading is what the
+    interactions tell once friction is known."""
     from torchrl.envs.utils import step_mdp
 
     from densephys.policies import BalancedRandomPolicy, InformationSeekingPolicy
@@ -187,6 +189,8 @@ def explore(env, kind: str, p: dict, seed: int, learned: dict) -> dict:
     config = ObserverConfig(stride=int(p["stride"]))
     rng = np.random.default_rng(seed)
     observer = None if kind == "information_learned" else IdealObserver(task_simulator(task), config, rng=rng)
+    if known_friction and observer is not None:
+        observer.belief = Belief.from_marginals(np.eye(len(FRICTION_GRID))[rd.truth[0]], np.ones(len(MASS_GRID)))
     info = InformationSeekingPolicy(task, config, num_candidates=int(p["candidates"]), num_samples=int(p["samples"]),
                                     seed=seed)
     if kind not in KINDS + DIAGNOSTIC_KINDS:
