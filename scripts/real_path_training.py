@@ -93,7 +93,7 @@ def _lines(c: dict | None, scores: list[dict], argv: str) -> list[str]:
         out += ["", f"Paired gap, estimated - exact (mean ± SE over seeds): R_p D_err friction "
                 f"{g['friction_d_err']['mean']:+.2f}{se('friction_d_err')}, mass {g['mass_d_err']['mean']:+.2f}"
                 f"{se('mass_d_err')}; ridge {g['friction_ridge']['mean']:+.2f} / {g['mass_ridge']['mean']:+.2f}.", "",
-                "Target (R_p D_err within 1 bin): " + ", ".join(
+                f"Target (R_p D_err within 1 bin; {n} seed(s)): " + ", ".join(
                     f"{p} {'met' if c['target_within_1_bin'][p] else 'missed'}" for p in PROPS) + ".", ""]
     if scores:
         out += ["Trained runs scored on other datasets (`python -m densephys.sim2real score=<run> train=... test=...`): "
