@@ -46,7 +46,7 @@ from densephys import actions as A
 from densephys import keys
 from densephys.camera import Camera
 
-__all__ = ["PLANNERS", "register_planner", "make_planner", "NUM_CANDIDATES", "slide_candidates", "SlidePlanner", "FlowPlanner", "InversePlanner",
+__all__ = ["PLANNERS", "register_planner", "make_planner", "NUM_CANDIDATES", "slide_candidates", "simulated_slide_ends", "SlidePlanner", "FlowPlanner", "InversePlanner",
            "PushNetPlanner", "SimulatedPlanner", "ExploreThenPlan", "prior_properties"]
 
 NUM_CANDIDATES = A.NUM_DIRECTIONS * A.NUM_SPEEDS
@@ -62,6 +62,15 @@ def slide_candidates(batch: torch.Size | tuple = (), slot: int = 0) -> TensorDic
     fields = {"type": torch.full_like(i, A.SLIDE), "object": torch.full_like(i, slot),
               "direction": i // A.NUM_SPEEDS, "speed": i % A.NUM_SPEEDS, "side": torch.zeros_like(i)}
     return TensorDict({k: v.expand(shape).clone() for k, v in fields.items()}, batch_size=shape)
+
+
+def simulated_slide_ends(task, slot: int = 0, mass: float | None = None, friction: float | None = None) -> torch.Tensor:
+    """``[64, 2]`` (float64) world xy where each of the 64 slides leaves object ``slot``, simulated in
+    ``task`` from its current scene (restored after each) with that mass / friction (None: its own)."""
+    cands = slide_candidates((), slot)
+    ends = [torch.from_numpy(task.what_if({n: int(cands.get(n)[i]) for n in A.FIELD_NAMES}, mass=mass,
+                                          friction=friction)[slot, :2].copy()) for i in range(NUM_CANDIDATES)]
+    return torch.stack(ends).double()
 
 
 def prior_properties() -> dict[str, float]:
@@ -299,12 +308,7 @@ class SimulatedPlanner(SlidePlanner):
     def simulated_ends(self) -> torch.Tensor:
         """``[64, 2]`` world xy where each candidate leaves the object, simulated."""
         props = prior_properties() if self.properties == "prior" else {"mass": None, "friction": None}
-        cands = slide_candidates((), self.slot)
-        ends = []
-        for i in range(NUM_CANDIDATES):
-            action = {n: int(cands.get(n)[i]) for n in A.FIELD_NAMES}
-            ends.append(torch.from_numpy(self.task.what_if(action, **props)[self.slot, :2].copy()))
-        return torch.stack(ends).double()
+        return simulated_slide_ends(self.task, self.slot, **props)
 
     def choose(self, td):
         if td.shape[0] != 1:

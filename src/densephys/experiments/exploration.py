@@ -267,12 +267,10 @@ class _Slides:
         self.true_ends = self.ends(None)
 
     def ends(self, est: dict | None) -> np.ndarray:
-        from densephys.policies.planners import NUM_CANDIDATES, slide_candidates
+        from densephys.policies.planners import simulated_slide_ends
 
-        cands = slide_candidates()
         props = {} if est is None else {"mass": est["mass"], "friction": est["friction"]}
-        return np.stack([self.task.what_if({n: int(cands.get(n)[i]) for n in A.FIELD_NAMES}, **props)[0, :2]
-                         for i in range(NUM_CANDIDATES)]).astype(np.float64)
+        return simulated_slide_ends(self.task, 0, **props).numpy()
 
     def error(self, est: dict | None) -> float:
         ends = self.true_ends if est is None else self.ends(est)
