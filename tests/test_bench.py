@@ -64,3 +64,22 @@ def test_bench_model_times_the_what_if_training_step(capsys):
     assert set(out["frames_per_s"]) == {0, 2} and all(v > 0 for v in out["frames_per_s"].values())
     assert "what-if K=2" in capsys.readouterr().out
     assert parse_options(ModelOptions, ["what_if=[1,3]"]).what_if == [1, 3]
+
+
+def test_bench_model_times_a_lever_against_the_default(capsys):
+    from densephys.benchmarks.model import variant_cost
+
+    out = variant_cost("smoke", ["model.memory=evidence"], iters=1, rounds=1)
+    assert set(out["frames_per_s"]) == {"(default)", "model.memory=evidence"}
+    assert out["time_ratio"]["(default)"] == 1.0 and out["time_ratio"]["model.memory=evidence"] > 0
+    assert "model.memory=evidence:" in capsys.readouterr().out
+    opts = parse_options(ModelOptions, ["variants=[model.push_input=true model.memory=evidence]"])
+    assert opts.variants == ["model.push_input=true model.memory=evidence"]
+
+
+@pytest.mark.parametrize("variant, field", [("model.memory", "key=value"), ("env.task.resolution=48", "resolution")])
+def test_bench_model_refuses_a_variant_it_cannot_compare(variant, field):
+    from densephys.benchmarks.model import variant_cost
+
+    with pytest.raises(ValueError, match=field):
+        variant_cost("smoke", [variant], iters=1, rounds=1)

@@ -31,6 +31,7 @@ Usage::
     python -m densephys.bench model profile=true scales=cpu   # where one training step's time goes
     python -m densephys.bench model layers=true scales=cpu    # GFLOP/s of each conv layer alone
     python -m densephys.bench model ddp=true scales=cpu       # 2 ranks x 1 thread vs 1 process x 2 threads
+    python -m densephys.bench model scales=cpu variants="[model.push_input=true model.memory=evidence]"  # a lever's cost
 
 ``ddp=true`` times the main job's training step of the first scale (its batch, sequence length
 and model, float32) three ways on the CPU: one process on 1 thread, one process on ``ranks``
@@ -54,7 +55,7 @@ import torch
 from densephys.io import write_json
 
 __all__ = ["ModelOptions", "model_benchmark", "time_train_step", "conv_gflops", "compose_scale", "profile_train_step",
-           "bench_layers", "layer_shapes", "bench_scale", "summary_line", "ddp_scaling", "time_ddp_step"]
+           "bench_layers", "layer_shapes", "bench_scale", "summary_line", "ddp_scaling", "time_ddp_step", "variant_cost"]
 
 
 def compose_scale(scale: str, overrides: list[str] | None = None):
@@ -423,6 +424,10 @@ class ModelOptions:
     ranks: int = dataclasses.field(default=2, metadata={"help": "processes of the ddp=true comparison"})
     what_if: list[int] = dataclasses.field(default_factory=list, metadata={
         "help": "time the training step of the first scale with these what-if counts against none (e.g. [1,3])"})
+    variants: list[str] = dataclasses.field(default_factory=list, metadata={
+        "help": "time the training step of the first scale with each of these override sets (space-separated "
+                "config overrides, e.g. ['model.push_input=true model.memory=evidence']) against the scale's own, "
+                "alternating in one run: the ratios give equal-wall-time epochs of a lever"})
 
 
 def _write_json(path: str | None, res: Any) -> None:
@@ -502,6 +507,11 @@ def model_benchmark(o: ModelOptions) -> dict[str, Any]:
         res = what_if_cost(o.scales[0], o.what_if, iters=o.iters, batch=o.batch_size)
         _write_json(o.json, res)
         return res
+    if o.variants:
+        torch.set_num_threads((o.threads or [torch.get_num_threads()])[0])
+        res = variant_cost(o.scales[0], o.variants, iters=o.iters, batch=o.batch_size)
+        _write_json(o.json, res)
+        return res
     device = _bench_device(o)
     if o.layers:
         return _layers(o, device)
@@ -541,6 +551,40 @@ def what_if_cost(scale: str = "cpu", counts=(3,), iters: int = 5, batch: int | N
         print(f"what-if K={k}: {out[k]:.1f} training frames/s ({out[0] / out[k]:.2f}x the time of K=0; "
               f"scale={scale}, batch {b} x {steps} steps, {torch.get_num_threads()} thread(s))", flush=True)
     return {"scale": scale, "frames_per_s": out}
+
+
+def variant_cost(scale: str = "cpu", variants=(), iters: int = 5, batch: int | None = None,
+                 rounds: int = 3) -> dict[str, Any]:
+    """Training frames/s of ``scale``'s model and of each override set in ``variants`` (a string of
+    space-separated config overrides, e.g. ``"model.push_input=true model.memory=evidence"``), timed
+    in turn over ``rounds`` rounds of ``iters`` steps each so that a shared machine's load falls on
+    all alike; each config's figure is its median round. Prints a line per config with its time
+    against the scale's own: a lever ``r`` times slower reaches equal wall time at ``epochs / r``."""
+    from densephys.config import model_config_from
+    from densephys.data.splits import steps_per_sequence
+
+    base = compose_scale(scale)
+    res, b, steps = int(base.env.task.resolution), batch or int(base.train.batch_size), steps_per_sequence(base)
+    configs = {"(default)": model_config_from(base.model)}
+    for v in variants:
+        overrides = v.split()
+        if not overrides or any("=" not in t for t in overrides):
+            raise ValueError(f"variants: {v!r}: expected space-separated key=value config overrides")
+        cfg = compose_scale(scale, overrides)
+        if (int(cfg.env.task.resolution), steps_per_sequence(cfg)) != (res, steps):
+            raise ValueError(f"variants: {v!r} changes the resolution or the sequence length; only model and "
+                             "loss overrides are comparable here")
+        configs[v] = model_config_from(cfg.model)
+    seconds: dict[str, list[float]] = {name: [] for name in configs}
+    for _ in range(rounds):
+        for name, mcfg in configs.items():
+            seconds[name].append(time_train_step(mcfg, res, res, b, torch.device("cpu"), iters=iters, steps=steps))
+    fps = {name: b * steps / sorted(s)[len(s) // 2] for name, s in seconds.items()}
+    ref = fps["(default)"]
+    for name, f in fps.items():
+        print(f"{name}: {f:.1f} training frames/s ({ref / f:.2f}x the time of the default; scale={scale}, "
+              f"batch {b} x {steps} steps, {torch.get_num_threads()} thread(s), median of {rounds} rounds)", flush=True)
+    return {"scale": scale, "frames_per_s": fps, "time_ratio": {name: ref / f for name, f in fps.items()}}
 
 
 # --------------------------------------------------------------------------------------------
