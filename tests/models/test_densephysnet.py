@@ -906,7 +906,7 @@ def test_object_mean_weight_adds_the_mean_part_and_zero_is_the_papers_loss():
         pred = plain(td.clone())[keys.PRED_FLOW]
     part = float(object_mean_error(pred, td[keys.NEXT_FLOW], seg))
     assert part > 0
-    assert float(loss) == pytest.approx(float(base) + 3.0 * part, rel=1e-5)
+    assert float(loss.detach()) == pytest.approx(float(base.detach()) + 3.0 * part, rel=1e-5)
     assert float(stats["object_mean_mse"]) == pytest.approx(part, rel=1e-5)
     assert "object_mean_mse" not in base_stats
     with pytest.raises(ValueError, match="object_mean_weight must be a finite number >= 0"):
