@@ -662,3 +662,21 @@ def test_the_supervised_upper_bound_trains_on_labels_only_when_asked(smoke_run):
     # the history keeps the cross-entropy itself beside the total (log_every 1: one step's)
     assert all(e["property_ce"] == pytest.approx(2 * math.log(30), abs=1.0) for e in hist)
     assert all(e["loss"] > e["property_ce"] for e in hist)
+
+
+def test_the_per_epoch_probe_changes_nothing_the_run_trains(smoke_run):
+    """probe.curve only reads the model after each epoch: the same run with and without it ends
+    with the same weights and loss history, so its keys are not semantic (a run is resumed or reused
+    whatever they are)."""
+    from densephys.training.folders import config_differences
+
+    torch.set_num_threads(1)
+    over = ("train.epochs=2", "train.batch_size=2")
+    run(_compose(_overrides(smoke_run, "curve-on", *over, "probe.curve=true", "probe.curve_train_sequences=2")))
+    run(_compose(_overrides(smoke_run, "curve-off", *over, "probe.curve=false")))
+    on, off = (load_checkpoint(smoke_run["run_dir"] / name / "checkpoint.pt") for name in ("curve-on", "curve-off"))
+    assert [h["loss"] for h in on["history"]["train"]] == [h["loss"] for h in off["history"]["train"]]
+    for k, v in off["model"].items():
+        assert torch.equal(on["model"][k], v), k
+    assert "probe" in on["history"]["val"][-1] and "probe" not in off["history"]["val"][-1]
+    assert config_differences(on["config"], off["config"]) == []

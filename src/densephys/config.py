@@ -174,10 +174,12 @@ class ProbeConfig:
     max_iter: int = 2000
     per_step: bool = True
     per_step_reps: tuple[str, ...] = ("R_p", "R_v")
-    curve: bool = False
-    curve_train_sequences: int | None = 500
-    curve_reps: tuple[str, ...] = ("R_p", "R_m")
-    curve_per_step: bool = True
+    # the learning curve is a report: it reads the model after each epoch and changes nothing it
+    # trains (tests/test_train.py), so a run is resumed or reused whatever these are
+    curve: bool = dataclasses.field(default=False, metadata={"semantic": False})
+    curve_train_sequences: int | None = dataclasses.field(default=500, metadata={"semantic": False})
+    curve_reps: tuple[str, ...] = dataclasses.field(default=("R_p", "R_m"), metadata={"semantic": False})
+    curve_per_step: bool = dataclasses.field(default=True, metadata={"semantic": False})
 
     def __post_init__(self) -> None:
         for name in ("per_step_reps", "curve_reps"):

@@ -16,7 +16,7 @@ from typing import IO, Any
 import torch
 from omegaconf import DictConfig
 
-from densephys.config import ConfigError, TrainConfig, non_semantic_fields
+from densephys.config import ConfigError, ProbeConfig, TrainConfig, non_semantic_fields
 from densephys.io import atomic_write
 
 __all__ = [
@@ -71,10 +71,11 @@ def release_run_lock(lock: IO) -> None:
 
 
 # Keys of a run's resolved config that do not change what it computes: where it runs and how
-# it reports (threads, device, bars, logging, folder names). Every other key is compared when a
+# it reports (threads, device, bars, logging, folder names, the per-epoch probe). Every other key is compared when a
 # run is resumed (:func:`densephys.training.run`) or reused (:mod:`densephys.evaluate`).
 NON_SEMANTIC_KEYS = ("run_name", "run_dir", "data_dir", "workers", "verify", "logger", "hydra",
-                     *(f"train.{name}" for name in non_semantic_fields(TrainConfig)))
+                     *(f"train.{name}" for name in non_semantic_fields(TrainConfig)),
+                     *(f"probe.{name}" for name in non_semantic_fields(ProbeConfig)))
 
 
 def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
