@@ -298,8 +298,8 @@ def test_scales_compose_to_valid_configs(scale):
     res = int(cfg.env.task.resolution)
     assert mcfg.image_size == (res, res)
     assert tcfg.betas == (0.9, 0.95) and tcfg.lr == 1e-3 and tcfg.lr_decay == 0.9
-    if scale in ("cpu", "smoke"):  # the cpu default's memory and input, which the smoke model shares
-        assert (mcfg.memory, mcfg.observed_flow) == ("warp_mean", True)
+    if scale in ("cpu", "smoke"):  # the cpu default's memory and inputs, which the smoke model shares
+        assert (mcfg.memory, mcfg.observed_flow, mcfg.push_input) == ("evidence", True, True)
     if scale == "cpu":
         assert tcfg.batch_size == 8
     if scale == "cpu_long":  # scale=cpu's model and training at the paper's frames
@@ -465,11 +465,12 @@ def test_probe_c_sweep_reads_the_memory_mean_of_the_last_step(smoke_run):
     spec = importlib.util.spec_from_file_location("probe_c_sweep", ROOT / "scripts" / "probe_c_sweep.py")
     sweep = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(sweep)
-    folder = smoke_run["folder"]
+    torch.set_num_threads(2)
+    run(_compose(_overrides(smoke_run, "warp-mean", "model.memory=warp_mean", "model.push_input=false")))
+    folder = smoke_run["run_dir"] / "warp-mean"  # the previous default's memory, which --memory-mean reads
     cfg = OmegaConf.create(json.loads((folder / "metrics.json").read_text())["config"])
     model = load_trained_model(folder)
-    if model.config.memory != "warp_mean":
-        pytest.skip("the smoke run's model has no running-mean memory")
+    assert model.config.memory == "warp_mean"
     data = load_sequences(dataset_path(cfg, "test"), 3)
     got = sweep.memory_mean_features(model, data, pool=int(cfg.probe.pool), batch_size=2)["A_T"]
     td = data.model_input(slice(0, 3))

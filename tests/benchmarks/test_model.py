@@ -73,7 +73,7 @@ def test_layers_cover_every_conv_shape_of_the_model():
     c, k = mcfg.channels, mcfg.kernel_size
     total = sum(r["count"] * r["mmac_per_frame"] * 1e6 for r in rows)
     assert sum(r["count"] for r in rows) == len(mcfg.encoder_kernels) + 2 + 2 * mcfg.num_res_blocks + len(
-        mcfg.predictor_channels) + 1 + (mcfg.memory in ("warp_both", "warp_mean")) + mcfg.gate_reads_memory
+        mcfg.predictor_channels) + 1 + (mcfg.memory in ("warp_both", "warp_mean", "evidence")) + (mcfg.memory == "evidence") + mcfg.gate_reads_memory
     dims = (mcfg.action_dim, *mcfg.action_hidden, c * k * k)
     mlp = sum(a * b for a, b in zip(dims[:-1], dims[1:]))
     hf = mcfg.feature_size(32, 32)[0]

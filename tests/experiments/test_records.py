@@ -50,7 +50,7 @@ def test_a_record_of_another_config_is_not_used(tmp_path, capsys):
         assert read_record(records, r.cfg) is None
         write_record(records, r)
     out = capsys.readouterr().out
-    assert "is of another config (model.memory: 'warp' there, 'warp_mean' asked): not used" in out
+    assert "is of another config (model.memory: 'warp' there, 'evidence' asked): not used" in out
     assert "(probe.C: 0.5 there, 1.0 asked)" in out and "(train.epochs: 3 there, 1 asked)" in out
     rec = json.loads(path.read_text())
     rec["metrics"]["probe"] = None

@@ -7,13 +7,17 @@ from pathlib import Path
 from densephys.experiments.runner import run_experiment
 
 ROOT = Path(__file__).resolve().parents[2]
+# The committed ablation table is of the previous cpu default (until 2026-12-23: the warp_mean memory
+# without the push input); its records re-make it with that model. Empty once the ablation is re-run
+# on today's default.
+ABLATION_MODEL = ["model.memory=warp_mean", "model.push_input=false"]
 
 
 def test_the_ablation_table_re_makes_from_results_cpu_runs(tmp_path, monkeypatch):
     shutil.copytree(ROOT / "results" / "cpu" / "runs", tmp_path / "cpu" / "runs")
     monkeypatch.chdir(tmp_path)  # no run folder here: every run comes from its record
     result = run_experiment(["experiment=ablation", "experiment.train_missing=false",
-                             f"experiment.results_dir={tmp_path}", f"run_dir={tmp_path / 'runs'}", "logger.mode=disabled"])
+                             f"experiment.results_dir={tmp_path}", f"run_dir={tmp_path / 'runs'}", "logger.mode=disabled", *ABLATION_MODEL])
     committed = json.loads((ROOT / "results" / "cpu" / "ablation.json").read_text())
     assert result["missing"] == []
     assert result["tables"] == committed["tables"] and result["targets"] == committed["targets"]

@@ -971,8 +971,8 @@ def test_property_head_is_an_opt_in_supervised_loss_on_the_objects_mean_r_p():
     z = (pooled - pooled.mean(0)) / (pooled.var(0, unbiased=False) + 1e-5).sqrt()
     logits = F.linear(z, sup.property_head[-1].weight, sup.property_head[-1].bias)
     ce = F.cross_entropy(logits[:, :30], torch.stack(fb)) + F.cross_entropy(logits[:, 30:], torch.stack(mb))
-    assert float(stats["property_ce"]) == pytest.approx(float(ce), rel=1e-5)
-    assert float(loss) == pytest.approx(flow_loss + 0.5 * float(ce), rel=1e-5)
+    assert float(stats["property_ce"].detach()) == pytest.approx(float(ce.detach()), rel=1e-5)
+    assert float(loss.detach()) == pytest.approx(flow_loss + 0.5 * float(ce.detach()), rel=1e-5)
     loss.backward()
     assert sup.image_encoder[0].weight.grad.abs().sum() > 0  # the labels reach the encoder
     with pytest.raises(KeyError, match="training_input\\(labels=True\\)"):

@@ -345,9 +345,11 @@ def layer_shapes(mcfg, res: int) -> list[tuple[str, int, int, int, int, int, boo
         layers.append((f"encoder {k}x{k} {c_in}->{c}" + (f" /{stride}" if stride > 1 else ""), c_in, c, k, stride,
                        size, i > 0))
         c_in, size = c, hf
-    if mcfg.memory in ("warp_both", "warp_mean"):  # the memory's map from R_p (or its mean), R_a (and the count) to C
-        mc = 2 * c + (mcfg.memory == "warp_mean")
+    if mcfg.memory in ("warp_both", "warp_mean", "evidence"):  # the memory's map to C: from R_p (or its mean),
+        mc = 2 * c + (mcfg.memory == "warp_mean")  # R_a (and the count); evidence: from its mean and log(1 + weight)
         layers.append((f"memory 1x1 {mc}->{c}", mc, c, 1, 1, hf, True))
+    if mcfg.memory == "evidence":
+        layers.append((f"confidence 1x1 {c}->{c}", c, c, 1, 1, hf, True))
     layers += [(f"gate 1x1 {c}->{c}", c, c, 1, 1, hf, True)] * (3 if mcfg.gate_reads_memory else 2)
     layers += [(f"residual 3x3 {c}->{c}", c, c, 3, 1, hf, True)] * (2 * mcfg.num_res_blocks)
     c_in = c
