@@ -48,6 +48,29 @@ def _print_property_head(head: dict) -> None:
         print(f"  {name:8s} D_err " + " ".join(f"{v:.2f}" for v in head[f"{name}_d_err"]))
 
 
+def _print_results(res: dict, steps: int) -> None:
+    """The diagnostics of ``res`` (as written to ``diagnostics.json``), one line per measurement."""
+    gate, swap, split = res["gate"], res["memory_swap"], res["loss_split"]
+    print(f"{res['run']}: {res['sequences']} {res['split']}-split sequences of {steps} steps")
+    print("gate (1 = overwrite with this frame, 0 = keep the memory), per step:")
+    for region in ("object", "background"):
+        print(f"  {region:10s} " + " ".join(f"{g:.3f}" for g in gate[region]))
+    if "evidence_share" in res:
+        print("evidence memory: this step's share of the memory after it (c_t / W_t), per step:")
+        for region in ("object", "background", "plain_mean"):
+            print(f"  {region:10s} " + " ".join(f"{g:.3f}" for g in res["evidence_share"][region]))
+    print(f"memory swap at the last step: the flow moves {swap['swap_change']:.3f} px on object pixels "
+          f"({100 * swap['ratio']:.0f}% of the model's EPE {swap['own_epe']:.3f} px; EPE with the swapped memory "
+          f"{swap['swap_epe']:.3f}; zero flow {swap['zero_flow_epe']:.3f})")
+    print(f"squared flow error (MSE {split['mse']:.4f}): "
+          + ", ".join(f"{r} {100 * split['share'][r]:.0f}% ({100 * split['pixels'][r]:.1f}% of pixels, "
+                      f"MSE {split['mse_by_region'][r]:.3f})" for r in ("interior", "ring", "background")))
+    print(f"with each object's mean flow made exact: MSE {split['mse_mean_replaced']:.4f} "
+          f"({100 * split['translation_share']:.0f}% of the loss is the objects' mean motion)")
+    if "property_head" in res:
+        _print_property_head(res["property_head"])
+
+
 def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
@@ -64,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from omegaconf import OmegaConf
 
-    from densephys.analysis.diagnostics import gate_by_region, loss_split, memory_swap, property_head_by_step
+    from densephys.analysis.diagnostics import (evidence_share_by_region, gate_by_region, loss_split, memory_swap,
+                                                property_head_by_step)
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
     from densephys.io import write_json
@@ -90,21 +114,10 @@ def main(argv: list[str] | None = None) -> int:
            "loss_split": split}
     if getattr(model, "property_head", None) is not None:
         res["property_head"] = property_head_by_step(model, data, dcfg.batch_size)
+    if model.config.memory == "evidence":
+        res["evidence_share"] = evidence_share_by_region(model, data, dcfg.batch_size)
     write_json(folder / "diagnostics.json", res)
-    print(f"{folder}: {len(data)} {dcfg.split}-split sequences of {data.steps} steps")
-    print("gate (1 = overwrite with this frame, 0 = keep the memory), per step:")
-    for region in ("object", "background"):
-        print(f"  {region:10s} " + " ".join(f"{g:.3f}" for g in gate[region]))
-    print(f"memory swap at the last step: the flow moves {swap['swap_change']:.3f} px on object pixels "
-          f"({100 * swap['ratio']:.0f}% of the model's EPE {swap['own_epe']:.3f} px; EPE with the swapped memory "
-          f"{swap['swap_epe']:.3f}; zero flow {swap['zero_flow_epe']:.3f})")
-    print(f"squared flow error (MSE {split['mse']:.4f}): "
-          + ", ".join(f"{r} {100 * split['share'][r]:.0f}% ({100 * split['pixels'][r]:.1f}% of pixels, "
-                      f"MSE {split['mse_by_region'][r]:.3f})" for r in ("interior", "ring", "background")))
-    print(f"with each object's mean flow made exact: MSE {split['mse_mean_replaced']:.4f} "
-          f"({100 * split['translation_share']:.0f}% of the loss is the objects' mean motion)")
-    if "property_head" in res:
-        _print_property_head(res["property_head"])
+    _print_results(res, data.steps)
     print(f"written: {folder / 'diagnostics.json'}")
     return 0
 

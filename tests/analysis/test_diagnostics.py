@@ -134,3 +134,26 @@ def test_bad_arguments_are_refused_naming_the_field(args, match):
 def test_the_app_refuses_a_folder_without_a_checkpoint(tmp_path, capsys):
     assert main([f"run={tmp_path}"]) == 2
     assert "no checkpoint.pt" in capsys.readouterr().err
+
+
+def test_evidence_share_of_a_memory_that_weighs_every_step_alike_is_the_plain_means():
+    """With a constant confidence and no predicted motion (the memory stays in place), the evidence
+    memory is the plain mean of the steps: step t's share is 1 / (t + 1) on every cell."""
+    from densephys.analysis.diagnostics import evidence_share_by_region
+
+    torch.manual_seed(0)
+    net = DensePhysNet(dataclasses.replace(CFG, memory="evidence", push_input=True)).eval()
+    with torch.no_grad():
+        net.confidence.weight.zero_()
+        net.confidence.bias.fill_(0.7)
+        last = net.motion_predictor[-1]
+        last = last if isinstance(last, torch.nn.Conv2d) else [m for m in last.modules() if isinstance(m, torch.nn.Conv2d)][-1]
+        last.weight.zero_()
+        if last.bias is not None:
+            last.bias.zero_()
+    share = evidence_share_by_region(net, _sequences(), batch_size=2)
+    assert share["plain_mean"] == [1.0, 0.5, pytest.approx(1 / 3)]
+    for region in ("object", "background"):
+        assert share[region] == pytest.approx(share["plain_mean"], abs=1e-5)
+    with pytest.raises(ValueError, match="memory='evidence'"):
+        evidence_share_by_region(_net(), _sequences())

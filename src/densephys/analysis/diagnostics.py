@@ -14,6 +14,10 @@ measurements on a run's model and a dataset, each a question with a number for a
   rotation and spread; what goes is the error of the object's translation, the part mass and
   friction govern).
 
+- :func:`evidence_share_by_region` (the ``"evidence"`` memory only): the share of this step's
+  evidence in the memory after it, ``c_t / W_t``, on the object's cells and on the background, per
+  step. A plain mean of the steps gives ``1 / (t + 1)``; a share that stays high at late steps means
+  each step still overwrites what the steps before showed.
 - :func:`property_head_by_step` (the supervised bound only, ``model.property_head_weight > 0``):
   its property head's cross-entropy and D_err (the paper's formula, the head's softmax as p) per
   step and property, against the uniform prior's ``ln 30`` and ~10 bins. It says what the labels
@@ -35,7 +39,8 @@ from densephys import keys
 from densephys.analysis.probes import d_err, mask_to_rep_resolution
 from densephys.data.sequences import Sequences, iterate_batches
 
-__all__ = ["gate_by_region", "memory_swap", "loss_split", "property_head_by_step", "region_masks", "RING_PX"]
+__all__ = ["gate_by_region", "evidence_share_by_region", "memory_swap", "loss_split", "property_head_by_step",
+           "region_masks", "RING_PX"]
 
 RING_PX = 2
 """Half-width of the ring about each object's outline in :func:`loss_split`, in pixels."""
@@ -94,6 +99,46 @@ def gate_by_region(model, data: Sequences, batch_size: int = 50, slot: int | Non
                 sums[name][t] += float(g[m].sum())
                 counts[name][t] += int(m.sum())
     return {k: (sums[k] / np.maximum(counts[k], 1)).tolist() for k in sums}
+
+
+@torch.no_grad()
+def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> dict[str, list[float]]:
+    """The ``"evidence"`` memory's weight on each step's evidence, ``c_t / W_t`` (``W_t`` the summed
+    confidence after step t, moved with the objects), averaged over channels, on the objects'
+    feature cells and on the background, per step; beside it ``1 / (t + 1)``, a plain mean's.
+
+    Returns ``{"object": [T], "background": [T], "plain_mean": [T]}``.
+    """
+    from densephys.models.densephysnet import _MIN_CONFIDENCE
+
+    _check_model(model)
+    if getattr(model.config, "memory", None) != "evidence":
+        raise ValueError(f"evidence_share_by_region needs model.memory='evidence', got {model.config.memory!r}")
+    model.eval()
+    c = model.config.channels
+    sums = {"object": np.zeros(data.steps), "background": np.zeros(data.steps)}
+    counts = {"object": np.zeros(data.steps), "background": np.zeros(data.steps)}
+    for idx in iterate_batches(len(data), batch_size, shuffle=False):
+        td = data.model_input(idx)
+        logits: list[torch.Tensor] = []
+        hook = model.confidence.register_forward_hook(lambda m, i, o: logits.append(o))
+        try:
+            _, states, _ = _steps(model, td)
+        finally:
+            hook.remove()
+        seg = td[keys.SEGMENTATION]
+        for t, (logit, state) in enumerate(zip(logits, states)):
+            conf = F.softplus(logit.float()) + _MIN_CONFIDENCE
+            before = torch.zeros_like(conf) if state is None else state[:, c:2 * c].float().clamp_min(0)
+            before = torch.where(td[keys.IS_INIT][:, t].view(-1, 1, 1, 1), torch.zeros_like(before), before)
+            share = (conf / (before + conf)).mean(1)  # [B, h, w]
+            obj = mask_to_rep_resolution(seg[:, t] > 0, *share.shape[-2:])
+            for name, m in (("object", obj), ("background", ~obj)):
+                sums[name][t] += float(share[m].sum())
+                counts[name][t] += int(m.sum())
+    out = {k: (sums[k] / np.maximum(counts[k], 1)).tolist() for k in sums}
+    out["plain_mean"] = [1.0 / (t + 1) for t in range(data.steps)]
+    return out
 
 
 @torch.no_grad()
