@@ -1052,3 +1052,70 @@ def test_the_property_head_has_the_label_grids_bins():
     from densephys.envs.properties import NUM_BINS
 
     assert DensePhysNetConfig().property_bins == NUM_BINS
+
+
+# --------------------------------------------------------------------------------------------
+# memory_motion="observed": the memory moved by the next step's observed flow
+# --------------------------------------------------------------------------------------------
+
+
+def test_feature_flow_is_the_mean_of_the_moving_pixels_in_feature_pixels():
+    from densephys.models.densephysnet import feature_flow
+
+    flow = torch.zeros(1, 2, 4, 4)
+    flow[0, 0, 0, 0] = 4.0  # one moving pixel of the top-left 2x2 cell: the cell moves as it does
+    flow[0, :, 2:, 2:] = torch.tensor([2.0, -6.0]).view(2, 1, 1)  # a whole cell moving
+    out = feature_flow(flow, (2, 2))
+    expected = torch.zeros(1, 2, 2, 2)
+    expected[0, 0, 0, 0] = 2.0  # 4 input pixels = 2 feature pixels
+    expected[0, :, 1, 1] = torch.tensor([1.0, -3.0])
+    torch.testing.assert_close(out, expected)
+    torch.testing.assert_close(feature_flow(flow, (4, 4)), flow)
+
+
+@pytest.mark.parametrize("memory", ["warp", "warp_both", "evidence"])
+def test_observed_memory_motion_is_the_state_splatted_by_the_observed_flow(memory):
+    """A step with memory_motion="observed" given state S and observed flow F computes what the
+    predicted-motion model (same weights) computes from S's memory splatted by F on the feature grid;
+    and it carries its own memory unmoved."""
+    from densephys.models.densephysnet import feature_flow, forward_splat
+
+    cfg = dataclasses.replace(TINY, memory=memory, downsample=2, observed_flow=True, push_input=True)
+    pred = _make_net(cfg).eval()
+    obs = DensePhysNet(dataclasses.replace(cfg, memory_motion="observed")).eval()
+    obs.load_state_dict(pred.state_dict())
+    td = _inputs((2,))
+    state = torch.randn(2, *pred.state_shape())
+    c = pred.memory_channels
+    moved = state.clone()
+    moved[:, :c] = forward_splat(state[:, :c], feature_flow(td[keys.FLOW], state.shape[-2:]))
+    with torch.no_grad():
+        a = obs.step(td[keys.DEPTH], td[keys.ACTION_VECTOR], state, td[keys.IS_INIT], td[keys.FLOW])
+        b = pred.step(td[keys.DEPTH], td[keys.ACTION_VECTOR], moved, td[keys.IS_INIT], td[keys.FLOW])
+    for name in ("r_p", "flow"):
+        torch.testing.assert_close(getattr(a, name), getattr(b, name))
+    if memory == "evidence":  # the carried memory is this step's [A_t, W_t], not splatted
+        torch.testing.assert_close(a.next_state[:, :c], torch.cat([a.r_p, a.next_state[:, c // 2:c]], 1))
+        assert not torch.allclose(a.next_state[:, :c], b.next_state[:, :c])
+
+
+@pytest.mark.parametrize("memory", ["warp", "evidence"])
+def test_step_mode_equals_sequence_mode_with_the_observed_memory_motion(memory):
+    net = _make_net(dataclasses.replace(TINY, memory=memory, downsample=2, observed_flow=True,
+                                        memory_motion="observed"))
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with copy.deepcopy(net).set_recurrent_mode(True) as seq_net:
+        seq = seq_net(td.clone())
+    ref = _run_steps(net, td)
+    for k in OUT_FIELDS:
+        torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
+
+
+@pytest.mark.parametrize("bad, match", [(dict(memory="warp_mean"), "memory in"), (dict(memory="paper"), "memory in"),
+                                        (dict(observed_flow=False), "observed_flow=True"),
+                                        (dict(memory_motion="true"), "'predicted' or 'observed'")])
+def test_observed_memory_motion_is_refused_where_nothing_can_move_it(bad, match):
+    base = dict(memory="evidence", observed_flow=True, memory_motion="observed")
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(TINY, **{**base, **bad})

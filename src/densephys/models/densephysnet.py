@@ -205,6 +205,14 @@ class DensePhysNetConfig:
             only once its speed is known: ``python -m densephys.oracle``'s speed-blind row). It
             travels in the state as ``previous_action``'s action channels (one copy when both are
             on); zeros at a sequence start. Needs ``action_dim == ACTION_VECTOR_DIM``.
+        memory_motion: what moves the memory with the objects between steps (``warp``, ``warp_both``
+            and ``evidence`` memories; not in the paper): ``"predicted"`` (default) splats it at the
+            end of a step by the step's own predicted flow; ``"observed"`` carries it unmoved and
+            splats it at the start of the next step by that step's observed flow (the encoder's
+            ``observed_flow`` input, the env's flow; needs ``observed_flow=True``), pooled to the
+            feature grid as the mean of the moving pixels of each cell. With the observed motion the
+            memory, and the evidence memory's weight, follow the objects as well as the flow input
+            does, whatever the prediction's error; a step given no observed flow moves nothing.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -255,6 +263,7 @@ class DensePhysNetConfig:
     expected_flow: bool = False
     previous_action: bool = False
     push_input: bool = False
+    memory_motion: Literal["predicted", "observed"] = "predicted"
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
     property_head_weight: float = 0.0
@@ -341,6 +350,15 @@ class DensePhysNetConfig:
                     f"DensePhysNetConfig.{name} needs image_size divisible by downsample "
                     f"({self.downsample}), got {self.image_size!r}"
                 )
+        if self.memory_motion not in ("predicted", "observed"):
+            raise ValueError(f"DensePhysNetConfig.memory_motion must be 'predicted' or 'observed', "
+                             f"got {self.memory_motion!r}")
+        if self.memory_motion == "observed" and (self.memory not in ("warp", "warp_both", "evidence")
+                                                 or not self.observed_flow):
+            raise ValueError(
+                "DensePhysNetConfig.memory_motion='observed' moves a warped memory by the observed flow input: it "
+                f"needs memory in ('warp', 'warp_both', 'evidence') and observed_flow=True, got "
+                f"memory={self.memory!r}, observed_flow={self.observed_flow!r}")
         if self.expected_flow and not self.observed_flow:
             raise ValueError(
                 "DensePhysNetConfig.expected_flow=True needs observed_flow=True (the expected "
@@ -447,6 +465,21 @@ def cross_convolution(features: torch.Tensor, kernels: torch.Tensor) -> torch.Te
     fmt = torch.channels_last if features.is_contiguous(memory_format=torch.channels_last) and not \
         features.is_contiguous() else torch.contiguous_format
     return out.reshape(n, c, h, w).to(dtype).contiguous(memory_format=fmt)  # the features' dtype and format
+
+
+def feature_flow(flow: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``[N, 2, H, W]`` flow in input pixels -> ``[N, 2, h, w]`` in feature pixels (``H / h`` input
+    pixels each): per feature cell the mean flow of its moving input pixels (0 where none moves),
+    so a cell an object's edge crosses moves as the object does."""
+    flow = flow.float()
+    h, w = int(size[0]), int(size[1])
+    if flow.shape[-2:] == (h, w):
+        return flow
+    moving = (flow.abs().sum(1, keepdim=True) > 0).float()
+    summed = F.adaptive_avg_pool2d(flow * moving, (h, w))
+    share = F.adaptive_avg_pool2d(moving, (h, w))
+    mean = torch.where(share > 0, summed / share.clamp_min(1e-12), torch.zeros_like(summed))
+    return mean * mean.new_tensor([w / flow.shape[-1], h / flow.shape[-2]]).view(1, 2, 1, 1)
 
 
 def forward_splat(features: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
@@ -1043,17 +1076,23 @@ class DensePhysNet(TensorDictModuleBase):
         r_v, r_p, x, memory = self._physical(depth, state, is_init, observed_flow)
         r_a, flow_feat, flow = self._motion(r_p, action_vector, depth.shape[-2:])
         r_m = r_a
+        if self.config.memory_motion == "observed":  # moved at the next step, by its observed flow
+            def move(m):
+                return m
+        else:
+            def move(m):
+                return forward_splat(m, flow_feat)  # flow detached inside
         if self.config.memory == "warp":
-            next_state = forward_splat(r_a, flow_feat)  # flow detached inside
+            next_state = move(r_a)
         elif self.config.memory == "warp_both":
             r_m = r_p
-            next_state = forward_splat(torch.cat([r_p, r_a.to(r_p.dtype)], 1), flow_feat)
+            next_state = move(torch.cat([r_p, r_a.to(r_p.dtype)], 1))
         elif self.config.memory == "warp_mean":
             r_m, count = self.running_mean(memory, r_p)
             next_state = torch.cat([forward_splat(torch.cat([r_m, r_a.to(r_p.dtype)], 1), flow_feat), count], 1)
         elif self.config.memory == "evidence":  # ``memory`` is [A_t, W_t] here (see _physical); A_t is R_p
             r_m = r_p
-            next_state = forward_splat(memory, flow_feat)
+            next_state = move(memory)
         else:
             next_state = r_a
         packed = []
@@ -1148,6 +1187,8 @@ class DensePhysNet(TensorDictModuleBase):
         x = normalize_depth(depth, cfg.depth_scale)  # [N, 1, H, W]
         c, d2 = self.memory_channels, cfg.downsample**2
         memory, inputs = state[:, :c], [x]
+        if cfg.memory_motion == "observed" and observed_flow is not None:  # this step's observed motion moves it
+            memory = forward_splat(memory, feature_flow(observed_flow.to(p.device), memory.shape[-2:])).to(state.dtype)
         carried = None  # [N, action_dim] the last action, carried after the other parts of the state
         if cfg.carries_action:
             at = c + d2 * (int(cfg.previous_depth) + 2 * int(cfg.expected_flow))
