@@ -8,13 +8,16 @@ from densephys.experiments.runner import run_experiment
 
 ROOT = Path(__file__).resolve().parents[2]
 # The committed ablation table is of the previous cpu default (until 2026-12-23: the warp_mean memory
-# without the push input); its records re-make it with that model. Empty once the ablation is re-run
-# on today's default.
+# without the push input): its slide + collide records are kept in results/cpu/before-2026-12-23 (the
+# decoding experiment's records of the new default replaced them) and it re-makes with that model.
+# Drop both once the ablation is re-run on today's default.
 ABLATION_MODEL = ["model.memory=warp_mean", "model.push_input=false"]
+PREVIOUS_RECORDS = ROOT / "results" / "cpu" / "before-2026-12-23" / "runs"
 
 
 def test_the_ablation_table_re_makes_from_results_cpu_runs(tmp_path, monkeypatch):
     shutil.copytree(ROOT / "results" / "cpu" / "runs", tmp_path / "cpu" / "runs")
+    shutil.copytree(PREVIOUS_RECORDS, tmp_path / "cpu" / "runs", dirs_exist_ok=True)
     monkeypatch.chdir(tmp_path)  # no run folder here: every run comes from its record
     result = run_experiment(["experiment=ablation", "experiment.train_missing=false",
                              f"experiment.results_dir={tmp_path}", f"run_dir={tmp_path / 'runs'}", "logger.mode=disabled", *ABLATION_MODEL])
