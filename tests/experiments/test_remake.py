@@ -37,3 +37,14 @@ def test_the_decoding_figure_floor_is_the_ideal_observers_random_curve(tmp_path)
     # experiment=exploration's results nest the same table under "tables"
     (tmp_path / "exploration.json").write_text(json.dumps({"tables": {"trials": 20, "rows": rows}}))
     assert ideal_observer_floor(tmp_path) == {"friction": [6.0, 4.0], "mass": [9.0, 6.5], "objects": 20}
+
+
+def test_the_decoding_table_re_makes_from_results_cpu_runs(tmp_path, monkeypatch):
+    shutil.copytree(ROOT / "results" / "cpu" / "runs", tmp_path / "cpu" / "runs")
+    shutil.copy(ROOT / "results" / "cpu" / "exploration.json", tmp_path / "cpu" / "exploration.json")
+    monkeypatch.chdir(tmp_path)  # no run folder here: every run comes from its record
+    result = run_experiment(["experiment=decoding", "experiment.train_missing=false",
+                             f"experiment.results_dir={tmp_path}", f"run_dir={tmp_path / 'runs'}", "logger.mode=disabled"])
+    committed = json.loads((ROOT / "results" / "cpu" / "decoding.json").read_text())
+    assert result["missing"] == []
+    assert result["tables"] == committed["tables"] and result["targets"] == committed["targets"]
