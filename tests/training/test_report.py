@@ -17,9 +17,14 @@ ROOT = Path(__file__).resolve().parents[2]
 RECORDS = ROOT / "results" / "cpu" / "runs" / "slide_collide-cpu"
 
 
-def _record(name: str) -> dict:
+# a DensePhysNet record that never changes, whose numbers the tests below assert: the previous cpu
+# default's seed 0 (results/cpu/runs holds today's, rewritten whenever the decoding experiment re-runs)
+PINNED = RECORDS.parents[1] / "before-2026-12-23" / "runs" / "slide_collide-cpu"
+
+
+def _record(name: str, records: Path = RECORDS) -> dict:
     """The metrics of a committed run (as the pipeline's stage_report wrote them)."""
-    return json.loads((RECORDS / f"{name}.json").read_text())["metrics"]
+    return json.loads((records / f"{name}.json").read_text())["metrics"]
 
 
 def _png_shape(path: Path) -> tuple[int, ...]:
@@ -125,7 +130,7 @@ def _examples(seqs=(3, 8), steps: int = 2, size: int = 8) -> list[dict]:
 
 
 def test_write_report_of_a_committed_densephysnet_run(tmp_path):
-    m = _record("densephysnet-e7-s0")
+    m = _record("densephysnet-e7-s0", PINNED)
     history = {"train": _train_history(), "val": m["val_history"]}
     figures = write_report(tmp_path, m, history, _examples())
     assert set(figures) == {"loss", "flow_examples", "d_err", "d_err_per_step"}  # no curve probe in this run
@@ -181,7 +186,7 @@ def test_write_report_of_a_model_that_predicts_no_flow(tmp_path):
 
 
 def test_write_report_adds_the_learning_curve_section_for_per_epoch_probes(tmp_path):
-    m = copy.deepcopy(_record("densephysnet-e7-s0"))
+    m = copy.deepcopy(_record("densephysnet-e7-s0", PINNED))
     m["probe"] = None  # the probe stage off: no decoding section, no d_err plots
     history = {"train": [], "val": _val_history(with_probe_at=(2, 3))}
     figures = write_report(tmp_path, m, history, [])
@@ -200,7 +205,7 @@ def test_write_report_adds_the_learning_curve_section_for_per_epoch_probes(tmp_p
 
 
 def test_write_report_with_an_empty_history_draws_no_loss_plot(tmp_path):
-    m = _record("densephysnet-e7-s0")
+    m = _record("densephysnet-e7-s0", PINNED)
     figures = write_report(tmp_path, m, {"train": [], "val": []}, [])
     assert "loss" not in figures and not (tmp_path / "loss.png").exists()
     text = (tmp_path / "report.md").read_text()
@@ -213,7 +218,7 @@ def test_write_report_with_an_empty_history_draws_no_loss_plot(tmp_path):
     (120, "The training flow MSE fell below 0.9 of zero flow's at step 120."),
 ])
 def test_the_plateau_sentence_follows_the_metrics(tmp_path, left_at, sentence):
-    m = copy.deepcopy(_record("densephysnet-e7-s0"))
+    m = copy.deepcopy(_record("densephysnet-e7-s0", PINNED))
     m["zero_flow_plateau"]["left_at_step"] = left_at
     write_report(tmp_path, m, {"train": [], "val": []}, [])
     assert sentence in (tmp_path / "report.md").read_text()
