@@ -59,6 +59,11 @@ def _print_results(res: dict, steps: int) -> None:
         print("evidence memory: this step's share of the memory after it (c_t / W_t), per step:")
         for region in ("object", "background", "plain_mean"):
             print(f"  {region:10s} " + " ".join(f"{g:.3f}" for g in res["evidence_share"][region]))
+        for line, what in (("confidence", "mean confidence c_t"),
+                           ("weight_kept", "weight found over the earlier steps' summed confidence (1 = all followed)")):
+            print(f"  {what}, per step:")
+            for region in ("object", "background"):
+                print(f"    {region:10s} " + " ".join(f"{g:.3f}" for g in res["evidence_share"][line][region]))
     print(f"memory swap at the last step: the flow moves {swap['swap_change']:.3f} px on object pixels "
           f"({100 * swap['ratio']:.0f}% of the model's EPE {swap['own_epe']:.3f} px; EPE with the swapped memory "
           f"{swap['swap_epe']:.3f}; zero flow {swap['zero_flow_epe']:.3f})")

@@ -157,3 +157,70 @@ def test_evidence_share_of_a_memory_that_weighs_every_step_alike_is_the_plain_me
         assert share[region] == pytest.approx(share["plain_mean"], abs=1e-5)
     with pytest.raises(ValueError, match="memory='evidence'"):
         evidence_share_by_region(_net(), _sequences())
+
+
+def _moving_square(shift: int = 2) -> Sequences:
+    """One 6x6 square per sequence moving ``shift`` input pixels right per step, with the observed
+    flow of each step (the motion into it) on the square's previous position."""
+    seq = _sequences()
+    seg = torch.zeros(N, T, H, W, dtype=torch.uint8)
+    flow = torch.zeros(N, T, 2, H, W)
+    for t in range(T):
+        seg[:, t, 4:10, 2 + shift * t:8 + shift * t] = 1
+        if t:
+            flow[:, t, 0, 4:10, 2 + shift * (t - 1):8 + shift * (t - 1)] = float(shift)
+    return dataclasses.replace(seq, segmentation=seg, next_segmentation=seg, flow=flow)
+
+
+def _constant_confidence_net(**changes) -> DensePhysNet:
+    torch.manual_seed(0)
+    net = DensePhysNet(dataclasses.replace(CFG, memory="evidence", push_input=True, **changes)).eval()
+    with torch.no_grad():
+        net.confidence.weight.zero_()
+        net.confidence.bias.fill_(0.7)
+    return net
+
+
+def test_evidence_share_follows_an_object_moved_by_its_observed_flow():
+    """Moved by the observed flow (``memory_motion="observed"``) an object's summed weight follows
+    it cell for cell: with a constant confidence its share is the plain mean's and all of the earlier
+    steps' weight is kept, though the square moves one feature cell per step."""
+    from densephys.analysis.diagnostics import evidence_share_by_region
+
+    net = _constant_confidence_net(memory_motion="observed")
+    share = evidence_share_by_region(net, _moving_square(), batch_size=2)
+    conf = math.log1p(math.exp(0.7)) + 1e-3
+    assert share["object"] == pytest.approx(share["plain_mean"], abs=1e-5)
+    assert share["confidence"]["object"] == pytest.approx([conf] * T, rel=1e-5)
+    assert math.isnan(share["weight_kept"]["object"][0])
+    assert share["weight_kept"]["object"][1:] == pytest.approx([1.0] * (T - 1), abs=1e-5)
+
+
+def test_evidence_share_reads_the_weight_the_model_divides_by_under_observed_motion():
+    """With ``memory_motion="observed"`` the memory a step returns is not moved yet, so its weight
+    part is exactly the ``W_t`` of that step: the diagnostic's object share equals ``c_t / W_t``
+    read from it, for a network whose confidence varies from cell to cell."""
+    from densephys import keys
+    from densephys.analysis.diagnostics import _steps, evidence_share_by_region
+    from densephys.analysis.probes import mask_to_rep_resolution
+
+    torch.manual_seed(0)
+    net = DensePhysNet(dataclasses.replace(CFG, memory="evidence", push_input=True, memory_motion="observed")).eval()
+    with torch.no_grad():
+        net.confidence.bias.fill_(-1.0)
+        net.confidence.weight.mul_(20.0)  # a confidence far from constant
+    data = _moving_square()
+    td = data.model_input(torch.arange(N))
+    logits = []
+    hook = net.confidence.register_forward_hook(lambda m, i, o: logits.append(o))
+    with torch.no_grad():
+        outs, _, _ = _steps(net, td)
+    hook.remove()
+    c = CFG.channels
+    expected = []
+    for t, (logit, out) in enumerate(zip(logits, outs)):
+        share = ((torch.nn.functional.softplus(logit) + 1e-3) / out.next_state[:, c:2 * c]).mean(1)
+        obj = mask_to_rep_resolution(td[keys.SEGMENTATION][:, t] > 0, *share.shape[-2:])
+        expected.append(float(share[obj].mean()))
+    got = evidence_share_by_region(net, data, batch_size=N)["object"]
+    assert got == pytest.approx(expected, rel=1e-4)

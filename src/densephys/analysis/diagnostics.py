@@ -17,7 +17,8 @@ measurements on a run's model and a dataset, each a question with a number for a
 - :func:`evidence_share_by_region` (the ``"evidence"`` memory only): the share of this step's
   evidence in the memory after it, ``c_t / W_t``, on the object's cells and on the background, per
   step. A plain mean of the steps gives ``1 / (t + 1)``; a share that stays high at late steps means
-  each step still overwrites what the steps before showed.
+  each step still overwrites what the steps before showed. Beside it the mean confidence per step
+  and the share of the earlier steps' weight that followed the objects, which say why.
 - :func:`property_head_by_step` (the supervised bound only, ``model.property_head_weight > 0``):
   its property head's cross-entropy and D_err (the paper's formula, the head's softmax as p) per
   step and property, against the uniform prior's ``ln 30`` and ~10 bins. It says what the labels
@@ -102,22 +103,34 @@ def gate_by_region(model, data: Sequences, batch_size: int = 50, slot: int | Non
 
 
 @torch.no_grad()
-def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> dict[str, list[float]]:
+def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> dict[str, Any]:
     """The ``"evidence"`` memory's weight on each step's evidence, ``c_t / W_t`` (``W_t`` the summed
     confidence after step t, moved with the objects), averaged over channels, on the objects'
     feature cells and on the background, per step; beside it ``1 / (t + 1)``, a plain mean's.
 
-    Returns ``{"object": [T], "background": [T], "plain_mean": [T]}``.
+    The share is high late either because the network raises its confidence on late steps or
+    because the summed weight does not follow the objects (the splat leaves it behind or mixes it
+    with the table's). Two more lines tell these apart, per step and region: ``confidence``, the
+    mean ``c_t``; and ``weight_kept``, the mean weight the step found (``W_{t-1}`` moved) over the
+    sum of the mean confidences of the steps before it (1: every earlier step's weight followed
+    the object; below 1: some was lost on the way).
+
+    With ``model.memory_motion="observed"`` the weight is moved by this step's observed flow
+    before it is read, as the model does.
+
+    Returns ``{"object": [T], "background": [T], "plain_mean": [T], "confidence": {region: [T]},
+    "weight_kept": {region: [T]}}``.
     """
-    from densephys.models.densephysnet import _MIN_CONFIDENCE
+    from densephys.models.densephysnet import _MIN_CONFIDENCE, feature_flow, forward_splat
 
     _check_model(model)
     if getattr(model.config, "memory", None) != "evidence":
         raise ValueError(f"evidence_share_by_region needs model.memory='evidence', got {model.config.memory!r}")
     model.eval()
-    c = model.config.channels
-    sums = {"object": np.zeros(data.steps), "background": np.zeros(data.steps)}
-    counts = {"object": np.zeros(data.steps), "background": np.zeros(data.steps)}
+    c, observed = model.config.channels, model.config.memory_motion == "observed"
+    regions = ("object", "background")
+    sums = {(q, r): np.zeros(data.steps) for q in ("share", "confidence", "before") for r in regions}
+    counts = {r: np.zeros(data.steps) for r in regions}
     for idx in iterate_batches(len(data), batch_size, shuffle=False):
         td = data.model_input(idx)
         logits: list[torch.Tensor] = []
@@ -129,15 +142,25 @@ def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> di
         seg = td[keys.SEGMENTATION]
         for t, (logit, state) in enumerate(zip(logits, states)):
             conf = F.softplus(logit.float()) + _MIN_CONFIDENCE
-            before = torch.zeros_like(conf) if state is None else state[:, c:2 * c].float().clamp_min(0)
-            before = torch.where(td[keys.IS_INIT][:, t].view(-1, 1, 1, 1), torch.zeros_like(before), before)
-            share = (conf / (before + conf)).mean(1)  # [B, h, w]
-            obj = mask_to_rep_resolution(seg[:, t] > 0, *share.shape[-2:])
-            for name, m in (("object", obj), ("background", ~obj)):
-                sums[name][t] += float(share[m].sum())
+            before = torch.zeros_like(conf) if state is None else state[:, c:2 * c].float()
+            if observed and state is not None:
+                before = forward_splat(before, feature_flow(td[keys.FLOW][:, t], before.shape[-2:]))
+            before = torch.where(td[keys.IS_INIT][:, t].view(-1, 1, 1, 1), torch.zeros_like(before),
+                                 before.clamp_min(0))
+            values = {"share": (conf / (before + conf)).mean(1), "confidence": conf.mean(1), "before": before.mean(1)}
+            obj = mask_to_rep_resolution(seg[:, t] > 0, *conf.shape[-2:])
+            for name, m in zip(regions, (obj, ~obj)):
+                for q, v in values.items():
+                    sums[q, name][t] += float(v[m].sum())
                 counts[name][t] += int(m.sum())
-    out = {k: (sums[k] / np.maximum(counts[k], 1)).tolist() for k in sums}
+    mean = {k: v / np.maximum(counts[k[1]], 1) for k, v in sums.items()}
+    out: dict[str, Any] = {r: mean["share", r].tolist() for r in regions}
     out["plain_mean"] = [1.0 / (t + 1) for t in range(data.steps)]
+    out["confidence"] = {r: mean["confidence", r].tolist() for r in regions}
+    out["weight_kept"] = {}
+    for r in regions:
+        earlier = np.concatenate([[0.0], np.cumsum(mean["confidence", r])[:-1]])
+        out["weight_kept"][r] = np.where(earlier > 0, mean["before", r] / np.maximum(earlier, 1e-12), np.nan).tolist()
     return out
 
 
