@@ -1119,3 +1119,56 @@ def test_observed_memory_motion_is_refused_where_nothing_can_move_it(bad, match)
     base = dict(memory="evidence", observed_flow=True, memory_motion="observed")
     with pytest.raises(ValueError, match=match):
         dataclasses.replace(TINY, **{**base, **bad})
+
+
+# --------------------------------------------------------------------------------------------
+# predictor_view: the motion half also reads this frame's R_v
+# --------------------------------------------------------------------------------------------
+
+VIEW = dataclasses.replace(TINY, memory="evidence", downsample=2, observed_flow=True, push_input=True,
+                           predictor_view=True)
+
+
+def test_predictor_view_starts_as_the_model_without_it_and_then_reads_this_frames_r_v():
+    net = _make_net(VIEW).eval()
+    plain = DensePhysNet(dataclasses.replace(VIEW, predictor_view=False)).eval()
+    plain.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("view.")})
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with net.set_recurrent_mode(True), plain.set_recurrent_mode(True):
+        a, b = net(td.clone()), plain(td.clone())
+    for k in OUT_FIELDS:
+        torch.testing.assert_close(a[k], b[k], msg=lambda m, k=k: f"{k}: {m}")
+    # away from zero: R_p (what the probe reads) is unchanged, the flow is that of R_p + V(R_v) (and the
+    # memory moves by that flow)
+    torch.nn.init.normal_(net.view.weight, std=0.5)
+    with torch.no_grad():
+        one = net.step(td[keys.DEPTH][:, 0], td[keys.ACTION_VECTOR][:, 0], None, td[keys.IS_INIT][:, 0],
+                       td[keys.FLOW][:, 0])
+        ref = plain.step(td[keys.DEPTH][:, 0], td[keys.ACTION_VECTOR][:, 0], None, td[keys.IS_INIT][:, 0],
+                         td[keys.FLOW][:, 0])
+        _, _, flow = net._motion(ref.r_p + net.view(ref.r_v), td[keys.ACTION_VECTOR][:, 0], (H, W))
+    torch.testing.assert_close(one.r_p, ref.r_p)
+    torch.testing.assert_close(one.flow, flow)
+    assert not torch.allclose(one.flow, ref.flow)
+    with pytest.raises(ValueError, match="predictor_view must be a bool"):
+        dataclasses.replace(VIEW, predictor_view="yes")
+
+
+def test_predictor_view_candidates_are_the_steps_flows_and_step_equals_sequence_mode():
+    net = _make_net(VIEW).eval()
+    torch.nn.init.normal_(net.view.weight, std=0.5)
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with copy.deepcopy(net).set_recurrent_mode(True) as seq_net:
+        seq = seq_net(td.clone())
+    ref = _run_steps(net, td)
+    for k in OUT_FIELDS:
+        torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
+    actions = torch.rand(2, 4, ACTION_VECTOR_DIM)
+    state = torch.randn(2, *net.state_shape())
+    with torch.no_grad():
+        cands = net.step_candidates(td[keys.DEPTH][:, 1], actions, state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
+        for j in range(4):
+            out = net.step(td[keys.DEPTH][:, 1], actions[:, j], state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
+            torch.testing.assert_close(cands[:, j], out.flow)

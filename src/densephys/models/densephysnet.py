@@ -213,6 +213,14 @@ class DensePhysNetConfig:
             feature grid as the mean of the moving pixels of each cell. With the observed motion the
             memory, and the evidence memory's weight, follow the objects as well as the flow input
             does, whatever the prediction's error; a step given no observed flow moves nothing.
+        predictor_view: the motion half also reads this frame's ``R_v`` (not in the paper): the
+            cross-convolution runs on ``R_p + V(R_v)``, ``V`` a 1x1 conv that starts at zero (so a
+            run starts as without it). The probe still reads ``R_p``. The predictor needs the
+            object's current outline exactly (the 2-px ring about it holds ~90 % of the loss,
+            ``python -m densephys.diagnose``), which only this frame shows; without this path R_p
+            must carry it, and the evidence memory learns to weigh its last steps most (its
+            confidence grows ~6x over nine steps on the objects). With the outline given fresh,
+            R_p is free to gather the properties, which do not change.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -264,6 +272,7 @@ class DensePhysNetConfig:
     previous_action: bool = False
     push_input: bool = False
     memory_motion: Literal["predicted", "observed"] = "predicted"
+    predictor_view: bool = False
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
     property_head_weight: float = 0.0
@@ -338,7 +347,7 @@ class DensePhysNetConfig:
                     or not math.isfinite(value) or value < 0):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a finite number >= 0, got {value!r}")
         for name in ("previous_depth", "observed_flow", "expected_flow", "previous_action", "push_input",
-                     "gate_reads_memory"):
+                     "predictor_view", "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.push_input and self.action_dim != ACTION_VECTOR_DIM:
@@ -568,6 +577,8 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
         macs += c * c * hw  # the confidence's 1x1
     if cfg.gate_reads_memory:
         macs += c * c * hw  # the gate's 1x1 on the memory
+    if cfg.predictor_view:
+        macs += c * c * hw  # the view's 1x1 into the motion half
     if cfg.previous_action:
         macs += cfg.action_dim * 64 + 64 * 2 * c + c * hw  # the FiLM MLP and its scale of R_v
     macs += cfg.num_res_blocks * 2 * c * c * 9 * hw  # residual blocks
@@ -846,6 +857,11 @@ class DensePhysNet(TensorDictModuleBase):
             self.action_film = nn.Sequential(nn.Linear(cfg.action_dim, 64), nn.ReLU(inplace=True), nn.Linear(64, 2 * c))
             nn.init.zeros_(self.action_film[-1].weight)
             nn.init.zeros_(self.action_film[-1].bias)
+        self.view = None
+        if cfg.predictor_view:  # starts at zero: R_p + 0
+            self.view = nn.Conv2d(c, c, 1)
+            nn.init.zeros_(self.view.weight)
+            nn.init.zeros_(self.view.bias)
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
         widths = (c, *cfg.predictor_channels, 2)
         self.motion_predictor = _conv_stack(
@@ -1074,7 +1090,7 @@ class DensePhysNet(TensorDictModuleBase):
             :class:`DensePhysNetOutput`.
         """
         r_v, r_p, x, memory = self._physical(depth, state, is_init, observed_flow)
-        r_a, flow_feat, flow = self._motion(r_p, action_vector, depth.shape[-2:])
+        r_a, flow_feat, flow = self._motion(self._motion_input(r_p, r_v), action_vector, depth.shape[-2:])
         r_m = r_a
         if self.config.memory_motion == "observed":  # moved at the next step, by its observed flow
             def move(m):
@@ -1150,13 +1166,16 @@ class DensePhysNet(TensorDictModuleBase):
         Returns:
             ``[N, K, 2, H, W]`` flow in input pixels.
         """
-        _, r_p, _, _ = self._physical(depth, state, is_init, observed_flow)
-        return self._candidate_flows(r_p, action_vectors, depth.shape[-2:])
+        r_v, r_p, _, _ = self._physical(depth, state, is_init, observed_flow)
+        return self._candidate_flows(r_p, action_vectors, depth.shape[-2:], r_v)
 
-    def _candidate_flows(self, r_p: torch.Tensor, action_vectors: torch.Tensor, size) -> torch.Tensor:
-        """``[N, K, 2, H, W]`` flow of ``R_p`` ``[N, C, H', W']`` under each of ``K`` actions
-        ``[N, K, A]`` (one batched pass of the action half of a step)."""
+    def _candidate_flows(self, r_p: torch.Tensor, action_vectors: torch.Tensor, size,
+                         r_v: torch.Tensor | None = None) -> torch.Tensor:
+        """``[N, K, 2, H, W]`` flow of ``R_p`` ``[N, C, H', W']`` (and, with ``predictor_view``, this
+        frame's ``R_v``) under each of ``K`` actions ``[N, K, A]`` (one batched pass of the action
+        half of a step)."""
         n, k = action_vectors.shape[:2]
+        r_p = self._motion_input(r_p, r_v)
         r_p = r_p.unsqueeze(1).expand(n, k, *r_p.shape[1:]).reshape(n * k, *r_p.shape[1:])
         _, _, flow = self._motion(r_p, action_vectors.reshape(n * k, -1), size)
         return flow.reshape(n, k, *flow.shape[1:])
@@ -1236,6 +1255,14 @@ class DensePhysNet(TensorDictModuleBase):
             fields = [torch.where(reset, torch.zeros_like(f), f) for f in fields]
         moved = forward_splat(torch.cat(fields, 1), fields[0]) / (OBSERVED_FLOW_SCALE * w)
         return list(moved.to(x.dtype).split(2, 1))
+
+    def _motion_input(self, r_p: torch.Tensor, r_v: torch.Tensor | None) -> torch.Tensor:
+        """What the action half reads: ``R_p``, or ``R_p + V(R_v)`` with ``predictor_view``."""
+        if self.view is None:
+            return r_p
+        if r_v is None:
+            raise ValueError("DensePhysNetConfig.predictor_view=True: the motion half needs this frame's R_v, got None")
+        return r_p + self.view(r_v.to(r_p.dtype))
 
     def _motion(self, r_p, action_vector, size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(R_a, flow in feature pixels, flow in input pixels)`` of ``R_p`` under an action."""
@@ -1334,7 +1361,8 @@ class DensePhysNet(TensorDictModuleBase):
             # only what the caller reads (training: the flow), sparing the copies of the rest
             record = out._asdict() if keep is None else {f: getattr(out, f) for f in keep}
             if candidates is not None:  # [N, K, 2, H, W]: the what-ifs, from this step's R_p
-                record["what_if_flow"] = self._candidate_flows(out.r_p, candidates[:, t].contiguous(), depth.shape[-2:])
+                record["what_if_flow"] = self._candidate_flows(out.r_p, candidates[:, t].contiguous(), depth.shape[-2:],
+                                                               out.r_v)
             outputs.append(record)
             state = out.next_state
         self._write(td, {f: torch.stack([o[f] for o in outputs], 1).flatten(0, 1) for f in outputs[0]}, batch)
