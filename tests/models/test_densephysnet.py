@@ -141,6 +141,15 @@ def _run_steps(net: DensePhysNet, td: TensorDict) -> dict:
     return {k: torch.stack(v, 1) for k, v in outs.items()}
 
 
+def _assert_sequence_equals_steps(net: DensePhysNet, td: TensorDict) -> None:
+    """Sequence mode over ``td`` ``[B, T]`` gives every output of ``T`` step-mode calls."""
+    with copy.deepcopy(net).set_recurrent_mode(True) as seq_net:
+        seq = seq_net(td.clone())
+    ref = _run_steps(net, td)
+    for k in OUT_FIELDS:
+        torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
+
+
 @pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean", "evidence"])
 @pytest.mark.parametrize("train", [False, True])
 @pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "expected_flow", "previous_action",
@@ -1105,11 +1114,7 @@ def test_step_mode_equals_sequence_mode_with_the_observed_memory_motion(memory):
                                         memory_motion="observed"))
     td = _inputs((2, 3))
     td[keys.IS_INIT][:, 0] = True
-    with copy.deepcopy(net).set_recurrent_mode(True) as seq_net:
-        seq = seq_net(td.clone())
-    ref = _run_steps(net, td)
-    for k in OUT_FIELDS:
-        torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
+    _assert_sequence_equals_steps(net, td)
 
 
 @pytest.mark.parametrize("bad, match", [(dict(memory="warp_mean"), "memory in"), (dict(memory="paper"), "memory in"),
@@ -1160,11 +1165,7 @@ def test_predictor_view_candidates_are_the_steps_flows_and_step_equals_sequence_
     torch.nn.init.normal_(net.view.weight, std=0.5)
     td = _inputs((2, 3))
     td[keys.IS_INIT][:, 0] = True
-    with copy.deepcopy(net).set_recurrent_mode(True) as seq_net:
-        seq = seq_net(td.clone())
-    ref = _run_steps(net, td)
-    for k in OUT_FIELDS:
-        torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
+    _assert_sequence_equals_steps(net, td)
     actions = torch.rand(2, 4, ACTION_VECTOR_DIM)
     state = torch.randn(2, *net.state_shape())
     with torch.no_grad():
