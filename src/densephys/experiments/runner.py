@@ -314,6 +314,21 @@ def _markdown(exp, analysis, scale, seeds, per_run, missing, runs_info, when, co
     return md
 
 
+def first_table(lines: list[str]) -> tuple[list[str], list[list[str]]]:
+    """The header and rows of the first markdown table of ``lines`` (an analysis' table lines, which
+    may hold more tables after a blank line: the exploration's downstream one)."""
+    cells = []
+    for ln in lines:
+        if not ln.lstrip().startswith("|"):
+            if cells:
+                break
+            continue
+        cells.append([c.strip() for c in ln.strip().strip("|").split("|")])
+    if len(cells) < 2:
+        raise ValueError(f"no markdown table (a header and a separator line) in the {len(lines)} lines given")
+    return cells[0], cells[2:]
+
+
 def _log_wandb(logger_cfg, run_dir: Path, exp, scale: str, result: dict, lines: list[str], figures: dict) -> None:
     from densephys.training.logger import make_logger, new_run_id
 
@@ -322,8 +337,7 @@ def _log_wandb(logger_cfg, run_dir: Path, exp, scale: str, result: dict, lines: 
                                                              "scale": scale, "runs": result["runs"]},
                          name=f"{exp.name}-{scale}")
     try:
-        header = [c.strip() for c in lines[0].strip("|").split("|")]
-        rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[2:]]
+        header, rows = first_table(lines)
         logger.log_table(f"{exp.name}/table", header, rows, step=0)
         if figures:
             logger.log_images({f"{exp.name}/{k}": v for k, v in figures.items()}, step=0)
