@@ -1,6 +1,7 @@
 """Run records: a finished run's metrics kept beside the tables stand in for its lost folder."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -96,3 +97,29 @@ def test_an_experiments_products_travel_in_the_record_and_gate_its_use(tmp_path,
     path.write_text(json.dumps(rec))
     write_record(records, plain)
     assert "products" not in json.loads(path.read_text())["metrics"]
+
+
+def test_code_hash_ignores_documentation_and_training_code(tmp_path):
+    """The trial caches' code key: a docstring, a comment or the training code leaves it, a change
+    to code a trial runs moves it."""
+    import importlib
+    import shutil
+
+    from densephys.experiments import records
+
+    fake = tmp_path / "densephys"
+    shutil.copytree(Path(importlib.import_module("densephys").__file__).resolve().parent, fake,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    roots = {"densephys": fake}
+    base = records._code_hash(roots)
+    probes, pipeline = fake / "analysis" / "probes.py", fake / "training" / "pipeline.py"
+    src = probes.read_text()
+    probes.write_text(src.replace('"""', '"""Edited. ', 1) + "\n# a comment\n")
+    assert records._code_hash(roots) == base
+    pipeline.write_text(pipeline.read_text() + "\nX = 1\n")
+    assert records._code_hash(roots) == base
+    probes.write_text(src + "\nX = 1\n")
+    assert records._code_hash(roots) != base
+    assert records._semantic_source(b'def f():\n    "doc"\n    return 1\n') == \
+        records._semantic_source(b"def f():  # note\n    return 1\n")
+    assert records._semantic_source(b"def f():\n    return 1\n") != records._semantic_source(b"def f():\n    return 2\n")

@@ -35,18 +35,47 @@ __all__ = ["TrialCache", "trial_cache", "read_record", "write_record", "record_p
            "run_product", "keep_product"]
 
 
-def _code_hash() -> str:
-    """SHA-1 of the package's Python sources: a cached trial is reused only by the same code."""
+# What a cached trial's result cannot depend on: training, collection, benchmarks and the apps. A trial
+# evaluates a trained run (its folder, id and step are in the key) through the envs, policies, models,
+# probes and experiments, so a change to these leaves its cache valid.
+_TRIAL_CODE_EXCLUDED = ("training/", "benchmarks/", "train.py", "collect.py", "bench.py", "diagnose.py",
+                        "oracle.py", "sim2real.py", "evaluate.py", "data/collect.py", "data/export.py",
+                        "data/importer.py", "data/integrity.py")
+
+
+def _semantic_source(src: bytes) -> str:
+    """The code of a module without its comments, docstrings and layout (``ast.dump`` of it with
+    every docstring removed), so that editing documentation does not change the code hash."""
+    import ast
+
+    tree = ast.parse(src)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree, include_attributes=False)
+
+
+def _code_hash(roots: dict[str, Path] | None = None) -> str:
+    """SHA-1 of the code a cached trial runs: the package's Python sources but those of
+    ``_TRIAL_CODE_EXCLUDED``, each without comments and docstrings (:func:`_semantic_source`).
+    A cached trial is reused only by the same code. ``roots``: ``{package: folder}``, the installed
+    ``densephys``, ``densephys.envs`` and ``densephys.policies`` when ``None``."""
     import importlib
 
+    if roots is None:  # three folders in an editable install
+        roots = {pkg: Path(importlib.import_module(pkg).__file__).resolve().parent
+                 for pkg in ("densephys", "densephys.envs", "densephys.policies")}
     files = set()
-    for pkg in ("densephys", "densephys.envs", "densephys.policies"):  # three folders in an editable install
-        root = Path(importlib.import_module(pkg).__file__).resolve().parent
-        files |= {(pkg, f.relative_to(root).as_posix(), f) for f in root.rglob("*.py")}
+    for pkg, root in roots.items():
+        files |= {(pkg, f.relative_to(root).as_posix(), f) for f in Path(root).rglob("*.py")}
     h = hashlib.sha1()
     for pkg, rel, f in sorted(files):
+        if pkg == "densephys" and rel.startswith(_TRIAL_CODE_EXCLUDED):
+            continue
         h.update(f"{pkg}:{rel}".encode())
-        h.update(f.read_bytes())
+        h.update(_semantic_source(f.read_bytes()).encode())
     return h.hexdigest()
 
 
