@@ -1,5 +1,6 @@
 """Compare the per-epoch probe curves of run folders (``probe.curve=true``): a markdown table per
-epoch and per run, the runs' final probe, the seed means per lever, and one figure.
+epoch and per run (with its optimizer step: runs of one batch size compare at equal frames by it,
+e.g. ``scale=cpu_long``'s epoch 1 against ``scale=cpu``'s epoch 4), the runs' final probe, the seed means per lever, and one figure.
 
     .venv/bin/python scripts/curves.py runs/slide_collide-cpu/densephysnet-*-e7-s* [--out FIG.png]
 
@@ -35,15 +36,15 @@ def _pair(rec: dict, field: str) -> str:
 
 
 def epoch_table(runs: dict[str, dict]) -> list[str]:
-    lines = ["| run | epoch | train s | val EPE | R_p D_err | R_p ridge | R_p ridge, steps avg | R_m D_err | R_m ridge |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| run | epoch | step | train s | val EPE | R_p D_err | R_p ridge | R_p ridge, steps avg | R_m D_err | R_m ridge |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, run in runs.items():
         for h in run["val"]:
             if "probe" not in h:
                 continue
             p = h["probe"]
             rm = p.get("R_m")
-            lines.append(f"| {name} | {h['epoch']} | {h.get('train_seconds', 0):.0f} | {h.get('epe', float('nan')):.3f} | "
+            lines.append(f"| {name} | {h['epoch']} | {h.get('step', '-')} | {h.get('train_seconds', 0):.0f} | {h.get('epe', float('nan')):.3f} | "
                          f"{_pair(p['R_p'], 'd_err')} | {_pair(p['R_p'], 'ridge')} | {_pair(p['R_p'], 'steps_mean_ridge')} | "
                          + (f"{_pair(rm, 'd_err')} | {_pair(rm, 'ridge')} |" if rm else "- | - |"))
     return lines
