@@ -159,6 +159,25 @@ def test_evidence_share_of_a_memory_that_weighs_every_step_alike_is_the_plain_me
         evidence_share_by_region(_net(), _sequences())
 
 
+
+def test_evidence_share_of_the_uniform_memory_is_the_plain_means():
+    """evidence_confidence="uniform" has no confidence layer to read: every step weighs 1, so with no
+    predicted motion the share is the plain mean's and the confidence 1 on every cell."""
+    from densephys.analysis.diagnostics import evidence_share_by_region
+
+    torch.manual_seed(0)
+    net = DensePhysNet(dataclasses.replace(CFG, memory="evidence", evidence_confidence="uniform",
+                                           push_input=True)).eval()
+    with torch.no_grad():
+        last = [m for m in net.motion_predictor.modules() if isinstance(m, torch.nn.Conv2d)][-1]
+        last.weight.zero_()
+        if last.bias is not None:
+            last.bias.zero_()
+    share = evidence_share_by_region(net, _sequences(), batch_size=2)
+    for region in ("object", "background"):
+        assert share[region] == pytest.approx(share["plain_mean"], abs=1e-5)
+        assert share["confidence"][region] == pytest.approx([1.0] * T)
+
 def _moving_square(shift: int = 2) -> Sequences:
     """One 6x6 square per sequence moving ``shift`` input pixels right per step, with the observed
     flow of each step (the motion into it) on the square's previous position."""

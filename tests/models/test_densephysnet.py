@@ -492,6 +492,41 @@ def test_evidence_memory_is_the_confidence_weighted_mean_of_the_evidence(monkeyp
         3 * c * c * (H // 2) * (W // 2))
 
 
+
+def test_uniform_evidence_memory_is_the_plain_mean_of_the_evidence_and_has_no_confidence(monkeypatch):
+    """evidence_confidence="uniform": every step weighs 1, so with the warp the identity R_p at step t
+    is the plain mean of the evidence of steps 0..t, even where a learned confidence would have
+    weighed the steps unequally; W counts the steps; no confidence layer, and its MACs are gone."""
+    import densephys.models.densephysnet as dpn
+
+    monkeypatch.setattr(dpn, "forward_splat", lambda features, flow: features)
+    cfg = dataclasses.replace(TINY, memory="evidence", evidence_confidence="uniform", downsample=2, norm="group")
+    net = DensePhysNet(cfg).eval()
+    assert net.confidence is None
+    c = cfg.channels
+    evidence = [torch.randn(2, c, H // 2, W // 2) * (t + 1) ** 2 for t in range(3)]
+    calls = iter(evidence)
+    monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: next(calls))
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        out = net(td)
+    for t in range(3):
+        torch.testing.assert_close(out[keys.R_P][:, t], torch.stack(evidence[: t + 1]).mean(0))
+        torch.testing.assert_close(out[keys.NEXT, keys.MODEL_STATE][:, t, c:],
+                                   torch.full((2, c, H // 2, W // 2), float(t + 1)))
+    learned = dataclasses.replace(cfg, evidence_confidence="learned")
+    assert flops_per_frame(learned, H, W) - flops_per_frame(cfg, H, W) == c * c * (H // 2) * (W // 2)
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"memory": "evidence", "evidence_confidence": "equal"}, "evidence_confidence must be 'learned' or 'uniform'"),
+    ({"memory": "warp", "evidence_confidence": "uniform"}, "needs memory='evidence'"),
+])
+def test_evidence_confidence_is_validated(changes, match):
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(TINY, **changes)
+
 def test_paper_memory_is_r_a():
     net = _make_net()
     td = net(_inputs((2,)))

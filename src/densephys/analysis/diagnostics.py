@@ -134,14 +134,19 @@ def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> di
     for idx in iterate_batches(len(data), batch_size, shuffle=False):
         td = data.model_input(idx)
         logits: list[torch.Tensor] = []
-        hook = model.confidence.register_forward_hook(lambda m, i, o: logits.append(o))
+        hook = None if model.confidence is None else \
+            model.confidence.register_forward_hook(lambda m, i, o: logits.append(o))
         try:
-            _, states, _ = _steps(model, td)
+            outs, states, _ = _steps(model, td)
         finally:
-            hook.remove()
+            if hook is not None:
+                hook.remove()
+        if hook is None:  # evidence_confidence="uniform": every step weighs 1
+            confs = [torch.ones_like(out.next_state[:, :c].float()) for out in outs]
+        else:
+            confs = [F.softplus(logit.float()) + _MIN_CONFIDENCE for logit in logits]
         seg = td[keys.SEGMENTATION]
-        for t, (logit, state) in enumerate(zip(logits, states)):
-            conf = F.softplus(logit.float()) + _MIN_CONFIDENCE
+        for t, (conf, state) in enumerate(zip(confs, states)):
             before = torch.zeros_like(conf) if state is None else state[:, c:2 * c].float()
             if observed and state is not None:
                 before = forward_splat(before, feature_flow(td[keys.FLOW][:, t], before.shape[-2:]))

@@ -221,6 +221,12 @@ class DensePhysNetConfig:
             must carry it, and the evidence memory learns to weigh its last steps most (its
             confidence grows ~6x over nine steps on the objects). With the outline given fresh,
             R_p is free to gather the properties, which do not change.
+        evidence_confidence: how the ``"evidence"`` memory weighs each step (not in the paper):
+            ``"learned"`` (default), the confidence ``c_t`` of a 1x1 conv on the evidence;
+            ``"uniform"``, ``c_t = 1`` on every pixel, so R_p is the plain mean of every step's
+            evidence where the weight has followed the objects. The learned confidence grows ~6x
+            over nine steps on the objects (``python -m densephys.diagnose``), so the last steps
+            dominate; the uniform one cannot weigh a step more than another.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -272,6 +278,7 @@ class DensePhysNetConfig:
     previous_action: bool = False
     push_input: bool = False
     memory_motion: Literal["predicted", "observed"] = "predicted"
+    evidence_confidence: Literal["learned", "uniform"] = "learned"
     predictor_view: bool = False
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
@@ -368,6 +375,12 @@ class DensePhysNetConfig:
                 "DensePhysNetConfig.memory_motion='observed' moves a warped memory by the observed flow input: it "
                 f"needs memory in ('warp', 'warp_both', 'evidence') and observed_flow=True, got "
                 f"memory={self.memory!r}, observed_flow={self.observed_flow!r}")
+        if self.evidence_confidence not in ("learned", "uniform"):
+            raise ValueError(f"DensePhysNetConfig.evidence_confidence must be 'learned' or 'uniform', "
+                             f"got {self.evidence_confidence!r}")
+        if self.evidence_confidence == "uniform" and self.memory != "evidence":
+            raise ValueError("DensePhysNetConfig.evidence_confidence='uniform' weighs the evidence memory's steps: "
+                             f"it needs memory='evidence', got memory={self.memory!r}")
         if self.expected_flow and not self.observed_flow:
             raise ValueError(
                 "DensePhysNetConfig.expected_flow=True needs observed_flow=True (the expected "
@@ -573,7 +586,7 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
     macs += 2 * c * c * hw  # gate: f and g, 1x1
     if cfg.memory in ("warp_both", "warp_mean", "evidence"):
         macs += (2 * c + (cfg.memory == "warp_mean")) * c * hw  # the memory's 1x1 map from 2C (+ 1) to C
-    if cfg.memory == "evidence":
+    if cfg.memory == "evidence" and cfg.evidence_confidence == "learned":
         macs += c * c * hw  # the confidence's 1x1
     if cfg.gate_reads_memory:
         macs += c * c * hw  # the gate's 1x1 on the memory
@@ -846,7 +859,8 @@ class DensePhysNet(TensorDictModuleBase):
         )
         self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels,
                                      cfg.gate_reads_memory)
-        self.confidence = nn.Conv2d(c, c, 1) if cfg.memory == "evidence" else None
+        self.confidence = (nn.Conv2d(c, c, 1) if cfg.memory == "evidence" and cfg.evidence_confidence == "learned"
+                           else None)
         self.property_head = None
         if cfg.property_head_weight > 0:  # standardised per channel over the batch's objects, as the probe's
             # decoders standardise their features: R_p varies little from object to object at init
@@ -1236,7 +1250,10 @@ class DensePhysNet(TensorDictModuleBase):
         c = cfg.channels
         mean, weight = memory[:, :c], memory[:, c:2 * c].clamp_min(0)
         evidence = self.aggregator(r_v, torch.cat([mean, torch.log1p(weight)], 1))
-        conf = F.softplus(self.confidence(evidence)) + _MIN_CONFIDENCE
+        if self.confidence is None:  # evidence_confidence="uniform": every step weighs 1
+            conf = torch.ones_like(evidence)
+        else:
+            conf = F.softplus(self.confidence(evidence)) + _MIN_CONFIDENCE
         weight = weight + conf
         mean = mean + conf / weight * (evidence - mean)
         return r_v, mean, x, torch.cat([mean, weight], 1)
