@@ -102,6 +102,25 @@ def gate_by_region(model, data: Sequences, batch_size: int = 50, slot: int | Non
     return {k: (sums[k] / np.maximum(counts[k], 1)).tolist() for k in sums}
 
 
+def _confidences(model, td) -> tuple[list[torch.Tensor], list]:
+    """The ``"evidence"`` memory's confidence ``c_t`` of every step of ``td`` (ones with
+    ``evidence_confidence="uniform"``) and the state each step read."""
+    from densephys.models.densephysnet import _MIN_CONFIDENCE
+
+    logits: list[torch.Tensor] = []
+    hook = None if model.confidence is None else \
+        model.confidence.register_forward_hook(lambda m, i, o: logits.append(o))
+    try:
+        outs, states, _ = _steps(model, td)
+    finally:
+        if hook is not None:
+            hook.remove()
+    if hook is None:  # evidence_confidence="uniform": every step weighs 1
+        c = model.config.channels
+        return [torch.ones_like(out.next_state[:, :c].float()) for out in outs], states
+    return [F.softplus(logit.float()) + _MIN_CONFIDENCE for logit in logits], states
+
+
 @torch.no_grad()
 def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> dict[str, Any]:
     """The ``"evidence"`` memory's weight on each step's evidence, ``c_t / W_t`` (``W_t`` the summed
@@ -121,7 +140,7 @@ def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> di
     Returns ``{"object": [T], "background": [T], "plain_mean": [T], "confidence": {region: [T]},
     "weight_kept": {region: [T]}}``.
     """
-    from densephys.models.densephysnet import _MIN_CONFIDENCE, feature_flow, forward_splat
+    from densephys.models.densephysnet import feature_flow, forward_splat
 
     _check_model(model)
     if getattr(model.config, "memory", None) != "evidence":
@@ -133,18 +152,7 @@ def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> di
     counts = {r: np.zeros(data.steps) for r in regions}
     for idx in iterate_batches(len(data), batch_size, shuffle=False):
         td = data.model_input(idx)
-        logits: list[torch.Tensor] = []
-        hook = None if model.confidence is None else \
-            model.confidence.register_forward_hook(lambda m, i, o: logits.append(o))
-        try:
-            outs, states, _ = _steps(model, td)
-        finally:
-            if hook is not None:
-                hook.remove()
-        if hook is None:  # evidence_confidence="uniform": every step weighs 1
-            confs = [torch.ones_like(out.next_state[:, :c].float()) for out in outs]
-        else:
-            confs = [F.softplus(logit.float()) + _MIN_CONFIDENCE for logit in logits]
+        confs, states = _confidences(model, td)
         seg = td[keys.SEGMENTATION]
         for t, (conf, state) in enumerate(zip(confs, states)):
             before = torch.zeros_like(conf) if state is None else state[:, c:2 * c].float()

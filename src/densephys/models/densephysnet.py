@@ -1247,7 +1247,14 @@ class DensePhysNet(TensorDictModuleBase):
             r_v = r_v * (1 + gamma[:, :, None, None]) + beta[:, :, None, None]
         if cfg.memory != "evidence":
             return r_v, self.aggregator(r_v, memory), x, memory
-        c = cfg.channels
+        mean, state = self._accumulate(r_v, memory)
+        return r_v, mean, x, state
+
+    def _accumulate(self, r_v: torch.Tensor, memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ``"evidence"`` memory's update: this step's evidence, weighed by its confidence (1 with
+        ``evidence_confidence="uniform"``), into the mean ``A`` and weight ``W`` of ``memory``
+        ``[N, 2C, H', W']``; returns ``(R_p = A_t, [A_t, W_t])``."""
+        c = self.config.channels
         mean, weight = memory[:, :c], memory[:, c:2 * c].clamp_min(0)
         evidence = self.aggregator(r_v, torch.cat([mean, torch.log1p(weight)], 1))
         if self.confidence is None:  # evidence_confidence="uniform": every step weighs 1
@@ -1256,7 +1263,7 @@ class DensePhysNet(TensorDictModuleBase):
             conf = F.softplus(self.confidence(evidence)) + _MIN_CONFIDENCE
         weight = weight + conf
         mean = mean + conf / weight * (evidence - mean)
-        return r_v, mean, x, torch.cat([mean, weight], 1)
+        return mean, torch.cat([mean, weight], 1)
 
     def _observed_motion(self, flow, reset, x, expected=None) -> list[torch.Tensor]:
         """The encoder's observed-flow channels ``[N, 2, H, W]`` in ``x``'s dtype (see
