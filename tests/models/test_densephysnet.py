@@ -455,6 +455,14 @@ def test_is_init_zeroes_state(memory):
     assert not torch.allclose(run(False, state), zero)  # the state is used when not init
 
 
+def _run_three_steps(net):
+    """``net`` over a batch of 2 sequences of 3 steps, the first a sequence start, in sequence mode."""
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        return net(td)
+
+
 def test_evidence_memory_is_the_confidence_weighted_mean_of_the_evidence(monkeypatch):
     """memory="evidence": with the warp the identity and a constant confidence, R_p at step t is the
     mean of the evidence of steps 0..t (the same evidence at every step: that evidence), W counts
@@ -473,10 +481,7 @@ def test_evidence_memory_is_the_confidence_weighted_mean_of_the_evidence(monkeyp
         net.confidence.weight.zero_()
         net.confidence.bias.fill_(0.5)
     conf = float(torch.nn.functional.softplus(torch.tensor(0.5))) + dpn._MIN_CONFIDENCE
-    td = _inputs((2, 3))
-    td[keys.IS_INIT][:, 0] = True
-    with torch.no_grad(), net.set_recurrent_mode(True):
-        out = net(td)
+    out = _run_three_steps(net)
     for t in range(3):
         torch.testing.assert_close(out[keys.R_P][:, t], torch.stack(evidence[: t + 1]).mean(0))
         torch.testing.assert_close(out[keys.NEXT, keys.MODEL_STATE][:, t, c:], torch.full((2, c, H // 2, W // 2),
@@ -485,8 +490,7 @@ def test_evidence_memory_is_the_confidence_weighted_mean_of_the_evidence(monkeyp
     # the same evidence at every step is held as it is
     same = evidence[0]
     monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: same)
-    with torch.no_grad(), net.set_recurrent_mode(True):
-        out = net(td)
+    out = _run_three_steps(net)
     torch.testing.assert_close(out[keys.R_P][:, -1], same)
     assert flops_per_frame(cfg, H, W) - flops_per_frame(dataclasses.replace(cfg, memory="warp"), H, W) == (
         3 * c * c * (H // 2) * (W // 2))
@@ -507,10 +511,7 @@ def test_uniform_evidence_memory_is_the_plain_mean_of_the_evidence_and_has_no_co
     evidence = [torch.randn(2, c, H // 2, W // 2) * (t + 1) ** 2 for t in range(3)]
     calls = iter(evidence)
     monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: next(calls))
-    td = _inputs((2, 3))
-    td[keys.IS_INIT][:, 0] = True
-    with torch.no_grad(), net.set_recurrent_mode(True):
-        out = net(td)
+    out = _run_three_steps(net)
     for t in range(3):
         torch.testing.assert_close(out[keys.R_P][:, t], torch.stack(evidence[: t + 1]).mean(0))
         torch.testing.assert_close(out[keys.NEXT, keys.MODEL_STATE][:, t, c:],
