@@ -1209,3 +1209,67 @@ def test_predictor_view_candidates_are_the_steps_flows_and_step_equals_sequence_
         for j in range(4):
             out = net.step(td[keys.DEPTH][:, 1], actions[:, j], state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
             torch.testing.assert_close(cands[:, j], out.flow)
+
+
+
+# --------------------------------------------------------------------------------------------
+# predictor_depth: the motion half also reads this frame's depth (the outline, not the evidence)
+# --------------------------------------------------------------------------------------------
+
+DEPTHVIEW = dataclasses.replace(VIEW, predictor_view=False, predictor_depth=True)
+
+
+def test_predictor_depth_starts_as_the_model_without_it_and_then_reads_this_frames_packed_depth():
+    net = _make_net(DEPTHVIEW).eval()
+    plain = DensePhysNet(dataclasses.replace(DEPTHVIEW, predictor_depth=False)).eval()
+    plain.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("outline.")})
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    with net.set_recurrent_mode(True), plain.set_recurrent_mode(True):
+        a, b = net(td.clone()), plain(td.clone())
+    for k in OUT_FIELDS:
+        torch.testing.assert_close(a[k], b[k], msg=lambda m, k=k: f"{k}: {m}")
+    # away from zero: R_p (what the probe reads) is unchanged, the flow is that of R_p + O(packed depth)
+    torch.nn.init.normal_(net.outline.weight, std=0.5)
+    depth = td[keys.DEPTH][:, 0]
+    with torch.no_grad():
+        one = net.step(depth, td[keys.ACTION_VECTOR][:, 0], None, td[keys.IS_INIT][:, 0], td[keys.FLOW][:, 0])
+        ref = plain.step(depth, td[keys.ACTION_VECTOR][:, 0], None, td[keys.IS_INIT][:, 0], td[keys.FLOW][:, 0])
+        packed = F.pixel_unshuffle(normalize_depth(depth, DEPTHVIEW.depth_scale), DEPTHVIEW.downsample)
+        _, _, flow = net._motion(ref.r_p + net.outline(packed), td[keys.ACTION_VECTOR][:, 0], (H, W))
+    torch.testing.assert_close(one.r_p, ref.r_p)
+    torch.testing.assert_close(one.flow, flow)
+    assert not torch.allclose(one.flow, ref.flow)
+    assert net.outline.weight.shape == (DEPTHVIEW.channels, DEPTHVIEW.downsample**2, 1, 1)
+    fh, fw = DEPTHVIEW.feature_size(H, W)
+    assert flops_per_frame(DEPTHVIEW, H, W) - flops_per_frame(dataclasses.replace(DEPTHVIEW, predictor_depth=False),
+                                                              H, W) == DEPTHVIEW.downsample**2 * DEPTHVIEW.channels * fh * fw
+    with pytest.raises(ValueError, match="predictor_depth must be a bool"):
+        dataclasses.replace(DEPTHVIEW, predictor_depth=1)
+
+
+def test_predictor_depth_candidates_and_what_ifs_are_the_steps_flows_and_step_equals_sequence_mode():
+    net = _make_net(DEPTHVIEW).eval()
+    torch.nn.init.normal_(net.outline.weight, std=0.5)
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    _assert_sequence_equals_steps(net, td)
+    actions = torch.rand(2, 4, ACTION_VECTOR_DIM)
+    state = torch.randn(2, *net.state_shape())
+    with torch.no_grad():
+        cands = net.step_candidates(td[keys.DEPTH][:, 1], actions, state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
+        for j in range(4):
+            out = net.step(td[keys.DEPTH][:, 1], actions[:, j], state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
+            torch.testing.assert_close(cands[:, j], out.flow)
+    # the what-ifs of a sequence (training's K + 1 flows) read the same frame's depth as its step does
+    td[keys.WHAT_IF_ACTION_VECTOR] = torch.rand(2, 3, 2, ACTION_VECTOR_DIM)
+    with torch.no_grad():
+        seq = net._forward_sequence(td.clone(), keep=("flow",), candidates=td[keys.WHAT_IF_ACTION_VECTOR])
+    state = None
+    with torch.no_grad():
+        for s in range(3):
+            want = net.step_candidates(td[keys.DEPTH][:, s], td[keys.WHAT_IF_ACTION_VECTOR][:, s], state,
+                                       td[keys.IS_INIT][:, s], td[keys.FLOW][:, s])
+            torch.testing.assert_close(seq[keys.PRED_WHAT_IF_FLOW][:, s], want)
+            state = net.step(td[keys.DEPTH][:, s], td[keys.ACTION_VECTOR][:, s], state, td[keys.IS_INIT][:, s],
+                             td[keys.FLOW][:, s]).next_state

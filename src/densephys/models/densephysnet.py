@@ -221,6 +221,13 @@ class DensePhysNetConfig:
             must carry it, and the evidence memory learns to weigh its last steps most (its
             confidence grows ~6x over nine steps on the objects). With the outline given fresh,
             R_p is free to gather the properties, which do not change.
+        predictor_depth: the motion half also reads this frame's normalised depth (not in the paper):
+            the cross-convolution runs on ``R_p + O(x')``, ``x'`` the depth packed to R_p's cells
+            (``pixel_unshuffle`` by ``downsample``) and ``O`` a 1x1 conv that starts at zero. It gives
+            the predictor the object's current outline, which holds ~90 % of the loss, but not this
+            step's motion (a depth frame shows no friction or mass), so the properties still come
+            through R_p alone; ``predictor_view`` gives R_v, observed flow included, and the predictor
+            then reads the memory little (notebook, "The motion half reading this frame's R_v").
         evidence_confidence: how the ``"evidence"`` memory weighs each step (not in the paper):
             ``"learned"`` (default), the confidence ``c_t`` of a 1x1 conv on the evidence;
             ``"uniform"``, ``c_t = 1`` on every pixel, so R_p is the plain mean of every step's
@@ -280,6 +287,7 @@ class DensePhysNetConfig:
     memory_motion: Literal["predicted", "observed"] = "predicted"
     evidence_confidence: Literal["learned", "uniform"] = "learned"
     predictor_view: bool = False
+    predictor_depth: bool = False
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
     property_head_weight: float = 0.0
@@ -354,7 +362,7 @@ class DensePhysNetConfig:
                     or not math.isfinite(value) or value < 0):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a finite number >= 0, got {value!r}")
         for name in ("previous_depth", "observed_flow", "expected_flow", "previous_action", "push_input",
-                     "predictor_view", "gate_reads_memory"):
+                     "predictor_view", "predictor_depth", "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.push_input and self.action_dim != ACTION_VECTOR_DIM:
@@ -592,6 +600,8 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
         macs += c * c * hw  # the gate's 1x1 on the memory
     if cfg.predictor_view:
         macs += c * c * hw  # the view's 1x1 into the motion half
+    if cfg.predictor_depth:
+        macs += cfg.downsample**2 * c * hw  # the outline's 1x1 from this frame's packed depth
     if cfg.previous_action:
         macs += cfg.action_dim * 64 + 64 * 2 * c + c * hw  # the FiLM MLP and its scale of R_v
     macs += cfg.num_res_blocks * 2 * c * c * 9 * hw  # residual blocks
@@ -771,6 +781,14 @@ class DensePhysNetOutput(NamedTuple):
     r_m: torch.Tensor
 
 
+def _zero_conv(cin: int, cout: int) -> nn.Conv2d:
+    """A 1x1 conv from ``cin`` to ``cout`` channels whose weight and bias start at zero."""
+    conv = nn.Conv2d(cin, cout, 1)
+    nn.init.zeros_(conv.weight)
+    nn.init.zeros_(conv.bias)
+    return conv
+
+
 class DensePhysNet(TensorDictModuleBase):
     """DensePhysNet as a recurrent tensordict module (see the module docstring).
 
@@ -871,11 +889,9 @@ class DensePhysNet(TensorDictModuleBase):
             self.action_film = nn.Sequential(nn.Linear(cfg.action_dim, 64), nn.ReLU(inplace=True), nn.Linear(64, 2 * c))
             nn.init.zeros_(self.action_film[-1].weight)
             nn.init.zeros_(self.action_film[-1].bias)
-        self.view = None
-        if cfg.predictor_view:  # starts at zero: R_p + 0
-            self.view = nn.Conv2d(c, c, 1)
-            nn.init.zeros_(self.view.weight)
-            nn.init.zeros_(self.view.bias)
+        # the motion half's extra inputs start at zero: R_p + 0
+        self.view = _zero_conv(c, c) if cfg.predictor_view else None
+        self.outline = _zero_conv(cfg.downsample**2, c) if cfg.predictor_depth else None
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
         widths = (c, *cfg.predictor_channels, 2)
         self.motion_predictor = _conv_stack(
@@ -1104,7 +1120,7 @@ class DensePhysNet(TensorDictModuleBase):
             :class:`DensePhysNetOutput`.
         """
         r_v, r_p, x, memory = self._physical(depth, state, is_init, observed_flow)
-        r_a, flow_feat, flow = self._motion(self._motion_input(r_p, r_v), action_vector, depth.shape[-2:])
+        r_a, flow_feat, flow = self._motion(self._motion_input(r_p, r_v, x), action_vector, depth.shape[-2:])
         r_m = r_a
         if self.config.memory_motion == "observed":  # moved at the next step, by its observed flow
             def move(m):
@@ -1180,16 +1196,16 @@ class DensePhysNet(TensorDictModuleBase):
         Returns:
             ``[N, K, 2, H, W]`` flow in input pixels.
         """
-        r_v, r_p, _, _ = self._physical(depth, state, is_init, observed_flow)
-        return self._candidate_flows(r_p, action_vectors, depth.shape[-2:], r_v)
+        r_v, r_p, x, _ = self._physical(depth, state, is_init, observed_flow)
+        return self._candidate_flows(r_p, action_vectors, depth.shape[-2:], r_v, x)
 
     def _candidate_flows(self, r_p: torch.Tensor, action_vectors: torch.Tensor, size,
-                         r_v: torch.Tensor | None = None) -> torch.Tensor:
+                         r_v: torch.Tensor | None = None, x: torch.Tensor | None = None) -> torch.Tensor:
         """``[N, K, 2, H, W]`` flow of ``R_p`` ``[N, C, H', W']`` (and, with ``predictor_view``, this
-        frame's ``R_v``) under each of ``K`` actions ``[N, K, A]`` (one batched pass of the action
-        half of a step)."""
+        frame's ``R_v``; with ``predictor_depth``, its normalised depth ``x``) under each of ``K``
+        actions ``[N, K, A]`` (one batched pass of the action half of a step)."""
         n, k = action_vectors.shape[:2]
-        r_p = self._motion_input(r_p, r_v)
+        r_p = self._motion_input(r_p, r_v, x)
         r_p = r_p.unsqueeze(1).expand(n, k, *r_p.shape[1:]).reshape(n * k, *r_p.shape[1:])
         _, _, flow = self._motion(r_p, action_vectors.reshape(n * k, -1), size)
         return flow.reshape(n, k, *flow.shape[1:])
@@ -1280,13 +1296,20 @@ class DensePhysNet(TensorDictModuleBase):
         moved = forward_splat(torch.cat(fields, 1), fields[0]) / (OBSERVED_FLOW_SCALE * w)
         return list(moved.to(x.dtype).split(2, 1))
 
-    def _motion_input(self, r_p: torch.Tensor, r_v: torch.Tensor | None) -> torch.Tensor:
-        """What the action half reads: ``R_p``, or ``R_p + V(R_v)`` with ``predictor_view``."""
-        if self.view is None:
-            return r_p
-        if r_v is None:
-            raise ValueError("DensePhysNetConfig.predictor_view=True: the motion half needs this frame's R_v, got None")
-        return r_p + self.view(r_v.to(r_p.dtype))
+    def _motion_input(self, r_p: torch.Tensor, r_v: torch.Tensor | None, x: torch.Tensor | None = None) -> torch.Tensor:
+        """What the action half reads: ``R_p``, plus ``V(R_v)`` with ``predictor_view`` and plus
+        ``O(unshuffle(x))`` (this frame's normalised depth ``x`` ``[N, 1, H, W]``, packed to R_p's cells)
+        with ``predictor_depth``."""
+        out = r_p
+        if self.view is not None:
+            if r_v is None:
+                raise ValueError("DensePhysNetConfig.predictor_view=True: the motion half needs this frame's R_v, got None")
+            out = out + self.view(r_v.to(r_p.dtype))
+        if self.outline is not None:
+            if x is None:
+                raise ValueError("DensePhysNetConfig.predictor_depth=True: the motion half needs this frame's depth, got None")
+            out = out + self.outline(F.pixel_unshuffle(x, self.config.downsample).to(r_p.dtype))
+        return out
 
     def _motion(self, r_p, action_vector, size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(R_a, flow in feature pixels, flow in input pixels)`` of ``R_p`` under an action."""
@@ -1385,8 +1408,10 @@ class DensePhysNet(TensorDictModuleBase):
             # only what the caller reads (training: the flow), sparing the copies of the rest
             record = out._asdict() if keep is None else {f: getattr(out, f) for f in keep}
             if candidates is not None:  # [N, K, 2, H, W]: the what-ifs, from this step's R_p
+                x = (None if self.outline is None
+                     else normalize_depth(self._prepare_image(depth[:, t].contiguous()), self.config.depth_scale))
                 record["what_if_flow"] = self._candidate_flows(out.r_p, candidates[:, t].contiguous(), depth.shape[-2:],
-                                                               out.r_v)
+                                                               out.r_v, x)
             outputs.append(record)
             state = out.next_state
         self._write(td, {f: torch.stack([o[f] for o in outputs], 1).flatten(0, 1) for f in outputs[0]}, batch)
