@@ -23,7 +23,7 @@ from densephys.models import (
     normalize_depth,
     object_mean_error,
 )
-from densephys.models.densephysnet import Aggregator
+from densephys.models.densephysnet import Aggregator, ResidualBlock
 
 H = W = 32
 TINY = DensePhysNetConfig(
@@ -1273,3 +1273,47 @@ def test_predictor_depth_candidates_and_what_ifs_are_the_steps_flows_and_step_eq
             torch.testing.assert_close(seq[keys.PRED_WHAT_IF_FLOW][:, s], want)
             state = net.step(td[keys.DEPTH][:, s], td[keys.ACTION_VECTOR][:, s], state, td[keys.IS_INIT][:, s],
                              td[keys.FLOW][:, s]).next_state
+
+
+# --------------------------------------------------------------------------------------------
+# norm="none": no per-sample or per-batch statistics, so the size of the motion survives
+# --------------------------------------------------------------------------------------------
+
+NONORM = dataclasses.replace(TINY, memory="evidence", downsample=2, observed_flow=True, push_input=True, norm="none")
+
+
+def test_no_norm_keeps_the_size_of_the_input_where_group_norm_divides_it_out():
+    """Without biases a conv + ReLU stack is positively homogeneous: twice the input gives twice R_v's
+    features, while GroupNorm divides each sample by its own spread and gives the same features."""
+    x = torch.rand(3, NONORM.encoder_in_channels, H, W)
+    for norm, factor in (("none", 2.0), ("group", 1.0)):
+        net = DensePhysNet(dataclasses.replace(NONORM, norm=norm)).eval()
+        for m in net.image_encoder.modules():
+            if getattr(m, "bias", None) is not None:
+                torch.nn.init.zeros_(m.bias)
+        with torch.no_grad():
+            torch.testing.assert_close(net.image_encoder(2 * x), factor * net.image_encoder(x), rtol=1e-4, atol=1e-4,
+                                       msg=lambda m, norm=norm: f"norm={norm}: {m}")
+    net = DensePhysNet(NONORM)
+    assert not [m for m in net.modules() if isinstance(m, (torch.nn.GroupNorm, torch.nn.modules.batchnorm._BatchNorm))]
+    block = ResidualBlock(8, "none")  # starts as the identity, then ReLU
+    y = torch.randn(2, 8, 5, 5)
+    torch.testing.assert_close(block(y), torch.relu(y))
+    assert block.conv1.bias is not None and block.conv2.bias is not None
+    with pytest.raises(ValueError, match=r"norm must be one of \('batch', 'group', 'none'\)"):
+        dataclasses.replace(NONORM, norm="layer")
+
+
+def test_no_norm_steps_each_sample_alone_in_train_mode_and_step_equals_sequence_mode():
+    net = _make_net(NONORM).train()
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    _assert_sequence_equals_steps(net, td)
+    with torch.no_grad():
+        both = net.step(td[keys.DEPTH][:, 1], td[keys.ACTION_VECTOR][:, 1], None, td[keys.IS_INIT][:, 1],
+                        td[keys.FLOW][:, 1])
+        one = net.step(td[keys.DEPTH][:1, 1], td[keys.ACTION_VECTOR][:1, 1], None, td[keys.IS_INIT][:1, 1],
+                       td[keys.FLOW][:1, 1])
+    torch.testing.assert_close(both.flow[:1], one.flow)
+    torch.testing.assert_close(both.r_p[:1], one.r_p)
+

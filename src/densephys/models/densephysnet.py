@@ -116,7 +116,7 @@ __all__ = [
 MEMORY_MODES = ("paper", "warp", "warp_both", "warp_mean", "evidence")
 _MIN_CONFIDENCE = 1e-3
 """Floor of the ``"evidence"`` memory's confidence, so its weight ``W`` never divides by zero."""
-NORMS = ("batch", "group")
+NORMS = ("batch", "group", "none")
 
 _SPLAT_MAX_IMPORTANCE = 20.0
 """Cap of the splatting importance ``|flow|`` (feature pixels); ``exp(20)`` is safe in fp32."""
@@ -161,7 +161,12 @@ class DensePhysNetConfig:
             (GroupNorm with ``norm_groups`` groups: per-sample statistics, so train and eval
             mode compute the same function; BatchNorm's running statistics average over the
             time steps of a sequence, whose distributions differ, and eval mode then lags
-            train mode; see ``densephys.train``).
+            train mode; see ``densephys.train``), or ``"none"`` (not in the paper: conv and ReLU only,
+            each residual block's second conv starting at zero). Both norms divide each sample's
+            features by statistics that the object's own motion dominates on maps where one small
+            object moves, GroupNorm per sample: halving or doubling the observed flow moves the
+            default's first normalised features 0.76x / 1.16x (docs/notebook.md, "Normalisation
+            squashes the motion's size"), and the motion's size is what tells friction and mass.
         norm_groups: groups of GroupNorm (must divide every normalised width).
         previous_depth: also feed the previous step's normalised depth image to the image
             encoder (a second input channel; not in the paper). It travels in the recurrent state,
@@ -276,7 +281,7 @@ class DensePhysNetConfig:
     depth_scale: float = 0.05
     image_size: tuple[int, int] = (160, 160)
     channels_last: bool = False
-    norm: Literal["batch", "group"] = "batch"
+    norm: Literal["batch", "group", "none"] = "batch"
     norm_groups: int = 8
     object_weight: float = 1.0
     previous_depth: bool = False
@@ -621,9 +626,11 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
 
 
 def _norm_layer(channels: int, norm: str = "batch", groups: int = 8) -> nn.Module:
-    """BatchNorm2d or GroupNorm over ``channels`` (see ``DensePhysNetConfig.norm``)."""
+    """BatchNorm2d, GroupNorm or nothing over ``channels`` (see ``DensePhysNetConfig.norm``)."""
     if norm == "group":
         return nn.GroupNorm(groups, channels)
+    if norm == "none":
+        return nn.Identity()
     return nn.BatchNorm2d(channels)
 
 
@@ -646,7 +653,7 @@ def _conv_stack(
                 k,
                 stride=first_stride if i == 0 else 1,
                 padding=k // 2,
-                bias=last,  # a BN follows every conv but the last
+                bias=last or norm == "none",  # a norm follows every conv but the last
             )
         )
         if not last:
@@ -658,16 +665,22 @@ class ResidualBlock(nn.Module):
     """ResNet basic block ``relu(x + bn(conv(relu(bn(conv(x))))))``, 3x3 convs, C channels.
 
     The second BN's scale starts at zero so each block starts as the identity (then ReLU), which
-    keeps a 50-block stack trainable from the first step.
+    keeps a 50-block stack trainable from the first step; with ``norm="none"`` the second conv's
+    weight and bias start at zero instead (and the convs have biases).
     """
 
     def __init__(self, channels: int, norm: str = "batch", groups: int = 8) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1, bias=False)
+        bias = norm == "none"
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1, bias=bias)
         self.bn1 = _norm_layer(channels, norm, groups)
-        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1, bias=False)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1, bias=bias)
         self.bn2 = _norm_layer(channels, norm, groups)
-        nn.init.zeros_(self.bn2.weight)
+        if norm == "none":
+            nn.init.zeros_(self.conv2.weight)
+            nn.init.zeros_(self.conv2.bias)
+        else:
+            nn.init.zeros_(self.bn2.weight)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``[N, C, H, W] -> [N, C, H, W]``."""
