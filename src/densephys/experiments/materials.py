@@ -1,9 +1,13 @@
 """Material classification (paper 4.1, Fig. 4): a linear SVM on per-pixel features inside OpenCV
 silhouettes (background subtraction of the depth), plastic / wood / metal; t-SNE figures.
+
+:func:`materials_of_folder` scores any trained materials run folder the same way (one trained on
+estimated flow, ``data_dir=data/estimated``, on its imported datasets; ``scripts/materials_accuracy.py``).
 """
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -13,7 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from densephys import keys
 from densephys.experiments import Analysis, ExperimentError, RunResult, log, register_experiment
 from densephys.experiments.measures import depth_silhouettes, last_step_maps
-from densephys.experiments.records import keep_product, run_product
+from densephys.experiments.records import _record_products, keep_product, records_dir, run_product, write_record
 from densephys.experiments.tables import fmt, mean_std, paper_value
 from densephys.training.folders import load_trained_model
 
@@ -94,6 +98,35 @@ def material_numbers(exp: DictConfig, r: RunResult) -> dict:
     return probe
 
 
+def materials_of_folder(folder: str | Path, exp: DictConfig, threads: int | None = None) -> RunResult:
+    """Any trained materials run folder (exact flow, or estimated: ``data_dir=data/estimated``) with
+    its materials numbers (``metrics["products"]["materials"]["value"]``), computed as the
+    experiment computes them for its own runs (:func:`material_numbers`, on the datasets of the
+    run's own config) or taken from its run record under ``exp.results_dir`` where that holds them
+    for today's settings; the record is written, so the experiment reuses the numbers."""
+    from densephys.training import thread_limits
+
+    folder = Path(folder)
+    path = folder / "metrics.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{folder}: no metrics.json (not a finished run folder)")
+    metrics = json.loads(path.read_text())
+    if metrics.get("config") is None:
+        raise ExperimentError(f"{path}: no 'config' (a run trained before metrics kept it); retrain it")
+    cfg = OmegaConf.create(metrics["config"])
+    if cfg.env.name not in ("materials", "materials_slide"):
+        raise ExperimentError(f"{folder}: env is {cfg.env.name!r}; expected 'materials' or 'materials_slide' "
+                              "(the only envs with material labels)")
+    records = records_dir(exp, str(cfg.scale.name))
+    if kept := _record_products(records, cfg):
+        metrics["products"] = kept
+    r = RunResult(str(cfg.env.name), str(cfg.model.name), int(cfg.train.seed), folder, metrics, cfg, 0.0, True)
+    with thread_limits(threads if threads is not None else cfg.train.num_threads):
+        material_numbers(exp, r)
+    write_record(records, r)
+    return r
+
+
 def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
     rows_def = [("R_v", "materials", keys.R_V, "R_v (no interaction)"),
                 ("R_p_slide", "materials_slide", keys.R_P, "R_p, sliding only"),
@@ -133,10 +166,14 @@ def _material_oracle(exp: DictConfig, res: RunResult) -> dict | None:
     """Per-sequence material accuracy of a linear SVM on the *exact* centroid motions of the
     same train / test sequences (:mod:`densephys.oracle`): what the motions allow a linear read-out."""
     from densephys.analysis.motion import oracle_probe
-    from densephys.data import load_dataset
+    from densephys.data import dataset_meta, load_dataset
     from densephys.data.splits import dataset_path
 
     t0 = time.perf_counter()
+    if dataset_meta(dataset_path(res.cfg, "train")).get("imported"):
+        log(f"material oracle {res.env}: none for {dataset_path(res.cfg, 'train')}: an imported dataset has "
+            "no exact motions (its source dataset's run gives the oracle of the same sequences)")
+        return None
     tr = load_dataset(dataset_path(res.cfg, "train"))[: int(exp.train_sequences)]
     te = load_dataset(dataset_path(res.cfg, "test"))[: int(exp.test_sequences)]
     out = oracle_probe(tr, te, num_train=None, C=float(exp.svm_C)).get("material")
