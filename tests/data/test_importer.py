@@ -163,6 +163,25 @@ def test_labels_are_optional_and_unknown_properties_allowed(exported, tmp_path):
     assert td[keys.PHYSICS, keys.PRESENT][:, :, 0].all()
 
 
+def test_material_mass_and_friction_labels_survive_the_round_trip(env, tmp_path):
+    """The materials experiment scores estimated-flow runs on the imported datasets' labels."""
+    from densephys.data.sequences import load_sequences
+
+    task = TaskConfig(**dict(SMALL, interactions=("slide", "collide"), property_sampler="materials", num_objects=1))
+    sim = collect(tmp_path / "sim", task, steps=1, num_sequences=3, seed=5, workers=1, progress=False)
+    imp = import_folder(export_folder(sim, tmp_path / "folder"), tmp_path / "imp")
+    a, b = load_dataset(sim)[keys.PHYSICS], load_dataset(imp)[keys.PHYSICS]
+    present = a[keys.PRESENT]
+    assert torch.equal(present, b[keys.PRESENT]) and present[..., 0].all()
+    assert (a[keys.MATERIAL][present] >= 0).all()  # the materials sampler labels every object
+    for k in (keys.MATERIAL, keys.MASS_BIN, keys.FRICTION_BIN, keys.SHAPE_ID):
+        assert torch.equal(a[k], b[k]), k  # absent slots: -1 on both sides
+    for k in (keys.MASS, keys.FRICTION):
+        assert torch.equal(a[k][present], b[k][present]), k
+        assert b[k][~present].isnan().all(), k  # unknown in the import's convention (the simulator's 0)
+    assert torch.equal(load_sequences(sim, 3).material, load_sequences(imp, 3).material)
+
+
 def test_the_flow_is_estimated_on_the_slots_grown_into_the_holes_beside_them():
     from densephys.data.importer import grow_into_holes
 
