@@ -11,6 +11,17 @@ files of ``python -m densephys.sim2real score=...``; writes ``<out>.md`` and ``<
 ``--exact`` and ``--estimated`` pair by position (the same seed). A run's R_p D_err is its own final
 probe (fit and scored on its own dataset's splits: the exact or the imported one, with the same
 sequences and labels); its EPE is against its own dataset's flow target.
+
+``--materials-exact`` and ``--materials-estimated`` (run records of env ``materials`` runs holding the
+materials experiment's numbers: ``scripts/materials_accuracy.py <run folder>`` writes them) add the
+material classification rows: the linear SVM's accuracy on R_p (and R_v) pixel features, the
+paired gap in points and issue 37's target, R_p accuracy within 10 points (give them beside
+``--exact`` / ``--estimated`` / ``--scores``: one ``--out`` holds every table):
+
+    .venv/bin/python scripts/real_path_training.py \\
+        --materials-exact results/cpu/runs/materials-cpu/densephysnet-e14-s{0,1,2}.json \\
+        --materials-estimated results/cpu/runs/materials-cpu/densephysnet-estflow-e14-s{0,1,2}.json \\
+        --out /tmp/materials_estflow
 """
 
 from __future__ import annotations
@@ -47,22 +58,70 @@ def _mean_sd(rows: list[dict], key: str) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
 
 
-def compare(exact: list[dict], estimated: list[dict]) -> dict:
-    """Per-seed rows, means ± std, and the paired gap (estimated - exact) ± SE with the target."""
+def _paired(exact: list[dict], estimated: list[dict], keys: list[str], flag: str = "") -> dict:
+    """Per-seed rows, means ± std and the paired gap (estimated - exact) ± SE of ``keys``."""
     if len(exact) != len(estimated):
-        raise SystemExit(f"--exact has {len(exact)} runs and --estimated {len(estimated)}: they pair by seed")
+        raise SystemExit(f"--{flag}exact has {len(exact)} runs and --{flag}estimated {len(estimated)}: "
+                         "they pair by seed")
     for a, b in zip(exact, estimated):
         if a["seed"] != b["seed"]:
             raise SystemExit(f"runs pair by seed: {a['run']} (seed {a['seed']}) against {b['run']} (seed {b['seed']})")
-    keys = ["epe"] + [f"{p}_{k}" for p in PROPS for k in ("d_err", "ridge")]
     gap = {}
     for k in keys:
         d = np.array([b[k] - a[k] for a, b in zip(exact, estimated)], np.float64)
         gap[k] = {"mean": float(d.mean()), "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else None}
-    within = {p: abs(gap[f"{p}_d_err"]["mean"]) <= 1.0 for p in PROPS}
     return {"exact": exact, "estimated": estimated, "gap": gap,
-            "mean": {name: {k: _mean_sd(rows, k) for k in keys} for name, rows in (("exact", exact), ("estimated", estimated))},
-            "target_within_1_bin": within}
+            "mean": {name: {k: _mean_sd(rows, k) for k in keys} for name, rows in (("exact", exact), ("estimated", estimated))}}
+
+
+def compare(exact: list[dict], estimated: list[dict]) -> dict:
+    """Per-seed rows, means ± std, and the paired gap (estimated - exact) ± SE with the target."""
+    c = _paired(exact, estimated, ["epe"] + [f"{p}_{k}" for p in PROPS for k in ("d_err", "ridge")])
+    return dict(c, target_within_1_bin={p: abs(c["gap"][f"{p}_d_err"]["mean"]) <= 1.0 for p in PROPS})
+
+
+MATERIAL_KEYS = ("R_p", "R_p_all", "R_v")
+MATERIAL_TARGET_POINTS = 10.0
+"""Issue 37: R_p's material accuracy on estimated flow within 10 points of that on exact flow."""
+
+
+def _material_row(path: Path) -> dict:
+    """A materials run record's SVM accuracies (kept by the materials experiment or
+    ``scripts/materials_accuracy.py``), in points."""
+    if path.is_dir() or path.suffix != ".json":
+        raise SystemExit(f"{path}: give the run's record (results/<scale>/runs/<run_name>.json), which "
+                         f"`scripts/materials_accuracy.py <run folder>` writes and names")
+    rec = json.loads(path.read_text())
+    m = rec["metrics"]
+    got = (m.get("products") or {}).get("materials")
+    if got is None:
+        raise SystemExit(f"{path}: no materials numbers in this run record; run "
+                         f"`.venv/bin/python scripts/materials_accuracy.py {rec.get('folder', '<run folder>')}`")
+    n = got["value"]["numbers"]
+    row = {"run": m["run_name"], "seed": int(m["config"]["train"]["seed"]), "data_dir": m["config"]["data_dir"],
+           "settings": got["key"]["settings"], "epe": float(m["val"]["epe"]), "majority": 100 * float(n["majority"]),
+           "R_p": 100 * float(n["R_p"]["accuracy"]), "R_p_all": 100 * float(n["R_p"]["accuracy_all_pixels"]),
+           "sequences": n["sequences"], "pixels": {k: int(n["R_p"][k]) for k in
+                                                   ("train_pixels", "test_pixels", "all_test_pixels")}}
+    if "R_v" in n:
+        row["R_v"] = 100 * float(n["R_v"]["accuracy"])
+    return row
+
+
+def compare_materials(exact: list[dict], estimated: list[dict]) -> dict:
+    """:func:`compare` for material accuracy (points): the paired gap and the 10-point target."""
+    for r in exact + estimated:
+        if r["settings"] != exact[0]["settings"]:
+            raise SystemExit(f"materials numbers of other settings: {r['run']} has {r['settings']}, "
+                             f"{exact[0]['run']} {exact[0]['settings']}; score both with the same ones")
+    for a, b in zip(exact, estimated):
+        if a["data_dir"] == b["data_dir"]:
+            raise SystemExit(f"{a['run']} and {b['run']} were both trained on data_dir={a['data_dir']}: "
+                             "the estimated-flow run reads the imported datasets (data_dir=data/estimated)")
+    keys = ["epe"] + [k for k in MATERIAL_KEYS if all(k in r for r in exact + estimated)]
+    c = _paired(exact, estimated, keys, flag="materials-")
+    return dict(c, settings=exact[0]["settings"],
+                target_within_10_points=abs(c["gap"]["R_p"]["mean"]) <= MATERIAL_TARGET_POINTS)
 
 
 def _score_row(path: Path) -> dict:
@@ -71,7 +130,39 @@ def _score_row(path: Path) -> dict:
             "zero_flow_epe": float(s["val"]["zero_flow_epe"]), **_probe(s["probe"])}
 
 
-def _lines(c: dict | None, scores: list[dict], argv: str) -> list[str]:
+def _material_lines(mc: dict) -> list[str]:
+    first, n = mc["exact"][0], len(mc["exact"])
+    px, seqs = first["pixels"], first["sequences"]
+    has_rv = "R_v" in mc["gap"]
+    out = [f"Material classification (env materials, plastic / wood / metal): DensePhysNet trained on exact and on "
+           f"estimated flow, {n} seed(s). Linear SVM accuracy on pixel features at the last step, as the materials "
+           f"experiment scores its runs: fit on {px['train_pixels']} pixels of {seqs['train']} train sequences, "
+           f"scored on {px['test_pixels']} pixels (and on all {px['all_test_pixels']} silhouette pixels) of "
+           f"{seqs['test']} test sequences of the run's own dataset (exact, or imported with estimated flow; "
+           f"experiment settings {mc['settings']}).", "",
+           "| flow in training | seed | val EPE (px) | R_p accuracy | R_p (all test pixels) |"
+           + (" R_v accuracy |" if has_rv else ""), "|---|---|---|---|---|" + ("---|" if has_rv else "")]
+    for name in ("exact", "estimated"):
+        for r in mc[name]:
+            out.append(f"| {name} | {r['seed']} | {r['epe']:.2f} | {r['R_p']:.1f}% | {r['R_p_all']:.1f}% |"
+                       + (f" {r['R_v']:.1f}% |" if has_rv else ""))
+        m = mc["mean"][name]
+        out.append(f"| {name}, mean ± std | | {m['epe'][0]:.2f} ± {m['epe'][1]:.2f} | {m['R_p'][0]:.1f} ± "
+                   f"{m['R_p'][1]:.1f}% | {m['R_p_all'][0]:.1f} ± {m['R_p_all'][1]:.1f}% |"
+                   + (f" {m['R_v'][0]:.1f} ± {m['R_v'][1]:.1f}% |" if has_rv else ""))
+    g = mc["gap"]
+    se = lambda k: "" if g[k]["se"] is None else f" ± {g[k]['se']:.1f}"  # noqa: E731
+    maj = mc["exact"][0]["majority"]
+    out += ["", f"Paired gap, estimated - exact (mean ± SE over seeds, points): R_p {g['R_p']['mean']:+.1f}{se('R_p')}, "
+            f"R_p on all test pixels {g['R_p_all']['mean']:+.1f}{se('R_p_all')}"
+            + (f", R_v {g['R_v']['mean']:+.1f}{se('R_v')}" if has_rv else "")
+            + f". Majority class of the test sequences: {maj:.1f}%.", "",
+            f"Target (R_p accuracy within {MATERIAL_TARGET_POINTS:g} points; {n} seed(s)): "
+            + ("met" if mc["target_within_10_points"] else "missed") + ".", ""]
+    return out
+
+
+def _lines(c: dict | None, scores: list[dict], argv: str, mc: dict | None = None) -> list[str]:
     out = ["# The real-data path: training on estimated flow, and scoring on imported noisy sequences", "",
            f"`.venv/bin/python scripts/real_path_training.py {argv}`", ""]
     if c is not None:
@@ -95,6 +186,8 @@ def _lines(c: dict | None, scores: list[dict], argv: str) -> list[str]:
                 f"{se('mass_d_err')}; ridge {g['friction_ridge']['mean']:+.2f} / {g['mass_ridge']['mean']:+.2f}.", "",
                 f"Target (R_p D_err within 1 bin; {n} seed(s)): " + ", ".join(
                     f"{p} {'met' if c['target_within_1_bin'][p] else 'missed'}" for p in PROPS) + ".", ""]
+    if mc is not None:
+        out += _material_lines(mc)
     if scores:
         out += ["Trained runs scored on other datasets (`python -m densephys.sim2real score=<run> train=... test=...`): "
                 "the probe fit on `train`, scored and the flow error measured on `test` (against that dataset's flow).", "",
@@ -113,18 +206,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--exact", nargs="*", type=Path, default=[])
     ap.add_argument("--estimated", nargs="*", type=Path, default=[])
     ap.add_argument("--scores", nargs="*", type=Path, default=[])
+    ap.add_argument("--materials-exact", nargs="*", type=Path, default=[])
+    ap.add_argument("--materials-estimated", nargs="*", type=Path, default=[])
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
-    for p in a.exact + a.estimated + a.scores:
+    for p in a.exact + a.estimated + a.scores + a.materials_exact + a.materials_estimated:
         if not p.exists():
             ap.error(f"{p}: no such run record, run folder or score file")
     c = compare([_row(_metrics(p)) for p in a.exact], [_row(_metrics(p)) for p in a.estimated]) if a.exact else None
+    mc = (compare_materials([_material_row(p) for p in a.materials_exact],
+                            [_material_row(p) for p in a.materials_estimated])
+          if a.materials_exact or a.materials_estimated else None)
     scores = [_score_row(p) for p in a.scores]
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.with_suffix(".json").write_text(json.dumps({"comparison": c, "scores": scores}, indent=1))
+    a.out.with_suffix(".json").write_text(json.dumps({"comparison": c, "materials": mc, "scores": scores}, indent=1))
     shown = " ".join(sys.argv[1:]) if argv is None else " ".join(argv)
-    a.out.with_suffix(".md").write_text("\n".join(_lines(c, scores, shown)))
-    print("\n".join(_lines(c, scores, shown)))
+    lines = _lines(c, scores, shown, mc)
+    a.out.with_suffix(".md").write_text("\n".join(lines))
+    print("\n".join(lines))
     return 0
 
 

@@ -1,6 +1,7 @@
 """scripts/real_path_training.py: the estimated-vs-exact comparison's paired gap and its target."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -31,3 +32,59 @@ def test_runs_of_different_seeds_or_counts_are_refused():
         rpt.compare([_row(0, 8, 8)], [_row(1, 8, 8)])
     with pytest.raises(SystemExit, match="--exact has 2 runs and --estimated 1"):
         rpt.compare([_row(0, 8, 8), _row(1, 8, 8)], [_row(0, 8, 8)])
+
+
+def _mat(seed, rp, rv=None, data_dir="data", settings=None):
+    row = {"run": f"m{data_dir}{seed}", "seed": seed, "data_dir": data_dir, "epe": 2.0, "majority": 38.0,
+           "settings": settings or {"test_pixels": 100}, "R_p": rp, "R_p_all": rp - 1,
+           "sequences": {"train": 100, "test": 100}, "pixels": {"train_pixels": 1000, "test_pixels": 100,
+                                                                "all_test_pixels": 1700}}
+    return row if rv is None else dict(row, R_v=rv)
+
+
+def test_the_materials_gap_is_in_points_and_judges_the_ten_point_target():
+    exact = [_mat(0, 40.0, 35.0), _mat(1, 50.0, 36.0)]
+    est = [_mat(0, 35.0, 30.0, "data/estimated"), _mat(1, 41.0, 36.0, "data/estimated")]
+    c = rpt.compare_materials(exact, est)
+    assert c["gap"]["R_p"]["mean"] == pytest.approx(-7.0) and c["gap"]["R_p"]["se"] == pytest.approx(2.0)
+    assert c["gap"]["R_v"]["mean"] == pytest.approx(-2.5) and c["target_within_10_points"]
+    est[1]["R_p"] = 20.0
+    assert not rpt.compare_materials(exact, est)["target_within_10_points"]  # -17.5 points
+    del est[1]["R_v"]  # a materials_slide run has no R_v: the column is left out, not half-filled
+    assert "R_v" not in rpt.compare_materials(exact, est)["gap"]
+
+
+def test_materials_runs_of_other_settings_or_of_the_same_data_are_refused():
+    with pytest.raises(SystemExit, match="other settings"):
+        rpt.compare_materials([_mat(0, 40)], [_mat(0, 40, data_dir="e", settings={"test_pixels": 50})])
+    with pytest.raises(SystemExit, match="both trained on data_dir=data"):
+        rpt.compare_materials([_mat(0, 40)], [_mat(0, 40)])
+    with pytest.raises(SystemExit, match="--materials-exact has 1 runs and --materials-estimated 0"):
+        rpt.compare_materials([_mat(0, 40)], [])
+
+
+def _record(path, seed, data_dir, rp, products=True):
+    numbers = {"R_p": {"accuracy": rp, "accuracy_all_pixels": rp, "train_pixels": 1000, "test_pixels": 100,
+                       "all_test_pixels": 1700},
+               "R_v": {"accuracy": 0.36, "accuracy_all_pixels": 0.36}, "majority": 0.38,
+               "sequences": {"train": 100, "test": 100}}
+    m = {"run_name": path.stem, "config": {"train": {"seed": seed}, "data_dir": data_dir}, "val": {"epe": 2.5},
+         "products": {"materials": {"key": {"experiment": "materials", "settings": {"test_pixels": 100}},
+                                    "value": {"numbers": numbers}}} if products else {}}
+    path.write_text(json.dumps({"folder": f"runs/{path.stem}", "metrics": m}))
+    return path
+
+
+def test_materials_records_make_the_table_rows_and_a_record_without_numbers_says_what_to_run(tmp_path):
+    ex = [_record(tmp_path / f"e{s}.json", s, "data", 0.40 + s / 10) for s in (0, 1)]
+    es = [_record(tmp_path / f"x{s}.json", s, "data/estimated", 0.38 + s / 10) for s in (0, 1)]
+    assert rpt.main(["--materials-exact", *map(str, ex), "--materials-estimated", *map(str, es),
+                     "--out", str(tmp_path / "t")]) == 0
+    md = (tmp_path / "t.md").read_text()
+    assert "| estimated | 1 | 2.50 | 48.0% | 48.0% | 36.0% |" in md
+    assert "R_p -2.0 ± 0.0" in md and "Target (R_p accuracy within 10 points; 2 seed(s)): met." in md
+    bare = _record(tmp_path / "bare.json", 0, "data", 0.4, products=False)
+    with pytest.raises(SystemExit, match="scripts/materials_accuracy.py runs/bare"):
+        rpt._material_row(bare)
+    with pytest.raises(SystemExit, match="give the run's record"):
+        rpt._material_row(tmp_path)
