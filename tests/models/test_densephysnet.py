@@ -1170,87 +1170,53 @@ VIEW = dataclasses.replace(TINY, memory="evidence", downsample=2, observed_flow=
                            predictor_view=True)
 
 
-def test_predictor_view_starts_as_the_model_without_it_and_then_reads_this_frames_r_v():
-    net = _make_net(VIEW).eval()
-    plain = DensePhysNet(dataclasses.replace(VIEW, predictor_view=False)).eval()
-    plain.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("view.")})
-    td = _inputs((2, 3))
-    td[keys.IS_INIT][:, 0] = True
-    with net.set_recurrent_mode(True), plain.set_recurrent_mode(True):
-        a, b = net(td.clone()), plain(td.clone())
-    for k in OUT_FIELDS:
-        torch.testing.assert_close(a[k], b[k], msg=lambda m, k=k: f"{k}: {m}")
-    # away from zero: R_p (what the probe reads) is unchanged, the flow is that of R_p + V(R_v) (and the
-    # memory moves by that flow)
-    torch.nn.init.normal_(net.view.weight, std=0.5)
-    with torch.no_grad():
-        one = net.step(td[keys.DEPTH][:, 0], td[keys.ACTION_VECTOR][:, 0], None, td[keys.IS_INIT][:, 0],
-                       td[keys.FLOW][:, 0])
-        ref = plain.step(td[keys.DEPTH][:, 0], td[keys.ACTION_VECTOR][:, 0], None, td[keys.IS_INIT][:, 0],
-                         td[keys.FLOW][:, 0])
-        _, _, flow = net._motion(ref.r_p + net.view(ref.r_v), td[keys.ACTION_VECTOR][:, 0], (H, W))
-    torch.testing.assert_close(one.r_p, ref.r_p)
-    torch.testing.assert_close(one.flow, flow)
-    assert not torch.allclose(one.flow, ref.flow)
-    with pytest.raises(ValueError, match="predictor_view must be a bool"):
-        dataclasses.replace(VIEW, predictor_view="yes")
-
-
-def test_predictor_view_candidates_are_the_steps_flows_and_step_equals_sequence_mode():
-    net = _make_net(VIEW).eval()
-    torch.nn.init.normal_(net.view.weight, std=0.5)
-    td = _inputs((2, 3))
-    td[keys.IS_INIT][:, 0] = True
-    _assert_sequence_equals_steps(net, td)
-    actions = torch.rand(2, 4, ACTION_VECTOR_DIM)
-    state = torch.randn(2, *net.state_shape())
-    with torch.no_grad():
-        cands = net.step_candidates(td[keys.DEPTH][:, 1], actions, state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
-        for j in range(4):
-            out = net.step(td[keys.DEPTH][:, 1], actions[:, j], state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
-            torch.testing.assert_close(cands[:, j], out.flow)
-
-
-
 # --------------------------------------------------------------------------------------------
 # predictor_depth: the motion half also reads this frame's depth (the outline, not the evidence)
 # --------------------------------------------------------------------------------------------
 
 DEPTHVIEW = dataclasses.replace(VIEW, predictor_view=False, predictor_depth=True)
+EXTRA_INPUTS = {"view": (VIEW, "predictor_view"), "outline": (DEPTHVIEW, "predictor_depth")}
 
 
-def test_predictor_depth_starts_as_the_model_without_it_and_then_reads_this_frames_packed_depth():
-    net = _make_net(DEPTHVIEW).eval()
-    plain = DensePhysNet(dataclasses.replace(DEPTHVIEW, predictor_depth=False)).eval()
-    plain.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("outline.")})
+@pytest.mark.parametrize("extra", ["view", "outline"])
+def test_the_motion_halfs_extra_input_starts_at_zero_and_then_adds_its_term(extra):
+    """predictor_view adds ``V(R_v)``, predictor_depth ``O(x')`` (this frame's packed depth) to what the
+    motion half reads: from zero, so a run starts as without it; away from zero R_p (what the probe
+    reads) is unchanged and the flow is that of ``R_p`` plus the term."""
+    cfg, field = EXTRA_INPUTS[extra]
+    net = _make_net(cfg).eval()
+    plain = DensePhysNet(dataclasses.replace(cfg, **{field: False})).eval()
+    plain.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith(f"{extra}.")})
     td = _inputs((2, 3))
     td[keys.IS_INIT][:, 0] = True
     with net.set_recurrent_mode(True), plain.set_recurrent_mode(True):
         a, b = net(td.clone()), plain(td.clone())
     for k in OUT_FIELDS:
         torch.testing.assert_close(a[k], b[k], msg=lambda m, k=k: f"{k}: {m}")
-    # away from zero: R_p (what the probe reads) is unchanged, the flow is that of R_p + O(packed depth)
-    torch.nn.init.normal_(net.outline.weight, std=0.5)
-    depth = td[keys.DEPTH][:, 0]
+    torch.nn.init.normal_(getattr(net, extra).weight, std=0.5)
+    depth, action = td[keys.DEPTH][:, 0], td[keys.ACTION_VECTOR][:, 0]
     with torch.no_grad():
-        one = net.step(depth, td[keys.ACTION_VECTOR][:, 0], None, td[keys.IS_INIT][:, 0], td[keys.FLOW][:, 0])
-        ref = plain.step(depth, td[keys.ACTION_VECTOR][:, 0], None, td[keys.IS_INIT][:, 0], td[keys.FLOW][:, 0])
-        packed = F.pixel_unshuffle(normalize_depth(depth, DEPTHVIEW.depth_scale), DEPTHVIEW.downsample)
-        _, _, flow = net._motion(ref.r_p + net.outline(packed), td[keys.ACTION_VECTOR][:, 0], (H, W))
+        one = net.step(depth, action, None, td[keys.IS_INIT][:, 0], td[keys.FLOW][:, 0])
+        ref = plain.step(depth, action, None, td[keys.IS_INIT][:, 0], td[keys.FLOW][:, 0])
+        packed = F.pixel_unshuffle(normalize_depth(depth, cfg.depth_scale), cfg.downsample)
+        term = net.view(ref.r_v) if extra == "view" else net.outline(packed)
+        _, _, flow = net._motion(ref.r_p + term, action, (H, W))
     torch.testing.assert_close(one.r_p, ref.r_p)
     torch.testing.assert_close(one.flow, flow)
     assert not torch.allclose(one.flow, ref.flow)
-    assert net.outline.weight.shape == (DEPTHVIEW.channels, DEPTHVIEW.downsample**2, 1, 1)
-    fh, fw = DEPTHVIEW.feature_size(H, W)
-    assert flops_per_frame(DEPTHVIEW, H, W) - flops_per_frame(dataclasses.replace(DEPTHVIEW, predictor_depth=False),
-                                                              H, W) == DEPTHVIEW.downsample**2 * DEPTHVIEW.channels * fh * fw
-    with pytest.raises(ValueError, match="predictor_depth must be a bool"):
-        dataclasses.replace(DEPTHVIEW, predictor_depth=1)
+    fh, fw = cfg.feature_size(H, W)
+    width = cfg.channels if extra == "view" else cfg.downsample**2
+    assert flops_per_frame(cfg, H, W) - flops_per_frame(plain.config, H, W) == width * cfg.channels * fh * fw
+    with pytest.raises(ValueError, match=f"{field} must be a bool"):
+        dataclasses.replace(cfg, **{field: "yes"})
 
 
-def test_predictor_depth_candidates_and_what_ifs_are_the_steps_flows_and_step_equals_sequence_mode():
-    net = _make_net(DEPTHVIEW).eval()
-    torch.nn.init.normal_(net.outline.weight, std=0.5)
+@pytest.mark.parametrize("extra", ["view", "outline"])
+def test_the_motion_halfs_extra_inputs_give_candidates_and_what_ifs_as_the_steps_flows(extra):
+    """predictor_view (``view``) and predictor_depth (``outline``): step = sequence mode, each candidate's
+    flow is that of the step under that action, and a sequence's what-ifs are its steps' candidates."""
+    net = _make_net(VIEW if extra == "view" else DEPTHVIEW).eval()
+    torch.nn.init.normal_(getattr(net, extra).weight, std=0.5)
     td = _inputs((2, 3))
     td[keys.IS_INIT][:, 0] = True
     _assert_sequence_equals_steps(net, td)
