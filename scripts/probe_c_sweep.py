@@ -12,7 +12,8 @@ each ``C`` by K-fold cross-validation on the train split and the test D_err of t
 same features (is there more than a linear read-out finds?); ``--steps-mean`` the D_err of every
 ``C`` on the features averaged over all steps too; ``--by-kind`` the ridge read-out at every step,
 its test error split by the kind of interaction just seen, and of the features averaged over the
-steps after each kind (where does the property enter R_p?); ``--memory-mean`` (a ``warp_mean``
+steps after each kind (where does the property enter R_p?); ``--halves`` R_p's D_err fit on half / all the train features and scored on
+each half of the test split (the probe's own noise); ``--memory-mean`` (a ``warp_mean``
 DensePhysNet) D_err per C on the memory's running mean of R_p after the last step (``A_T``, read
 in the last frame's bounding box, as R_p is), on ``[R_p, A_T]``, and on the same mean warped by
 the true flow in place of the predicted one. The run's metrics are
@@ -67,6 +68,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps-mean", action="store_true", help="also D_err per C on the features averaged over all steps")
     ap.add_argument("--by-kind", action="store_true",
                     help="also the ridge read-out per step, split by the kind of interaction just seen")
+    ap.add_argument("--halves", action="store_true",
+                    help="also R_p's D_err (C=1) fit on the first half / all of the train features, on each half of the "
+                         "test split, with its SE over the test objects (how much the probe itself moves a number)")
     ap.add_argument("--memory-mean", action="store_true",
                     help="also D_err per C on the memory's running mean of R_p after the last step (memory=warp_mean)")
     args = ap.parse_args(argv)
@@ -116,9 +120,34 @@ def main(argv=None) -> dict:
                 print(f"|   | {prop}, boosted trees | last step {t_last:.2f}, steps averaged {t_mean:.2f} |", flush=True)
     if args.by_kind:
         by_kind(train, test, interaction_types(cfg, len(train["R_p"]), len(test["R_p"])))
+    if args.halves:
+        table.update(halves_table(train, test, int(cfg.probe.max_iter)))
     if args.memory_mean:
         table.update(memory_mean_table(args.run, cfg, train, test, args.C, args.threads))
     return table
+
+
+def halves_table(train: dict, test: dict, max_iter: int) -> dict:
+    """R_p's last-step D_err at C = 1 with decoders fit on the first half and on all of the train
+    features, scored on the first half, the second half and all of the test split, with the standard
+    error of the mean over the test objects: the per-epoch curve probe is the first cell (fit on
+    ``probe.curve_train_sequences``, scored on the first ``train.val_sequences`` test sequences)
+    when those are half the final probe's, and the final probe the last."""
+    n_tr, n_te = len(train["R_p"]), len(test["R_p"])
+    xtr, xte = train["R_p"][:, -1], test["R_p"][:, -1]
+    parts = {"first half": slice(0, n_te // 2), "second half": slice(n_te // 2, n_te), "all": slice(0, n_te)}
+    out = {}
+    print(f"| R_p, C=1 | fit on | " + " | ".join(f"test {k}" for k in parts) + " |\n|---|---|---|---|---|")
+    for prop in ("friction", "mass"):
+        ytr, yte = train[f"{prop}_bin"], test[f"{prop}_bin"]
+        for n_fit in (n_tr // 2, n_tr):
+            probs = PropertyDecoder(C=1.0, max_iter=max_iter).fit(xtr[:n_fit], ytr[:n_fit]).predict_proba(xte)
+            per = (probs * np.abs(np.arange(probs.shape[1])[None] - yte[:, None])).sum(1)  # D_err per object
+            cells = {k: (float(per[sl].mean()), float(per[sl].std(ddof=1) / np.sqrt(len(per[sl])))) for k, sl in parts.items()}
+            out[("R_p", prop, "halves", n_fit)] = cells
+            print(f"| {prop} | {n_fit} train sequences | "
+                  + " | ".join(f"{m:.2f} ± {se:.2f}" for m, se in cells.values()) + " |", flush=True)
+    return out
 
 
 def memory_mean_features(model, data, pool: int, batch_size: int) -> dict[str, np.ndarray]:
