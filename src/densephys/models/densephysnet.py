@@ -162,11 +162,11 @@ class DensePhysNetConfig:
             mode compute the same function; BatchNorm's running statistics average over the
             time steps of a sequence, whose distributions differ, and eval mode then lags
             train mode; see ``densephys.train``), or ``"none"`` (not in the paper: conv and ReLU only,
-            each residual block's second conv starting at zero). Both norms divide each sample's
-            features by statistics that the object's own motion dominates on maps where one small
-            object moves, GroupNorm per sample: halving or doubling the observed flow moves the
-            default's first normalised features 0.76x / 1.16x (docs/notebook.md, "Normalisation
-            squashes the motion's size"), and the motion's size is what tells friction and mass.
+            each residual block's second conv starting at zero). GroupNorm divides each sample's
+            features by that sample's own statistics, which its one small moving object dominates:
+            halving or doubling the observed flow moves the cpu default's first normalised features
+            0.76x / 1.16x (docs/notebook.md, "Normalisation squashes the motion's size"), and the
+            motion's size is what tells friction and mass; ``"none"`` keeps it (R_p read no better).
         norm_groups: groups of GroupNorm (must divide every normalised width).
         previous_depth: also feed the previous step's normalised depth image to the image
             encoder (a second input channel; not in the paper). It travels in the recurrent state,
