@@ -152,11 +152,12 @@ def _assert_sequence_equals_steps(net: DensePhysNet, td: TensorDict) -> None:
 
 @pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean", "evidence"])
 @pytest.mark.parametrize("train", [False, True])
-@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "expected_flow", "previous_action",
-                                   "push_input", "gate_reads_memory"])
+@pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "observed_length", "expected_flow",
+                                   "previous_action", "push_input", "gate_reads_memory"])
 def test_step_mode_equals_sequence_mode(memory, train, extra):
     net = _make_net(dataclasses.replace(TINY, memory=memory, downsample=2, previous_depth=extra == "previous_depth",
-                                        observed_flow=extra in ("observed_flow", "expected_flow"),
+                                        observed_flow=extra in ("observed_flow", "observed_length", "expected_flow"),
+                                        observed_length=extra == "observed_length",
                                         expected_flow=extra == "expected_flow",
                                         previous_action=extra == "previous_action",
                                         push_input=extra == "push_input",
@@ -1091,6 +1092,33 @@ def test_push_input_gives_the_encoder_the_last_pushs_type_and_speed_on_every_pix
         dataclasses.replace(cfg, push_input="yes")
     with pytest.raises(ValueError, match="push_input .* needs action_dim=27"):
         dataclasses.replace(cfg, action_dim=5)
+
+
+def test_observed_length_is_the_length_of_the_observed_flow_channels():
+    """observed_length: one more encoder channel, exactly hypot of the two observed-flow channels
+    (zero where nothing moved, and at a sequence start); refused without observed_flow."""
+    cfg = dataclasses.replace(TINY, downsample=2, norm="group", observed_flow=True, observed_length=True)
+    net = DensePhysNet(cfg).eval()
+    assert cfg.encoder_in_channels == 1 + 2 + 1 == net.image_encoder[0].in_channels
+    seen = []
+    hook = net.image_encoder[0].register_forward_hook(lambda m, i, o: seen.append(i[0].detach().clone()))
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    td[keys.FLOW][1, 2] = 0.0  # sample 1 saw no motion before step 2 (the root flow is the one observed)
+    try:
+        with net.set_recurrent_mode(True):
+            net(td.clone())
+    finally:
+        hook.remove()
+    enc_in = torch.stack(seen, 1)  # [B, T, 4, H, W]: depth, the two flow channels, their length
+    flow, length = enc_in[:, :, 1:3], enc_in[:, :, 3]
+    torch.testing.assert_close(length, torch.sqrt(flow[:, :, 0] ** 2 + flow[:, :, 1] ** 2))
+    assert float(length[:, 0].abs().max()) == 0.0  # a sequence start sees no motion
+    assert float(length[1, 2].abs().max()) == 0.0 and float(length[0, 2].max()) > 0.0
+    with pytest.raises(ValueError, match="observed_length=True .* needs observed_flow=True"):
+        dataclasses.replace(cfg, observed_flow=False)
+    with pytest.raises(ValueError, match="observed_length must be a bool"):
+        dataclasses.replace(cfg, observed_length=1)
 
 
 def test_the_property_head_has_the_label_grids_bins():

@@ -185,6 +185,12 @@ class DensePhysNetConfig:
             key is absent. The paper's model must recover the motion by comparing its memory with
             the current image; this gives it directly (the motion is an observation, not the flow
             the model is trained to predict, which is that of the coming interaction).
+        observed_length: also feed the length of the observed motion, ``|observed_flow|`` per pixel on
+            the same scale, as one more encoder channel (needs ``observed_flow=True``; not in the
+            paper). How far an object moved is what tells friction and mass (a linear read-out of
+            each kind's mean displacement decodes them at 5.1 / 5.3 bins), and that is a vector
+            norm, which ReLU convs over the two flow channels only approximate, while one friction
+            bin moves a fast slide by ~0.2 px of ~10.
         expected_flow: also feed the model's own prediction of the last interaction's motion (two
             more encoder channels, beside ``observed_flow``'s, which it needs; not in the paper):
             the flow this module predicted at the previous step, detached, travels in the state
@@ -286,6 +292,7 @@ class DensePhysNetConfig:
     object_weight: float = 1.0
     previous_depth: bool = False
     observed_flow: bool = False
+    observed_length: bool = False
     expected_flow: bool = False
     previous_action: bool = False
     push_input: bool = False
@@ -301,9 +308,10 @@ class DensePhysNetConfig:
     @property
     def encoder_in_channels(self) -> int:
         """Input channels of the image encoder: the depth, plus the previous depth, the two
-        observed-flow, the two expected-flow and the push's channels where enabled."""
-        return (1 + int(self.previous_depth) + 2 * int(self.observed_flow) + 2 * int(self.expected_flow)
-                + len(PUSH_INDICES) * int(self.push_input))
+        observed-flow channels and their length, the two expected-flow and the push's channels
+        where enabled."""
+        return (1 + int(self.previous_depth) + 2 * int(self.observed_flow) + int(self.observed_length)
+                + 2 * int(self.expected_flow) + len(PUSH_INDICES) * int(self.push_input))
 
     @property
     def carries_action(self) -> bool:
@@ -366,7 +374,7 @@ class DensePhysNetConfig:
             if (isinstance(value, bool) or not isinstance(value, (int, float))
                     or not math.isfinite(value) or value < 0):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a finite number >= 0, got {value!r}")
-        for name in ("previous_depth", "observed_flow", "expected_flow", "previous_action", "push_input",
+        for name in ("previous_depth", "observed_flow", "observed_length", "expected_flow", "previous_action", "push_input",
                      "predictor_view", "predictor_depth", "gate_reads_memory"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
@@ -394,6 +402,9 @@ class DensePhysNetConfig:
         if self.evidence_confidence == "uniform" and self.memory != "evidence":
             raise ValueError("DensePhysNetConfig.evidence_confidence='uniform' weighs the evidence memory's steps: "
                              f"it needs memory='evidence', got memory={self.memory!r}")
+        if self.observed_length and not self.observed_flow:
+            raise ValueError("DensePhysNetConfig.observed_length=True is the length of the observed motion: it needs "
+                             "observed_flow=True, got observed_flow=False")
         if self.expected_flow and not self.observed_flow:
             raise ValueError(
                 "DensePhysNetConfig.expected_flow=True needs observed_flow=True (the expected "
@@ -1263,7 +1274,10 @@ class DensePhysNet(TensorDictModuleBase):
             if cfg.expected_flow:  # [N, 2, H, W] input pixels, the last step's prediction
                 expected = F.pixel_shuffle(state[:, c:c + 2 * d2], cfg.downsample)
                 c += 2 * d2
-            inputs.extend(self._observed_motion(observed_flow, reset, x, expected))
+            motion = self._observed_motion(observed_flow, reset, x, expected)
+            inputs.extend(motion)
+            if cfg.observed_length:  # hypot, not norm(dim=1), as in forward_splat
+                inputs.append(torch.hypot(motion[0][:, :1], motion[0][:, 1:]))
         if cfg.push_input:  # the last push's type and speed, on every pixel
             push = carried[:, list(PUSH_INDICES)].to(x.dtype)
             inputs.append(push[:, :, None, None].expand(-1, -1, h, w))
