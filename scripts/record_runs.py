@@ -3,7 +3,9 @@
 
     .venv/bin/python scripts/record_runs.py runs/slide_collide-cpu/densephysnet-*-e7-s*
 
-A folder without ``metrics.json`` (a run still training) is skipped.
+A folder without ``metrics.json`` (a run still training) is skipped. Numbers an experiment kept in
+an existing record of the same config (its ``products``, e.g. ``scripts/materials_accuracy.py``'s)
+stay in it.
 """
 
 import json
@@ -21,6 +23,10 @@ def main(folders: list[str]) -> None:
             continue
         m = json.loads(metrics_path.read_text())
         out = Path("results") / m["scale"] / "runs" / f"{m['run_name']}.json"
+        if out.exists():
+            old = json.loads(out.read_text()).get("metrics", {})
+            if old.get("products") and old.get("config") == m.get("config"):
+                m["products"] = {**old["products"], **(m.get("products") or {})}
         write_json(out, {"folder": str(f), "metrics": m}, indent=1)
         print(out)
 
