@@ -121,7 +121,8 @@ def compare_materials(exact: list[dict], estimated: list[dict]) -> dict:
     keys = ["epe"] + [k for k in MATERIAL_KEYS if all(k in r for r in exact + estimated)]
     c = _paired(exact, estimated, keys, flag="materials-")
     return dict(c, settings=exact[0]["settings"],
-                target_within_10_points=abs(c["gap"]["R_p"]["mean"]) <= MATERIAL_TARGET_POINTS)
+                # rounded: 100 * (0.57 - 0.67) is 10.000000000000009, and a 10-point gap is within 10 points
+                target_within_10_points=round(abs(c["gap"]["R_p"]["mean"]), 6) <= MATERIAL_TARGET_POINTS)
 
 
 def _score_row(path: Path) -> dict:

@@ -50,6 +50,9 @@ def test_the_materials_gap_is_in_points_and_judges_the_ten_point_target():
     assert c["gap"]["R_v"]["mean"] == pytest.approx(-2.5) and c["target_within_10_points"]
     est[1]["R_p"] = 20.0
     assert not rpt.compare_materials(exact, est)["target_within_10_points"]  # -17.5 points
+    # a gap of exactly 10 points is within them, though 100 * 0.57 - 100 * 0.67 is -10.000000000000009
+    edge = rpt.compare_materials([_mat(0, 100 * 0.67)], [_mat(0, 100 * 0.57, data_dir="data/estimated")])
+    assert edge["gap"]["R_p"]["mean"] != -10.0 and edge["target_within_10_points"]
     del est[1]["R_v"]  # a materials_slide run has no R_v: the column is left out, not half-filled
     assert "R_v" not in rpt.compare_materials(exact, est)["gap"]
 
