@@ -16,7 +16,10 @@ steps after each kind (where does the property enter R_p?); ``--halves`` R_p's D
 each half of the test split (the probe's own noise); ``--memory-mean`` (a ``warp_mean``
 DensePhysNet) D_err per C on the memory's running mean of R_p after the last step (``A_T``, read
 in the last frame's bounding box, as R_p is), on ``[R_p, A_T]``, and on the same mean warped by
-the true flow in place of the predicted one. The run's metrics are
+the true flow in place of the predicted one; ``--motion-length`` how precisely R_v and R_p code how far
+the object moved in the interaction before each frame (a ridge regression from the features at step
+t >= 1 to the exact length of interaction t-1's centroid motion, in pixels of the view, its test MAE
+overall, after slides and after collisions: one friction bin moves a fast slide by ~0.2 px). The run's metrics are
 not touched. The extracted features are cached in ``<run>/probe_features.npz``.
 """
 
@@ -73,6 +76,8 @@ def main(argv=None) -> dict:
                          "test split, with its SE over the test objects (how much the probe itself moves a number)")
     ap.add_argument("--memory-mean", action="store_true",
                     help="also D_err per C on the memory's running mean of R_p after the last step (memory=warp_mean)")
+    ap.add_argument("--motion-length", action="store_true",
+                    help="also how precisely R_v and R_p code the length of the last interaction's motion (px)")
     args = ap.parse_args(argv)
     for name in ("checkpoint.pt", "metrics.json"):
         if not (args.run / name).exists():
@@ -124,7 +129,53 @@ def main(argv=None) -> dict:
         table.update(halves_table(train, test, int(cfg.probe.max_iter)))
     if args.memory_mean:
         table.update(memory_mean_table(args.run, cfg, train, test, args.C, args.threads))
+    if args.motion_length:
+        table.update(motion_length_table(cfg, train, test))
     return table
+
+
+def motion_lengths(cfg, split: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``([n, T] length of each interaction's centroid motion of object 0 in pixels of the view, [n, T] its
+    interaction type)`` of the first ``n`` sequences of ``split``."""
+    from tensordict import TensorDict
+
+    from densephys import keys
+
+    td = TensorDict.load_memmap(dataset_path(cfg, split))[:n]
+    p0 = td.get(keys.OBJECT_POSE)[:, :, 0, :2].numpy()
+    p1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, :2].numpy()
+    from densephys.data.splits import task_config
+
+    task = task_config(cfg, split)
+    pixel = 2 * task.view_half / task.resolution  # metres per pixel of the view
+    return np.linalg.norm(p1 - p0, axis=-1) / pixel, td.get(keys.ACTION_TYPE).numpy()
+
+
+def motion_length_table(cfg, train: dict, test: dict) -> dict:
+    """Test MAE (px) of a ridge regression (penalty by leave-one-out) from each representation at step
+    t >= 1 to the length of interaction t-1's motion, fit on every such step of the train features."""
+    from sklearn.linear_model import RidgeCV
+
+    from densephys.actions import COLLIDE, SLIDE
+
+    (ltr, _), (lte, kte) = (motion_lengths(cfg, s, len(d["R_p"])) for s, d in (("train", train), ("test", test)))
+    ytr, yte, kind = ltr[:, :-1].reshape(-1), lte[:, :-1].reshape(-1), kte[:, :-1].reshape(-1)
+    print(f"\nHow far the object moved before each frame, read linearly from the features at that step: test MAE (px); "
+          f"the motions are {yte.mean():.2f} px long on average (sd {yte.std():.2f})")
+    print("| representation | MAE | after slides | after collisions |\n|---|---|---|---|")
+    out = {}
+    for rep in ("R_v", "R_p"):
+        if rep not in train:
+            continue
+        xtr = train[rep][:, 1:].reshape(len(ytr), -1)
+        xte = test[rep][:, 1:].reshape(len(yte), -1)
+        err = np.abs(RidgeCV(alphas=np.logspace(-2, 4, 13)).fit(xtr, ytr).predict(xte) - yte)
+        out[(rep, "motion_length")] = {"mae": float(err.mean()), **{  # nan where no test step follows that kind
+            name: float(err[kind == k].mean()) if (kind == k).any() else float("nan")
+            for name, k in (("slide", SLIDE), ("collide", COLLIDE))}}
+        r = out[(rep, "motion_length")]
+        print(f"| {rep} | {r['mae']:.3f} | {r['slide']:.3f} | {r['collide']:.3f} |", flush=True)
+    return out
 
 
 def halves_table(train: dict, test: dict, max_iter: int) -> dict:

@@ -451,6 +451,39 @@ def test_probe_c_sweep_reproduces_the_runs_probe(smoke_run):
             m["probe"]["last_step"]["R_p"][prop]["steps_mean_d_err"], abs=1e-3)
 
 
+def test_probe_c_sweep_motion_length_reads_how_far_the_object_moved(smoke_run):
+    """--motion-length: the lengths are the centroid motions in pixels of the view, and a feature that
+    is the length of the motion before its frame reads it back exactly, one of noise no better than its sd."""
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+
+    from densephys import keys
+    from densephys.data.splits import dataset_path
+
+    spec = importlib.util.spec_from_file_location("probe_c_sweep", ROOT / "scripts" / "probe_c_sweep.py")
+    sweep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweep)
+    table = sweep.main([str(smoke_run["folder"]), "--C", "1.0", "--motion-length"])
+    assert table[("R_v", "motion_length")]["mae"] >= 0 and ("R_p", "motion_length") in table
+    cfg = OmegaConf.create(json.loads((smoke_run["folder"] / "metrics.json").read_text())["config"])
+    lengths, types = sweep.motion_lengths(cfg, "test", 4)
+    td = TensorDict.load_memmap(dataset_path(cfg, "test"))[:4]
+    moved = (td.get(("next", keys.OBJECT_POSE))[:, :, 0, :2] - td.get(keys.OBJECT_POSE)[:, :, 0, :2]).norm(dim=-1)
+    np.testing.assert_allclose(lengths, moved.numpy() * cfg.env.task.resolution / (2 * 0.195), rtol=1e-5)
+    assert types.shape == lengths.shape
+    n, t = 40, 5  # features at step s hold the length of interaction s-1 (and noise)
+    rng = np.random.default_rng(0)
+    train_len, test_len = rng.uniform(1, 20, (n, t)), rng.uniform(1, 20, (n, t))
+    sweep.motion_lengths = lambda c, split, k: ((train_len if split == "train" else test_len)[:k],
+                                                np.zeros((k, t), dtype=np.int64))
+    feats = {split: np.concatenate([np.zeros((n, 1, 2)), np.stack([l[:, :-1], rng.normal(size=(n, t - 1))], -1)], 1)
+             for split, l in (("train", train_len), ("test", test_len))}
+    got = sweep.motion_length_table(cfg, {"R_p": feats["train"]}, {"R_p": feats["test"]})[("R_p", "motion_length")]
+    assert got["mae"] < 0.05 and got["slide"] == got["mae"] and math.isnan(got["collide"])  # no collision here
+    noise = {split: rng.normal(size=(n, t, 3)) for split in ("train", "test")}
+    assert sweep.motion_length_table(cfg, {"R_p": noise["train"]}, {"R_p": noise["test"]})[("R_p", "motion_length")]["mae"] > 3.0
+
+
 def test_probe_c_sweep_reads_the_memory_mean_of_the_last_step(smoke_run):
     """--memory-mean reads A_T as the model keeps it: the features equal those of the running
     mean computed step by step (step mode, the state carried by hand) at the last step."""
