@@ -140,12 +140,11 @@ def motion_lengths(cfg, split: str, n: int) -> tuple[np.ndarray, np.ndarray]:
     from tensordict import TensorDict
 
     from densephys import keys
+    from densephys.data.splits import task_config
 
     td = TensorDict.load_memmap(dataset_path(cfg, split))[:n]
     p0 = td.get(keys.OBJECT_POSE)[:, :, 0, :2].numpy()
     p1 = td.get((keys.NEXT, keys.OBJECT_POSE))[:, :, 0, :2].numpy()
-    from densephys.data.splits import task_config
-
     task = task_config(cfg, split)
     pixel = 2 * task.view_half / task.resolution  # metres per pixel of the view
     return np.linalg.norm(p1 - p0, axis=-1) / pixel, td.get(keys.ACTION_TYPE).numpy()

@@ -12,7 +12,10 @@ import json
 import sys
 from pathlib import Path
 
-from densephys.io import write_json
+from omegaconf import OmegaConf
+
+from densephys.experiments import RunResult
+from densephys.experiments.records import write_record
 
 
 def main(folders: list[str]) -> None:
@@ -22,13 +25,10 @@ def main(folders: list[str]) -> None:
             print(f"skipped {f}: not finished")
             continue
         m = json.loads(metrics_path.read_text())
-        out = Path("results") / m["scale"] / "runs" / f"{m['run_name']}.json"
-        if out.exists():
-            old = json.loads(out.read_text()).get("metrics", {})
-            if old.get("products") and old.get("config") == m.get("config"):
-                m["products"] = {**old["products"], **(m.get("products") or {})}
-        write_json(out, {"folder": str(f), "metrics": m}, indent=1)
-        print(out)
+        cfg = OmegaConf.create(m["config"])
+        run = RunResult(env=m["env"], model=m["model"]["name"], seed=int(cfg.train.seed), folder=f, metrics=m, cfg=cfg,
+                        seconds=0.0, reused=True)
+        print(write_record(Path("results") / m["scale"] / "runs", run))  # the suite's own writer
 
 
 if __name__ == "__main__":
