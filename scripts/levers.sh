@@ -3,7 +3,7 @@
 # per-epoch probe (probe.curve=true) for each lever at one seed, run after run; resumable (a run
 # that finished is skipped by the trainer, one stopped mid-epoch resumes where it stopped).
 #   bash scripts/levers.sh SEED [LEVER ...] [-- extra overrides]
-# LEVER is one of: default ev cos evcos bn wi evwi ex om exom pa pi piev obs uni view depth nonorm sup suppa suppi supev len estflow-piev (pa: the previous action modulates R_v; pi: the last push's type and speed as encoder inputs; piev: pi with the evidence memory, the default since 2026-12-23; obs: the default's memory moved by the observed flow; uni: the default's memory with every step weighed alike (model.evidence_confidence=uniform); view: the motion half also reads this frame's R_v (model.predictor_view); depth: the motion half also reads this frame's depth, the outline without the motion (model.predictor_depth); nonorm: no normalisation layers (model.norm=none); sup: the supervised upper bound, labels in the loss; suppa / suppi: sup with pa / pi, on the default of their day; supev: sup on today's default; len: the observed motion's length as one more encoder channel (model.observed_length); estflow-piev: today's default trained on the flow estimated from the exported depth, data/estimated, issue 37's rows, made as results/cpu/real_path.md says) (default ev cos bn when none is named); wi and evwi
+# LEVER is one of: default ev cos evcos bn wi evwi ex om exom pa pi piev obs uni view depth nonorm sup suppa suppi supev len data8k estflow-piev (pa: the previous action modulates R_v; pi: the last push's type and speed as encoder inputs; piev: pi with the evidence memory, the default since 2026-12-23; obs: the default's memory moved by the observed flow; uni: the default's memory with every step weighed alike (model.evidence_confidence=uniform); view: the motion half also reads this frame's R_v (model.predictor_view); depth: the motion half also reads this frame's depth, the outline without the motion (model.predictor_depth); nonorm: no normalisation layers (model.norm=none); sup: the supervised upper bound, labels in the loss; suppa / suppi: sup with pa / pi, on the default of their day; supev: sup on today's default; len: the observed motion's length as one more encoder channel (model.observed_length); data8k: 4x the training sequences at about equal steps (scale=cpu_long's 8000, 2 epochs: 2000 steps against 1750; train.lr_decay=0.6 so that the learning rate ends near the default's 7th epoch's, 0.6 against 0.53 of 1e-3, and averages as much, 0.80 against 0.75; run runs/slide_collide-cpu_long/densephysnet-e2-s<SEED>, the config's own name); estflow-piev: today's default trained on the flow estimated from the exported depth, data/estimated, issue 37's rows, made as results/cpu/real_path.md says) (default ev cos bn when none is named); wi and evwi
 # (what-if supervision, 3 what-ifs per step) read their own dataset, data/wi3 (collected on first use). Two queues in parallel on the
 # 2-core machine: `bash scripts/levers.sh 0 -- train.num_threads=1 &` and the same with seed 1.
 # Runs: runs/slide_collide-cpu/densephysnet-<lever>-e7-s<SEED>; logs: runs/logs/<lever>-s<SEED>.log.
@@ -23,6 +23,7 @@ main() {
   [ ${#levers[@]} -gt 0 ] || levers=(default ev cos bn)
   mkdir -p runs/logs
   for lever in "${levers[@]}"; do
+    name=slide_collide-cpu/densephysnet-$lever-e7-s$seed
     case $lever in
       default) over=() ;;
       bn) over=(model.norm=batch) ;;
@@ -47,12 +48,12 @@ main() {
       suppi) over=(model.property_head_weight=1.0 model.push_input=true) ;;
       supev) over=(model.property_head_weight=1.0) ;;
       len) over=(model.observed_length=true) ;;
+      data8k) over=(scale=cpu_long train.epochs=2 train.lr_decay=0.6); name=slide_collide-cpu_long/densephysnet-e2-s$seed ;;
       estflow-piev) over=(data_dir=data/estimated)
         [ -d data/estimated/slide_collide-cpu/train ] \
           || { echo "data/estimated/slide_collide-cpu is missing: make it as results/cpu/real_path.md says" >&2; exit 2; } ;;
-      *) echo "unknown lever '$lever' (expected default, bn, ev, cos, evcos, wi, evwi, ex, om, exom, pa, pi, piev, obs, uni, view, depth, nonorm, sup, suppa, suppi, supev, len or estflow-piev)" >&2; exit 2 ;;
+      *) echo "unknown lever '$lever' (expected default, bn, ev, cos, evcos, wi, evwi, ex, om, exom, pa, pi, piev, obs, uni, view, depth, nonorm, sup, suppa, suppi, supev, len, data8k or estflow-piev)" >&2; exit 2 ;;
     esac
-    name=slide_collide-cpu/densephysnet-$lever-e7-s$seed
     echo "[levers] $(date -u +%H:%M:%S) $name ${over[*]:-} ${extra[*]:-}"
     "$PY" -m densephys.train env=slide_collide train.seed="$seed" probe.curve=true logger.mode=offline \
       train.progress=false run_name="$name" "${over[@]}" "${extra[@]}" > "runs/logs/$lever-s$seed.log" 2>&1 \
