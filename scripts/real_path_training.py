@@ -22,6 +22,10 @@ paired gap in points and issue 37's target, R_p accuracy within 10 points (give 
         --materials-exact results/cpu/runs/materials-cpu/densephysnet-e14-s{0,1,2}.json \\
         --materials-estimated results/cpu/runs/materials-cpu/densephysnet-estflow-e14-s{0,1,2}.json \\
         --out /tmp/materials_estflow
+
+``--materials-scores`` (the JSON files of ``scripts/materials_accuracy.py <run folder> --data-dir DIR --out
+FILE``: materials runs scored on other datasets, e.g. imported noisy sequences) adds their accuracies, each
+beside the run's own-data accuracy where ``--materials-exact`` / ``--materials-estimated`` hold that run.
 """
 
 from __future__ import annotations
@@ -131,6 +135,49 @@ def _score_row(path: Path) -> dict:
             "zero_flow_epe": float(s["val"]["zero_flow_epe"]), **_probe(s["probe"])}
 
 
+def _material_score_rows(path: Path) -> list[dict]:
+    """The rows of one ``scripts/materials_accuracy.py --data-dir ... --out`` file, in points."""
+    got = json.loads(path.read_text())
+    if not isinstance(got, list) or not all(isinstance(r, dict) and "numbers" in r for r in got):
+        raise SystemExit(f"{path}: expected the list that `scripts/materials_accuracy.py <run folder> --data-dir DIR "
+                         "--out FILE` writes")
+    rows = []
+    for r in got:
+        n = r["numbers"]
+        row = {"file": str(path), "folder": r["folder"], "data_dir": r["data_dir"], "majority": 100 * float(n["majority"]),
+               "R_p": 100 * float(n["R_p"]["accuracy"]), "R_p_all": 100 * float(n["R_p"]["accuracy_all_pixels"])}
+        if "R_v" in n:
+            row["R_v"] = 100 * float(n["R_v"]["accuracy"])
+        rows.append(row)
+    return rows
+
+
+def _material_score_lines(ms: list[dict], mc: dict | None) -> list[str]:
+    """The table of materials runs scored on other datasets, beside each run's own-data R_p accuracy."""
+    own = {r["run"]: r for name in ("exact", "estimated") for r in (mc or {}).get(name, [])}
+
+    def own_of(folder: str) -> dict | None:
+        f = folder.rstrip("/")
+        return next((r for run, r in own.items() if f == run or f.endswith("/" + run)), None)
+
+    out = ["Materials runs scored on other datasets (`scripts/materials_accuracy.py <run> --data-dir DIR --out FILE`): "
+           "the SVM fit on that data's train split, scored on its test split; the run's own-data accuracy beside it.", "",
+           "| run | scored on (data_dir) | R_p accuracy | R_p (all test pixels) | R_v accuracy | R_p on its own data | gap (points) |",
+           "|---|---|---|---|---|---|---|"]
+    for r in ms:
+        o = own_of(r["folder"])
+        rv = f"{r['R_v']:.1f}%" if "R_v" in r else "-"
+        out.append(f"| `{r['folder']}` | `{r['data_dir']}` | {r['R_p']:.1f}% | {r['R_p_all']:.1f}% | {rv} | "
+                   + (f"{o['R_p']:.1f}% | {r['R_p'] - o['R_p']:+.1f} |" if o else "- | - |"))
+    exact = {r["run"] for r in (mc or {}).get("exact", [])}
+    gaps = [r["R_p"] - o["R_p"] for r in ms if (o := own_of(r["folder"])) and o["run"] in exact]
+    if gaps:
+        se = f" ± {np.std(gaps, ddof=1) / np.sqrt(len(gaps)):.1f}" if len(gaps) > 1 else ""
+        out += ["", f"Mean gap of the exact-flow runs (pre-trained on clean simulation), other data - own data "
+                f"(R_p, {len(gaps)} run(s), ± SE): {np.mean(gaps):+.1f}{se} points."]
+    return out + [""]
+
+
 def _material_lines(mc: dict) -> list[str]:
     first, n = mc["exact"][0], len(mc["exact"])
     px, seqs = first["pixels"], first["sequences"]
@@ -209,9 +256,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scores", nargs="*", type=Path, default=[])
     ap.add_argument("--materials-exact", nargs="*", type=Path, default=[])
     ap.add_argument("--materials-estimated", nargs="*", type=Path, default=[])
+    ap.add_argument("--materials-scores", nargs="*", type=Path, default=[])
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
-    for p in a.exact + a.estimated + a.scores + a.materials_exact + a.materials_estimated:
+    for p in a.exact + a.estimated + a.scores + a.materials_exact + a.materials_estimated + a.materials_scores:
         if not p.exists():
             ap.error(f"{p}: no such run record, run folder or score file")
     c = compare([_row(_metrics(p)) for p in a.exact], [_row(_metrics(p)) for p in a.estimated]) if a.exact else None
@@ -219,10 +267,12 @@ def main(argv: list[str] | None = None) -> int:
                             [_material_row(p) for p in a.materials_estimated])
           if a.materials_exact or a.materials_estimated else None)
     scores = [_score_row(p) for p in a.scores]
+    ms = [r for p in a.materials_scores for r in _material_score_rows(p)]
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.with_suffix(".json").write_text(json.dumps({"comparison": c, "materials": mc, "scores": scores}, indent=1))
+    a.out.with_suffix(".json").write_text(json.dumps({"comparison": c, "materials": mc, "scores": scores,
+                                                      "materials_scores": ms}, indent=1))
     shown = " ".join(sys.argv[1:]) if argv is None else " ".join(argv)
-    lines = _lines(c, scores, shown, mc)
+    lines = _lines(c, scores, shown, mc) + (_material_score_lines(ms, mc) if ms else [])
     a.out.with_suffix(".md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0

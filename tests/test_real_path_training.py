@@ -91,3 +91,27 @@ def test_materials_records_make_the_table_rows_and_a_record_without_numbers_says
         rpt._material_row(bare)
     with pytest.raises(SystemExit, match="give the run's record"):
         rpt._material_row(tmp_path)
+
+
+def test_materials_scores_on_other_data_sit_beside_the_runs_own_accuracy(tmp_path):
+    ex = [_record(tmp_path / f"e{s}.json", s, "data", 0.40 + s / 10) for s in (0, 1)]
+    es = [_record(tmp_path / f"x{s}.json", s, "data/estimated", 0.38 + s / 10) for s in (0, 1)]
+    numbers = lambda rp: {"R_p": {"accuracy": rp, "accuracy_all_pixels": rp + 0.01}, "R_v": {"accuracy": 0.3},  # noqa: E731
+                          "majority": 0.38}
+    scores = tmp_path / "kinect.json"  # what materials_accuracy.py --data-dir --out writes: run e0 at 35%, e1 at 46%
+    scores.write_text(json.dumps([{"folder": "runs/e0", "data_dir": "data/kinect", "numbers": numbers(0.35)},
+                                  {"folder": "runs/e1", "data_dir": "data/kinect", "numbers": numbers(0.46)},
+                                  {"folder": "runs/x0", "data_dir": "data/kinect", "numbers": numbers(0.28)},
+                                  {"folder": "runs/other", "data_dir": "data/kinect", "numbers": numbers(0.5)}]))
+    assert rpt.main(["--materials-exact", *map(str, ex), "--materials-estimated", *map(str, es),
+                     "--materials-scores", str(scores), "--out", str(tmp_path / "t")]) == 0
+    md = (tmp_path / "t.md").read_text()
+    assert "| `runs/e0` | `data/kinect` | 35.0% | 36.0% | 30.0% | 40.0% | -5.0 |" in md
+    assert "| `runs/e1` | `data/kinect` | 46.0% | 47.0% | 30.0% | 50.0% | -4.0 |" in md
+    assert "| `runs/other` | `data/kinect` | 50.0% | 51.0% | 30.0% | - | - |" in md  # no own-data row to pair
+    assert "(R_p, 2 run(s), ± SE): -4.5 ± 0.5 points." in md  # the exact-flow runs' mean gap
+    assert "| `runs/x0` | `data/kinect` | 28.0% | 29.0% | 30.0% | 38.0% | -10.0 |" in md  # estimated: not in the mean
+    assert len(json.loads((tmp_path / "t.json").read_text())["materials_scores"]) == 4
+    (tmp_path / "bad.json").write_text(json.dumps({"folder": "x"}))
+    with pytest.raises(SystemExit, match="expected the list that `scripts/materials_accuracy.py"):
+        rpt._material_score_rows(tmp_path / "bad.json")

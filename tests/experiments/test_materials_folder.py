@@ -51,6 +51,30 @@ def test_a_run_folder_is_scored_on_its_own_datasets_and_kept_in_its_record(tmp_p
     assert len(calls) == 2  # other settings: computed again
 
 
+def test_a_run_scored_on_another_data_dir_reads_that_data_and_keeps_no_record(tmp_path, monkeypatch):
+    from densephys.data.reader import META_FILE
+
+    calls = []
+
+    def probe(exp, res, rv_too, seed):
+        calls.append((str(res.cfg.data_dir), str(res.folder), rv_too, seed))
+        return {"numbers": {"R_p": {"accuracy": 0.25}, "majority": 0.4}, "tsne": {"R_p": []}, "oracle": None}
+
+    monkeypatch.setattr(M, "_material_probe", probe)
+    folder, exp = _folder(tmp_path, data_dir="data"), _exp(tmp_path)
+    kinect = tmp_path / "kinect"
+    with pytest.raises(FileNotFoundError, match=f"data_dir={kinect}: no train dataset"):
+        M.materials_on_data(folder, exp, kinect)
+    for split in ("train", "test"):
+        (kinect / "materials-smoke" / split).mkdir(parents=True)
+        (kinect / "materials-smoke" / split / META_FILE).write_text("{}")
+    row = M.materials_on_data(folder, exp, kinect)
+    assert calls == [(str(kinect), str(folder), True, 0)]  # that data, not the run's own
+    assert row == {"folder": str(folder), "data_dir": str(kinect), "numbers": {"R_p": {"accuracy": 0.25}, "majority": 0.4}}
+    assert not (tmp_path / "results").exists()  # the run's record holds it on its own data only
+    assert json.loads((folder / "metrics.json").read_text())["config"]["data_dir"] == "data"  # the folder untouched
+
+
 def test_folders_that_cannot_be_scored_are_refused_by_name(tmp_path):
     exp = _exp(tmp_path)
     with pytest.raises(FileNotFoundError, match="no metrics.json"):
@@ -58,6 +82,8 @@ def test_folders_that_cannot_be_scored_are_refused_by_name(tmp_path):
     folder = _folder(tmp_path, env="slide_collide", name="slide_collide-smoke/x")
     with pytest.raises(ExperimentError, match="env is 'slide_collide'; expected 'materials' or 'materials_slide'"):
         M.materials_of_folder(folder, exp)
+    with pytest.raises(ExperimentError, match="env is 'slide_collide'"):
+        M.materials_on_data(folder, exp, tmp_path)
 
 
 def test_an_imported_dataset_has_no_exact_motion_oracle(tmp_path):

@@ -2,7 +2,8 @@
 silhouettes (background subtraction of the depth), plastic / wood / metal; t-SNE figures.
 
 :func:`materials_of_folder` scores any trained materials run folder the same way (one trained on
-estimated flow, ``data_dir=data/estimated``, on its imported datasets; ``scripts/materials_accuracy.py``).
+estimated flow, ``data_dir=data/estimated``, on its imported datasets; ``scripts/materials_accuracy.py``),
+and :func:`materials_on_data` on the datasets of another ``data_dir`` (imported noisy sequences).
 """
 
 from __future__ import annotations
@@ -98,16 +99,9 @@ def material_numbers(exp: DictConfig, r: RunResult) -> dict:
     return probe
 
 
-def materials_of_folder(folder: str | Path, exp: DictConfig, threads: int | None = None) -> RunResult:
-    """Any trained materials run folder (exact flow, or estimated: ``data_dir=data/estimated``) with
-    its materials numbers (``metrics["products"]["materials"]["value"]``), computed as the
-    experiment computes them for its own runs (:func:`material_numbers`, on the datasets of the
-    run's own config) or taken from its run record under ``exp.results_dir`` where that holds them
-    for today's settings; the record is written, so the experiment reuses the numbers."""
-    from densephys.training import thread_limits
-
-    folder = Path(folder)
-    path = folder / "metrics.json"
+def _finished_run(folder: str | Path) -> tuple[dict, DictConfig]:
+    """A finished materials run folder's metrics and config; refused by name where it is not one."""
+    path = Path(folder) / "metrics.json"
     if not path.exists():
         raise FileNotFoundError(f"{folder}: no metrics.json (not a finished run folder)")
     metrics = json.loads(path.read_text())
@@ -117,14 +111,47 @@ def materials_of_folder(folder: str | Path, exp: DictConfig, threads: int | None
     if cfg.env.name not in ("materials", "materials_slide"):
         raise ExperimentError(f"{folder}: env is {cfg.env.name!r}; expected 'materials' or 'materials_slide' "
                               "(the only envs with material labels)")
+    return metrics, cfg
+
+
+def materials_of_folder(folder: str | Path, exp: DictConfig, threads: int | None = None) -> RunResult:
+    """Any trained materials run folder (exact flow, or estimated: ``data_dir=data/estimated``) with
+    its materials numbers (``metrics["products"]["materials"]["value"]``), computed as the
+    experiment computes them for its own runs (:func:`material_numbers`, on the datasets of the
+    run's own config) or taken from its run record under ``exp.results_dir`` where that holds them
+    for today's settings; the record is written, so the experiment reuses the numbers."""
+    from densephys.training import thread_limits
+
+    metrics, cfg = _finished_run(folder)
     records = records_dir(exp, str(cfg.scale.name))
     if kept := _record_products(records, cfg):
         metrics["products"] = kept
-    r = RunResult(str(cfg.env.name), str(cfg.model.name), int(cfg.train.seed), folder, metrics, cfg, 0.0, True)
+    r = RunResult(str(cfg.env.name), str(cfg.model.name), int(cfg.train.seed), Path(folder), metrics, cfg, 0.0, True)
     with thread_limits(threads if threads is not None else cfg.train.num_threads):
         material_numbers(exp, r)
     write_record(records, r)
     return r
+
+
+def materials_on_data(folder: str | Path, exp: DictConfig, data_dir: str | Path, threads: int | None = None) -> dict:
+    """A trained materials run scored on the datasets under another ``data_dir`` (e.g. imported noisy
+    sequences, ``data/kinect``: the paper's "pre-trained in simulation" protocol): the materials
+    experiment's SVM numbers (``numbers``: accuracies, majority class, silhouette IoU), fit on that
+    data's train split and scored on its test split. Nothing is kept in the run's record, which
+    holds the run on its own data."""
+    from densephys.data.splits import dataset_path
+    from densephys.training import thread_limits
+
+    metrics, cfg = _finished_run(folder)
+    cfg = cfg.copy()
+    cfg.data_dir = str(data_dir)
+    for split in ("train", "test"):
+        if not (dataset_path(cfg, split) / "densephys_dataset.json").exists():
+            raise FileNotFoundError(f"data_dir={data_dir}: no {split} dataset at {dataset_path(cfg, split)}")
+    r = RunResult(str(cfg.env.name), str(cfg.model.name), int(cfg.train.seed), Path(folder), metrics, cfg, 0.0, True)
+    with thread_limits(threads if threads is not None else cfg.train.num_threads):
+        probe = _material_probe(exp, r, rv_too=(r.env == "materials"), seed=r.seed)
+    return {"folder": str(folder), "data_dir": str(data_dir), "numbers": probe["numbers"]}
 
 
 def _materials_tables(exp: DictConfig, results: list[RunResult]) -> dict:
