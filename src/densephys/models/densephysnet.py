@@ -190,7 +190,8 @@ class DensePhysNetConfig:
             paper). How far an object moved is what tells friction and mass (a linear read-out of
             each kind's mean displacement decodes them at 5.1 / 5.3 bins), and that is a vector
             norm, which ReLU convs over the two flow channels only approximate, while one friction
-            bin moves a fast slide by ~0.2 px of ~10.
+            bin moves a fast slide by ~0.2 px of ~10. Measured: R_v codes the length to 0.73 px with
+            it (0.95 without), but R_p decodes level with the default over 3 seeds (docs/notebook.md).
         expected_flow: also feed the model's own prediction of the last interaction's motion (two
             more encoder channels, beside ``observed_flow``'s, which it needs; not in the paper):
             the flow this module predicted at the previous step, detached, travels in the state
