@@ -42,14 +42,14 @@ def main(argv: list[str] | None = None) -> int:
     from densephys.compose import compose
     from densephys.config import experiment_config_from
     from densephys.experiments import ExperimentError
-    from densephys.experiments.materials import materials_of_folder, materials_on_data
+    from densephys.experiments.materials import materials_of_folder
     from densephys.experiments.records import record_path, records_dir
 
     over = [f"experiment.{s}" for s in a.sets] + ([f"experiment.results_dir={a.results}"] if a.results else [])
     exp = compose("evaluate", ["experiment=materials", *over]).experiment
     experiment_config_from(exp)
     if a.data_dir is not None:
-        return _score_on(a, exp, materials_on_data)
+        return _score_on(a, exp)
     for folder in a.folders:
         t0 = time.perf_counter()
         try:
@@ -68,11 +68,12 @@ def _accuracies(n: dict) -> str:
                      f"{n[rep]['all_test_pixels']} px)" for rep in ("R_p", "R_v") if rep in n)
 
 
-def _score_on(a, exp, materials_on_data) -> int:
+def _score_on(a, exp) -> int:
     """``--data-dir``: every folder scored on that data, the numbers written to ``--out``."""
     import json
 
     from densephys.experiments import ExperimentError
+    from densephys.experiments.materials import materials_on_data
 
     rows = []
     for folder in a.folders:

@@ -56,8 +56,8 @@ def test_a_run_scored_on_another_data_dir_reads_that_data_and_keeps_no_record(tm
 
     calls = []
 
-    def probe(exp, res, rv_too, seed):
-        calls.append((str(res.cfg.data_dir), str(res.folder), rv_too, seed))
+    def probe(exp, res, rv_too, seed, figures=True):
+        calls.append((str(res.cfg.data_dir), str(res.folder), rv_too, seed, figures))
         return {"numbers": {"R_p": {"accuracy": 0.25}, "majority": 0.4}, "tsne": {"R_p": []}, "oracle": None}
 
     monkeypatch.setattr(M, "_material_probe", probe)
@@ -69,7 +69,7 @@ def test_a_run_scored_on_another_data_dir_reads_that_data_and_keeps_no_record(tm
         (kinect / "materials-smoke" / split).mkdir(parents=True)
         (kinect / "materials-smoke" / split / META_FILE).write_text("{}")
     row = M.materials_on_data(folder, exp, kinect)
-    assert calls == [(str(kinect), str(folder), True, 0)]  # that data, not the run's own
+    assert calls == [(str(kinect), str(folder), True, 0, False)]  # that data, not the run's own; no t-SNE or oracle
     assert row == {"folder": str(folder), "data_dir": str(kinect), "numbers": {"R_p": {"accuracy": 0.25}, "majority": 0.4}}
     assert not (tmp_path / "results").exists()  # the run's record holds it on its own data only
     assert json.loads((folder / "metrics.json").read_text())["config"]["data_dir"] == "data"  # the folder untouched

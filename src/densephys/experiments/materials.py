@@ -23,9 +23,10 @@ from densephys.experiments.tables import fmt, mean_std, paper_value
 from densephys.training.folders import load_trained_model
 
 
-def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) -> dict:
+def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int, figures: bool = True) -> dict:
     """SVM accuracies, the t-SNE embedding of ``tsne_pixels`` test pixels per representation and
-    the exact-motion oracle of one trained materials run (JSON-ready: kept in its run record)."""
+    the exact-motion oracle of one trained materials run (JSON-ready: kept in its run record);
+    ``figures=False``: the accuracies alone (``tsne`` empty, ``oracle`` None)."""
     from densephys.analysis.probes import MaterialClassifier, mask_to_rep_resolution, pixel_features
     from densephys.data.sequences import load_sequences
     from densephys.data.splits import dataset_path
@@ -62,11 +63,12 @@ def _material_probe(exp: DictConfig, res: RunResult, rv_too: bool, seed: int) ->
         xall, yall = sample(te, None)
         out[rep] = {"accuracy": clf.accuracy(xte, yte), "accuracy_all_pixels": clf.accuracy(xall, yall),
                     "train_pixels": int(len(ytr)), "test_pixels": int(len(yte)), "all_test_pixels": int(len(yall))}
-        xt, yt = sample(te, int(exp.tsne_pixels))
-        tsne[rep] = {"xy": _tsne(xt, seed), "material": yt.astype(int).tolist()}
+        xt, yt = sample(te, int(exp.tsne_pixels))  # drawn either way: the next representation's pixels stay the same
+        if figures:
+            tsne[rep] = {"xy": _tsne(xt, seed), "material": yt.astype(int).tolist()}
     labels = sets["test"]["material"]
     out["majority"] = float(np.bincount(labels[labels >= 0]).max() / max(int((labels >= 0).sum()), 1))
-    return {"numbers": out, "tsne": tsne, "oracle": _material_oracle(exp, res)}
+    return {"numbers": out, "tsne": tsne, "oracle": _material_oracle(exp, res) if figures else None}
 
 
 def _tsne(x: np.ndarray, seed: int) -> list[list[float]]:
@@ -143,14 +145,13 @@ def materials_on_data(folder: str | Path, exp: DictConfig, data_dir: str | Path,
     from densephys.training import thread_limits
 
     metrics, cfg = _finished_run(folder)
-    cfg = cfg.copy()
-    cfg.data_dir = str(data_dir)
+    cfg.data_dir = str(data_dir)  # a config of its own, read from the folder: the run's files stay as they are
     for split in ("train", "test"):
         if not (dataset_path(cfg, split) / "densephys_dataset.json").exists():
             raise FileNotFoundError(f"data_dir={data_dir}: no {split} dataset at {dataset_path(cfg, split)}")
     r = RunResult(str(cfg.env.name), str(cfg.model.name), int(cfg.train.seed), Path(folder), metrics, cfg, 0.0, True)
     with thread_limits(threads if threads is not None else cfg.train.num_threads):
-        probe = _material_probe(exp, r, rv_too=(r.env == "materials"), seed=r.seed)
+        probe = _material_probe(exp, r, rv_too=(r.env == "materials"), seed=r.seed, figures=False)
     return {"folder": str(folder), "data_dir": str(data_dir), "numbers": probe["numbers"]}
 
 
