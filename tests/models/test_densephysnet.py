@@ -1311,3 +1311,57 @@ def test_no_norm_steps_each_sample_alone_in_train_mode_and_step_equals_sequence_
     torch.testing.assert_close(both.flow[:1], one.flow)
     torch.testing.assert_close(both.r_p[:1], one.r_p)
 
+
+
+# --------------------------------------------------------------------------------------------
+# flow_head="subpixel": one flow per input pixel of each feature cell, where bilinear blurs outlines
+# --------------------------------------------------------------------------------------------
+
+SUBPIXEL = dataclasses.replace(TINY, memory="evidence", downsample=2, observed_flow=True, push_input=True,
+                               norm="group", flow_head="subpixel")
+
+
+def test_the_subpixel_head_starts_as_nearest_upsampling_and_can_draw_a_sharp_edge():
+    """At init every pixel of a cell gets the cell's flow (nearest-neighbour upsampling); the memory moves by
+    the cells' mean flow; set apart, the sub-pixel weights give a step at one input pixel that bilinear
+    upsampling of any 2x2-cell flow cannot make."""
+    net = DensePhysNet(SUBPIXEL).eval()
+    r_p = torch.randn(3, SUBPIXEL.channels, *SUBPIXEL.feature_size(H, W))
+    action = torch.rand(3, ACTION_VECTOR_DIM)
+    with torch.no_grad():
+        _, cells, flow = net._motion(r_p, action, (H, W))
+    torch.testing.assert_close(flow, 2 * F.interpolate(cells, scale_factor=2, mode="nearest"))
+    last = net.motion_predictor[-1]
+    assert last.out_channels == 2 * 4
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]))  # x flow 1 on the right column
+        _, cells, flow = net._motion(r_p, action, (H, W))
+    want = torch.zeros(3, 2, H, W)
+    want[:, 0, :, 1::2] = 2.0  # one feature pixel is two input pixels
+    torch.testing.assert_close(flow, want)
+    torch.testing.assert_close(cells, F.avg_pool2d(flow, 2) / 2)
+    # the one extra cost: the last conv's 6 more outputs
+    fh, fw = SUBPIXEL.feature_size(H, W)
+    plain = dataclasses.replace(SUBPIXEL, flow_head="bilinear")
+    assert flops_per_frame(SUBPIXEL, H, W) - flops_per_frame(plain, H, W) == SUBPIXEL.predictor_channels[-1] * 6 * 9 * fh * fw
+
+
+def test_the_subpixel_head_keeps_step_equals_sequence_and_candidates_equal_steps():
+    net = _make_net(SUBPIXEL).eval()
+    torch.nn.init.normal_(net.motion_predictor[-1].weight, std=0.3)
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    _assert_sequence_equals_steps(net, td)
+    actions = torch.rand(2, 4, ACTION_VECTOR_DIM)
+    state = torch.randn(2, *net.state_shape())
+    with torch.no_grad():
+        cands = net.step_candidates(td[keys.DEPTH][:, 1], actions, state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
+        for j in range(4):
+            out = net.step(td[keys.DEPTH][:, 1], actions[:, j], state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
+            torch.testing.assert_close(cands[:, j], out.flow)
+
+
+def test_a_flow_head_that_does_not_exist_is_refused_by_name():
+    with pytest.raises(ValueError, match=r"flow_head must be one of \('bilinear', 'subpixel'\), got 'bicubic'"):
+        dataclasses.replace(SUBPIXEL, flow_head="bicubic")

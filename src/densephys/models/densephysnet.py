@@ -117,6 +117,7 @@ MEMORY_MODES = ("paper", "warp", "warp_both", "warp_mean", "evidence")
 _MIN_CONFIDENCE = 1e-3
 """Floor of the ``"evidence"`` memory's confidence, so its weight ``W`` never divides by zero."""
 NORMS = ("batch", "group", "none")
+FLOW_HEADS = ("bilinear", "subpixel")
 
 _SPLAT_MAX_IMPORTANCE = 20.0
 """Cap of the splatting importance ``|flow|`` (feature pixels); ``exp(20)`` is safe in fp32."""
@@ -240,6 +241,15 @@ class DensePhysNetConfig:
             step's motion (a depth frame shows no friction or mass), so the properties still come
             through R_p alone; ``predictor_view`` gives R_v, observed flow included, and the predictor
             then reads the memory little (notebook, "The motion half reading this frame's R_v").
+        flow_head: how the motion predictor reaches the input resolution when ``downsample > 1``:
+            ``"bilinear"`` (the paper's network has no downsampling; default) upsamples the 2-channel
+            flow of the feature cells bilinearly; ``"subpixel"`` (not in the paper) has the last conv
+            give ``2 * downsample**2`` channels, one per input pixel of each cell, placed by
+            ``pixel_shuffle``, so the flow can change sharply at an object's outline. Measured on the
+            cpu data (64x64 flow, 32x32 cells): even the best 32x32 flow, upsampled bilinearly, keeps
+            0.078 of zero flow's squared error, about half the trained default's loss (~0.17), nearly
+            all of it in the ring about the outlines. It starts as nearest-neighbour upsampling (the
+            sub-pixel weights are copies of each other). The memory moves by the cells' mean flow.
         evidence_confidence: how the ``"evidence"`` memory weighs each step (not in the paper):
             ``"learned"`` (default), the confidence ``c_t`` of a 1x1 conv on the evidence;
             ``"uniform"``, ``c_t = 1`` on every pixel, so R_p is the plain mean of every step's
@@ -301,6 +311,7 @@ class DensePhysNetConfig:
     evidence_confidence: Literal["learned", "uniform"] = "learned"
     predictor_view: bool = False
     predictor_depth: bool = False
+    flow_head: Literal["bilinear", "subpixel"] = "bilinear"
     gate_reads_memory: bool = False
     object_mean_weight: float = 0.0
     property_head_weight: float = 0.0
@@ -313,6 +324,11 @@ class DensePhysNetConfig:
         where enabled."""
         return (1 + int(self.previous_depth) + 2 * int(self.observed_flow) + int(self.observed_length)
                 + 2 * int(self.expected_flow) + len(PUSH_INDICES) * int(self.push_input))
+
+    @property
+    def flow_cells(self) -> int:
+        """Flows the motion predictor gives per feature cell: ``downsample**2`` with the sub-pixel head, else 1."""
+        return self.downsample**2 if self.flow_head == "subpixel" else 1
 
     @property
     def carries_action(self) -> bool:
@@ -397,6 +413,8 @@ class DensePhysNetConfig:
                 "DensePhysNetConfig.memory_motion='observed' moves a warped memory by the observed flow input: it "
                 f"needs memory in ('warp', 'warp_both', 'evidence') and observed_flow=True, got "
                 f"memory={self.memory!r}, observed_flow={self.observed_flow!r}")
+        if self.flow_head not in FLOW_HEADS:
+            raise ValueError(f"DensePhysNetConfig.flow_head must be one of {FLOW_HEADS}, got {self.flow_head!r}")
         if self.evidence_confidence not in ("learned", "uniform"):
             raise ValueError(f"DensePhysNetConfig.evidence_confidence must be 'learned' or 'uniform', "
                              f"got {self.evidence_confidence!r}")
@@ -626,7 +644,7 @@ def flops_per_frame(cfg: DensePhysNetConfig, height: int, width: int) -> int:
     macs += sum(a * b for a, b in zip(dims[:-1], dims[1:]))  # action encoder
     macs += c * cfg.kernel_size**2 * hw  # cross-convolution (depthwise)
     c_in = c
-    for c_out in (*cfg.predictor_channels, 2):  # motion predictor
+    for c_out in (*cfg.predictor_channels, 2 * cfg.flow_cells):  # motion predictor
         macs += c_in * c_out * 9 * hw
         c_in = c_out
     return int(macs)
@@ -918,10 +936,15 @@ class DensePhysNet(TensorDictModuleBase):
         self.view = _zero_conv(c, c) if cfg.predictor_view else None
         self.outline = _zero_conv(cfg.downsample**2, c) if cfg.predictor_depth else None
         self.action_encoder = ActionEncoder(cfg.action_dim, cfg.action_hidden, c, cfg.kernel_size)
-        widths = (c, *cfg.predictor_channels, 2)
+        widths = (c, *cfg.predictor_channels, 2 * cfg.flow_cells)
         self.motion_predictor = _conv_stack(
             widths, (3,) * (len(widths) - 1), norm=cfg.norm, groups=cfg.norm_groups
         )
+        if cfg.flow_cells > 1:  # the sub-pixel head starts as nearest-neighbour upsampling
+            last = self.motion_predictor[-1]
+            with torch.no_grad():
+                last.weight.copy_(last.weight[::cfg.flow_cells].repeat_interleave(cfg.flow_cells, 0))
+                last.bias.copy_(last.bias[::cfg.flow_cells].repeat_interleave(cfg.flow_cells, 0))
         if cfg.channels_last:
             self.to(memory_format=torch.channels_last)
 
@@ -1348,9 +1371,14 @@ class DensePhysNet(TensorDictModuleBase):
         r_a = cross_convolution(r_p, kernels)  # [N, C, H', W']
         if self.config.channels_last:
             r_a = r_a.contiguous(memory_format=torch.channels_last)
-        flow_feat = self.motion_predictor(r_a)  # [N, 2, H', W'] feature pixels
+        flow_feat = self.motion_predictor(r_a)  # [N, 2, H', W'] feature pixels (sub-pixel: 2 d^2 channels)
         hf, wf = flow_feat.shape[-2:]
-        if (hf, wf) != (h, w):
+        if self.config.flow_cells > 1:  # one flow per input pixel, in feature pixels; the cells' mean moves the memory
+            d = self.config.downsample
+            fine = F.pixel_shuffle(flow_feat, d)  # [N, 2, H' d, W' d]
+            flow_feat = F.avg_pool2d(fine, d)
+            flow = fine[..., :h, :w] * fine.new_tensor([w / wf, h / hf]).view(1, 2, 1, 1)
+        elif (hf, wf) != (h, w):
             flow = F.interpolate(flow_feat, size=(h, w), mode="bilinear", align_corners=False)
             flow = flow * flow.new_tensor([w / wf, h / hf]).view(1, 2, 1, 1)  # [N, 2, H, W] input pixels
         else:
