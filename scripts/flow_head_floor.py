@@ -24,8 +24,10 @@ import torch
 import torch.nn.functional as F
 
 
-def floors(flow: torch.Tensor, downsample: int, iters: int = 300) -> dict[str, float]:
-    """Squared error of the three coarse fields over zero flow's, for ``flow`` ``[N, 2, H, W]``."""
+def floors(flow: torch.Tensor, downsample: int, iters: int = 300, seg: torch.Tensor | None = None) -> dict[str, float]:
+    """Squared error of the three coarse fields over zero flow's, for ``flow`` ``[N, 2, H, W]``; with
+    ``seg`` ``[N, H, W]`` also the best field's error share in each object's interior, the 2-px ring
+    about its outline and the background (``densephys.analysis.diagnostics.region_masks``)."""
     if flow.ndim != 4 or flow.shape[1] != 2:
         raise ValueError(f"flow must be [N, 2, H, W], got shape {tuple(flow.shape)}")
     if not isinstance(downsample, int) or downsample < 2:
@@ -48,6 +50,13 @@ def floors(flow: torch.Tensor, downsample: int, iters: int = 300) -> dict[str, f
         opt.step()
     with torch.no_grad():
         out["best coarse"] = float(error(coarse) / zero)
+        if seg is not None:
+            from densephys.analysis.diagnostics import region_masks
+
+            up = F.interpolate(coarse, size=size, mode="bilinear", align_corners=False)
+            err = ((up - flow) ** 2).sum(1)
+            for name, m in region_masks(seg).items():
+                out[f"best coarse share, {name}"] = float(err[m].sum() / err.sum().clamp_min(1e-30))
     return out
 
 
@@ -64,10 +73,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--sequences must be >= 1, got {args.sequences}")
     td = load_dataset(args.data)
     flow = td["next", "flow"][: args.sequences].float().flatten(0, 1)
-    result = floors(flow, args.downsample, args.iters)
+    seg = td["segmentation"][: args.sequences].flatten(0, 1)  # the frame the flow starts from
+    result = floors(flow, args.downsample, args.iters, seg=seg)
     print(f"{args.data}: {flow.shape[0]} flows of {tuple(flow.shape[-2:])}, cells of {args.downsample}x{args.downsample}")
     for name, value in result.items():
-        print(f"  {name:12s} bilinear floor: {value:.4f} of zero flow's squared error")
+        what = "of the floor" if "share" in name else "of zero flow's squared error"
+        print(f"  {name:30s} {value:.4f} {what}")
     return 0
 
 
