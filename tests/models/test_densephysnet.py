@@ -150,6 +150,17 @@ def _assert_sequence_equals_steps(net: DensePhysNet, td: TensorDict) -> None:
         torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
 
 
+def _assert_candidates_equal_steps(net: DensePhysNet, td: TensorDict) -> None:
+    """Each of 4 candidates' flows from ``step_candidates`` at step 1 is that of ``step`` under that action."""
+    actions = torch.rand(2, 4, ACTION_VECTOR_DIM)
+    state = torch.randn(2, *net.state_shape())
+    with torch.no_grad():
+        cands = net.step_candidates(td[keys.DEPTH][:, 1], actions, state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
+        for j in range(4):
+            out = net.step(td[keys.DEPTH][:, 1], actions[:, j], state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
+            torch.testing.assert_close(cands[:, j], out.flow)
+
+
 @pytest.mark.parametrize("memory", ["paper", "warp", "warp_both", "warp_mean", "evidence"])
 @pytest.mark.parametrize("train", [False, True])
 @pytest.mark.parametrize("extra", ["none", "previous_depth", "observed_flow", "observed_length", "expected_flow",
@@ -1248,13 +1259,7 @@ def test_the_motion_halfs_extra_inputs_give_candidates_and_what_ifs_as_the_steps
     td = _inputs((2, 3))
     td[keys.IS_INIT][:, 0] = True
     _assert_sequence_equals_steps(net, td)
-    actions = torch.rand(2, 4, ACTION_VECTOR_DIM)
-    state = torch.randn(2, *net.state_shape())
-    with torch.no_grad():
-        cands = net.step_candidates(td[keys.DEPTH][:, 1], actions, state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
-        for j in range(4):
-            out = net.step(td[keys.DEPTH][:, 1], actions[:, j], state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
-            torch.testing.assert_close(cands[:, j], out.flow)
+    _assert_candidates_equal_steps(net, td)
     # the what-ifs of a sequence (training's K + 1 flows) read the same frame's depth as its step does
     td[keys.WHAT_IF_ACTION_VECTOR] = torch.rand(2, 3, 2, ACTION_VECTOR_DIM)
     with torch.no_grad():
@@ -1353,13 +1358,7 @@ def test_the_subpixel_head_keeps_step_equals_sequence_and_candidates_equal_steps
     td = _inputs((2, 3))
     td[keys.IS_INIT][:, 0] = True
     _assert_sequence_equals_steps(net, td)
-    actions = torch.rand(2, 4, ACTION_VECTOR_DIM)
-    state = torch.randn(2, *net.state_shape())
-    with torch.no_grad():
-        cands = net.step_candidates(td[keys.DEPTH][:, 1], actions, state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
-        for j in range(4):
-            out = net.step(td[keys.DEPTH][:, 1], actions[:, j], state, td[keys.IS_INIT][:, 1], td[keys.FLOW][:, 1])
-            torch.testing.assert_close(cands[:, j], out.flow)
+    _assert_candidates_equal_steps(net, td)
 
 
 def test_a_flow_head_that_does_not_exist_is_refused_by_name():
