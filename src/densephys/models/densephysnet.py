@@ -664,6 +664,15 @@ def _norm_layer(channels: int, norm: str = "batch", groups: int = 8) -> nn.Modul
     return nn.BatchNorm2d(channels)
 
 
+@torch.no_grad()
+def _start_as_nearest(conv: nn.Conv2d, cells: int) -> None:
+    """Make a sub-pixel head's ``cells`` outputs per flow channel copies of its first, so that it starts
+    as nearest-neighbour upsampling (nothing to do for ``cells == 1``)."""
+    if cells > 1:
+        conv.weight.copy_(conv.weight[::cells].repeat_interleave(cells, 0))
+        conv.bias.copy_(conv.bias[::cells].repeat_interleave(cells, 0))
+
+
 def _conv_stack(
     widths: tuple[int, ...],
     kernels: tuple[int, ...],
@@ -940,11 +949,7 @@ class DensePhysNet(TensorDictModuleBase):
         self.motion_predictor = _conv_stack(
             widths, (3,) * (len(widths) - 1), norm=cfg.norm, groups=cfg.norm_groups
         )
-        if cfg.flow_cells > 1:  # the sub-pixel head starts as nearest-neighbour upsampling
-            last = self.motion_predictor[-1]
-            with torch.no_grad():
-                last.weight.copy_(last.weight[::cfg.flow_cells].repeat_interleave(cfg.flow_cells, 0))
-                last.bias.copy_(last.bias[::cfg.flow_cells].repeat_interleave(cfg.flow_cells, 0))
+        _start_as_nearest(self.motion_predictor[-1], cfg.flow_cells)
         if cfg.channels_last:
             self.to(memory_format=torch.channels_last)
 
