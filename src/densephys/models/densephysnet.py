@@ -247,7 +247,7 @@ class DensePhysNetConfig:
             give ``2 * downsample**2`` channels, one per input pixel of each cell, placed by
             ``pixel_shuffle``, so the flow can change sharply at an object's outline. Measured on the
             cpu data (64x64 flow, 32x32 cells): even the best 32x32 flow, upsampled bilinearly, keeps
-            0.078 of zero flow's squared error, about half the trained default's loss (~0.17), nearly
+            0.079 of zero flow's squared error, about half the trained default's (0.146-0.157), nearly
             all of it in the ring about the outlines. It starts as nearest-neighbour upsampling (the
             sub-pixel weights are copies of each other). The memory moves by the cells' mean flow.
         evidence_confidence: how the ``"evidence"`` memory weighs each step (not in the paper):
@@ -1382,12 +1382,13 @@ class DensePhysNet(TensorDictModuleBase):
             d = self.config.downsample
             fine = F.pixel_shuffle(flow_feat, d)  # [N, 2, H' d, W' d]
             flow_feat = F.avg_pool2d(fine, d)
-            flow = fine[..., :h, :w] * fine.new_tensor([w / wf, h / hf]).view(1, 2, 1, 1)
+            flow = fine[..., :h, :w]
         elif (hf, wf) != (h, w):
             flow = F.interpolate(flow_feat, size=(h, w), mode="bilinear", align_corners=False)
-            flow = flow * flow.new_tensor([w / wf, h / hf]).view(1, 2, 1, 1)  # [N, 2, H, W] input pixels
         else:
             flow = flow_feat
+        if (hf, wf) != (h, w):  # feature pixels -> input pixels: [N, 2, H, W]
+            flow = flow * flow.new_tensor([w / wf, h / hf]).view(1, 2, 1, 1)
         return r_a, flow_feat, flow
 
     # ---- tensordict forward ---------------------------------------------------------------
