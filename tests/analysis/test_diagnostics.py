@@ -178,6 +178,31 @@ def test_evidence_share_of_the_uniform_memory_is_the_plain_means():
         assert share[region] == pytest.approx(share["plain_mean"], abs=1e-5)
         assert share["confidence"][region] == pytest.approx([1.0] * T)
 
+def test_evidence_share_by_kind_counts_only_the_channels_a_step_feeds():
+    """evidence_by_kind with every interaction a collision: after the first step only the second half
+    of the channels takes evidence, so the channel-averaged share is half the plain mean's and the
+    confidence half of 1 (uniform)."""
+    from densephys.actions import COLLIDE, NUM_TYPES, PUSH_INDICES
+    from densephys.analysis.diagnostics import evidence_share_by_region
+
+    torch.manual_seed(0)
+    net = DensePhysNet(dataclasses.replace(CFG, memory="evidence", evidence_confidence="uniform", push_input=True,
+                                           evidence_by_kind=True)).eval()
+    with torch.no_grad():
+        last = [m for m in net.motion_predictor.modules() if isinstance(m, torch.nn.Conv2d)][-1]
+        last.weight.zero_()
+        if last.bias is not None:
+            last.bias.zero_()
+    seq = _sequences()
+    action = torch.zeros_like(seq.action)
+    action[..., PUSH_INDICES[:NUM_TYPES][COLLIDE]] = 1.0
+    share = evidence_share_by_region(net, dataclasses.replace(seq, action=action), batch_size=2)
+    expected = [1.0] + [0.5 / (t + 1) for t in range(1, T)]
+    for region in ("object", "background"):
+        assert share[region] == pytest.approx(expected, abs=1e-5)
+        assert share["confidence"][region] == pytest.approx([1.0] + [0.5] * (T - 1))
+
+
 def _moving_square(shift: int = 2) -> Sequences:
     """One 6x6 square per sequence moving ``shift`` input pixels right per step, with the observed
     flow of each step (the motion into it) on the square's previous position."""

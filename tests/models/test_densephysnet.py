@@ -532,6 +532,85 @@ def test_uniform_evidence_memory_is_the_plain_mean_of_the_evidence_and_has_no_co
     assert flops_per_frame(learned, H, W) - flops_per_frame(cfg, H, W) == c * c * (H // 2) * (W // 2)
 
 
+def _kind_vectors(kinds: list[int]) -> torch.Tensor:
+    """``[2, len(kinds), ACTION_VECTOR_DIM]`` action vectors of the given interaction types (the rest zeros)."""
+    from densephys.actions import NUM_TYPES, PUSH_INDICES
+
+    vec = torch.zeros(2, len(kinds), ACTION_VECTOR_DIM)
+    for t, kind in enumerate(kinds):
+        vec[:, t, PUSH_INDICES[:NUM_TYPES][kind]] = 1.0
+    return vec
+
+
+def test_evidence_by_kind_feeds_each_half_only_after_its_kind(monkeypatch):
+    """evidence_by_kind: the first step feeds both halves; after a slide (the action of step 0) only
+    the first half takes step 1's evidence, after a collision (step 1's action) only the second half
+    takes step 2's; each half is the confidence-weighted mean of the steps it took, W their count."""
+    import densephys.models.densephysnet as dpn
+    from densephys.actions import COLLIDE, SLIDE
+
+    monkeypatch.setattr(dpn, "forward_splat", lambda features, flow: features)
+    cfg = dataclasses.replace(TINY, memory="evidence", evidence_by_kind=True, evidence_confidence="uniform",
+                              downsample=2, norm="group", push_input=True)
+    net = DensePhysNet(cfg).eval()
+    c, half = cfg.channels, cfg.channels // 2
+    evidence = [torch.randn(2, c, H // 2, W // 2) for _ in range(3)]
+    calls = iter(evidence)
+    monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: next(calls))
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    td[keys.ACTION_VECTOR] = _kind_vectors([SLIDE, COLLIDE, SLIDE])
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        out = net(td)
+    e0, e1, e2 = evidence
+    push = [e0, (e0 + e1) / 2, (e0 + e1) / 2]  # the first half: steps 0 and 1
+    struck = [e0, e0, (e0 + e2) / 2]  # the second half: steps 0 and 2
+    counts = [(1, 1), (2, 1), (2, 2)]
+    for t in range(3):
+        torch.testing.assert_close(out[keys.R_P][:, t, :half], push[t][:, :half])
+        torch.testing.assert_close(out[keys.R_P][:, t, half:], struck[t][:, half:])
+        weight = out[keys.NEXT, keys.MODEL_STATE][:, t, c:2 * c]
+        torch.testing.assert_close(weight[:, :half], torch.full_like(weight[:, :half], float(counts[t][0])))
+        torch.testing.assert_close(weight[:, half:], torch.full_like(weight[:, half:], float(counts[t][1])))
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_evidence_by_kind_step_mode_equals_sequence_mode(train):
+    from densephys.actions import COLLIDE, SLIDE, SLOW_PUSH
+
+    net = _make_net(dataclasses.replace(TINY, memory="evidence", evidence_by_kind=True, downsample=2,
+                                        observed_flow=True, push_input=True))
+    net.train(train)
+    td = _inputs((2, 4))
+    td[keys.IS_INIT][:, 0] = True
+    td[keys.ACTION_VECTOR] = _kind_vectors([SLIDE, COLLIDE, SLOW_PUSH, COLLIDE])
+    net_seq = copy.deepcopy(net)
+    with net_seq.set_recurrent_mode(True):
+        seq = net_seq(td.clone())
+    ref = _run_steps(net, td)
+    for k in OUT_FIELDS:
+        torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
+    # the kind matters: the same inputs with every action a slide give another R_p from step 2 on
+    td2 = td.clone()
+    td2[keys.ACTION_VECTOR] = _kind_vectors([SLIDE] * 4)
+    with copy.deepcopy(net).set_recurrent_mode(True) as other:
+        alt = other(td2)
+    torch.testing.assert_close(alt[keys.R_P][:, :2], seq[keys.R_P][:, :2])
+    assert not torch.allclose(alt[keys.R_P][:, 2], seq[keys.R_P][:, 2])
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"memory": "warp_mean", "push_input": True}, "evidence_by_kind=True splits .* got memory='warp_mean'"),
+    ({"memory": "evidence"}, "evidence_by_kind=True splits .* push_input=False, previous_action=False"),
+    ({"memory": "evidence", "push_input": True, "channels": 7}, "evidence_by_kind=True splits .* channels=7"),
+])
+def test_evidence_by_kind_is_validated(changes, match):
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(TINY, evidence_by_kind=True, **changes)
+    with pytest.raises(ValueError, match="evidence_by_kind must be a bool, got 'yes'"):
+        dataclasses.replace(TINY, memory="evidence", push_input=True, evidence_by_kind="yes")
+
+
 @pytest.mark.parametrize("changes, match", [
     ({"memory": "evidence", "evidence_confidence": "equal"}, "evidence_confidence must be 'learned' or 'uniform'"),
     ({"memory": "warp", "evidence_confidence": "uniform"}, "needs memory='evidence'"),

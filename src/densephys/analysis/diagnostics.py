@@ -104,7 +104,8 @@ def gate_by_region(model, data: Sequences, batch_size: int = 50, slot: int | Non
 
 def _confidences(model, td) -> tuple[list[torch.Tensor], list]:
     """The ``"evidence"`` memory's confidence ``c_t`` of every step of ``td`` (ones with
-    ``evidence_confidence="uniform"``) and the state each step read."""
+    ``evidence_confidence="uniform"``; times the step's channel mask with ``evidence_by_kind``) and
+    the state each step read."""
     from densephys.models.densephysnet import _MIN_CONFIDENCE
 
     logits: list[torch.Tensor] = []
@@ -117,8 +118,13 @@ def _confidences(model, td) -> tuple[list[torch.Tensor], list]:
             hook.remove()
     if hook is None:  # evidence_confidence="uniform": every step weighs 1
         c = model.config.channels
-        return [torch.ones_like(out.next_state[:, :c].float()) for out in outs], states
-    return [F.softplus(logit.float()) + _MIN_CONFIDENCE for logit in logits], states
+        confs = [torch.ones_like(out.next_state[:, :c].float()) for out in outs]
+    else:
+        confs = [F.softplus(logit.float()) + _MIN_CONFIDENCE for logit in logits]
+    if model.config.evidence_by_kind:  # the channels this step's kind does not feed weigh 0
+        confs = [conf if state is None else conf * model.evidence_mask(model.carried_action(state.float()))
+                 for conf, state in zip(confs, states)]
+    return confs, states
 
 
 @torch.no_grad()

@@ -100,7 +100,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from densephys import keys
-from densephys.actions import ACTION_VECTOR_DIM, PUSH_INDICES
+from densephys.actions import ACTION_VECTOR_DIM, COLLIDE, NUM_TYPES, PUSH_INDICES
 
 __all__ = [
     "DensePhysNet",
@@ -256,6 +256,14 @@ class DensePhysNetConfig:
             evidence where the weight has followed the objects. The learned confidence grows ~6x
             over nine steps on the objects (``python -m densephys.diagnose``), so the last steps
             dominate; the uniform one cannot weigh a step more than another.
+        evidence_by_kind: the ``"evidence"`` memory's channels in two halves (not in the paper):
+            the first half takes evidence only after a push (slide or slow push), the second only
+            after a collision; the first step of a sequence (no interaction yet) feeds both. A
+            slide's length given its speed tells the friction and is held in one step; a plain or
+            growing-confidence mean over all the steps dilutes it with the collisions' (the
+            ``uni`` and ``obs`` levers traded friction for mass, docs/notebook.md). Reads the last
+            action's type from the state, so it needs ``push_input`` or ``previous_action``, and
+            an even number of channels.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -309,6 +317,7 @@ class DensePhysNetConfig:
     push_input: bool = False
     memory_motion: Literal["predicted", "observed"] = "predicted"
     evidence_confidence: Literal["learned", "uniform"] = "learned"
+    evidence_by_kind: bool = False
     predictor_view: bool = False
     predictor_depth: bool = False
     flow_head: Literal["bilinear", "subpixel"] = "bilinear"
@@ -392,7 +401,7 @@ class DensePhysNetConfig:
                     or not math.isfinite(value) or value < 0):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a finite number >= 0, got {value!r}")
         for name in ("previous_depth", "observed_flow", "observed_length", "expected_flow", "previous_action", "push_input",
-                     "predictor_view", "predictor_depth", "gate_reads_memory"):
+                     "predictor_view", "predictor_depth", "gate_reads_memory", "evidence_by_kind"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.push_input and self.action_dim != ACTION_VECTOR_DIM:
@@ -421,6 +430,12 @@ class DensePhysNetConfig:
         if self.evidence_confidence == "uniform" and self.memory != "evidence":
             raise ValueError("DensePhysNetConfig.evidence_confidence='uniform' weighs the evidence memory's steps: "
                              f"it needs memory='evidence', got memory={self.memory!r}")
+        if self.evidence_by_kind and (self.memory != "evidence" or not self.carries_action or self.channels % 2):
+            raise ValueError(
+                "DensePhysNetConfig.evidence_by_kind=True splits the evidence memory's channels by the last "
+                "interaction's kind: it needs memory='evidence', push_input or previous_action (the last action "
+                f"in the state) and an even channels, got memory={self.memory!r}, push_input={self.push_input!r}, "
+                f"previous_action={self.previous_action!r}, channels={self.channels!r}")
         if self.observed_length and not self.observed_flow:
             raise ValueError("DensePhysNetConfig.observed_length=True is the length of the observed motion: it needs "
                              "observed_flow=True, got observed_flow=False")
@@ -1291,10 +1306,7 @@ class DensePhysNet(TensorDictModuleBase):
         memory, inputs = state[:, :c], [x]
         if cfg.memory_motion == "observed" and observed_flow is not None:  # this step's observed motion moves it
             memory = forward_splat(memory, feature_flow(observed_flow.to(p.device), memory.shape[-2:])).to(state.dtype)
-        carried = None  # [N, action_dim] the last action, carried after the other parts of the state
-        if cfg.carries_action:
-            at = c + d2 * (int(cfg.previous_depth) + 2 * int(cfg.expected_flow))
-            carried = state[:, at:at + cfg.action_dim, 0, 0]
+        carried = self.carried_action(state)  # [N, action_dim] the last action, or None
         if cfg.previous_depth:
             inputs.append(F.pixel_shuffle(state[:, c:c + d2], cfg.downsample).to(x.dtype))  # [N, 1, H, W]
             c += d2
@@ -1319,13 +1331,36 @@ class DensePhysNet(TensorDictModuleBase):
             r_v = r_v * (1 + gamma[:, :, None, None]) + beta[:, :, None, None]
         if cfg.memory != "evidence":
             return r_v, self.aggregator(r_v, memory), x, memory
-        mean, state = self._accumulate(r_v, memory)
+        mean, state = self._accumulate(r_v, memory, self.evidence_mask(carried))
         return r_v, mean, x, state
 
-    def _accumulate(self, r_v: torch.Tensor, memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def carried_action(self, state: torch.Tensor) -> torch.Tensor | None:
+        """``[N, action_dim]`` the last action, as the state ``[N, *state_shape]`` carries it
+        (``previous_action`` or ``push_input``; zeros at a sequence start), or None."""
+        cfg = self.config
+        if not cfg.carries_action:
+            return None
+        at = self.memory_channels + cfg.downsample**2 * (int(cfg.previous_depth) + 2 * int(cfg.expected_flow))
+        return state[:, at:at + cfg.action_dim, 0, 0]
+
+    def evidence_mask(self, carried: torch.Tensor | None) -> torch.Tensor | None:
+        """``evidence_by_kind``: ``[N, C, 1, 1]`` 1 on the channels that take this step's evidence
+        (the first half after a push, the second after a collision, both when no interaction
+        came before), 0 on the others; None without ``evidence_by_kind``."""
+        if not self.config.evidence_by_kind:
+            return None
+        kind = carried[:, list(PUSH_INDICES[:NUM_TYPES])].float()  # [N, types] the one-hot type
+        collide = kind[:, COLLIDE]
+        none = 1 - kind.sum(1)  # no interaction yet
+        half = self.config.channels // 2
+        mask = torch.cat([(1 - collide).unsqueeze(1).expand(-1, half), (collide + none).unsqueeze(1).expand(-1, half)], 1)
+        return mask.clamp(0, 1)[:, :, None, None]
+
+    def _accumulate(self, r_v: torch.Tensor, memory: torch.Tensor,
+                    mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """The ``"evidence"`` memory's update: this step's evidence, weighed by its confidence (1 with
-        ``evidence_confidence="uniform"``), into the mean ``A`` and weight ``W`` of ``memory``
-        ``[N, 2C, H', W']``; returns ``(R_p = A_t, [A_t, W_t])``."""
+        ``evidence_confidence="uniform"``; times ``mask``, :meth:`evidence_mask`), into the mean ``A``
+        and weight ``W`` of ``memory`` ``[N, 2C, H', W']``; returns ``(R_p = A_t, [A_t, W_t])``."""
         c = self.config.channels
         mean, weight = memory[:, :c], memory[:, c:2 * c].clamp_min(0)
         evidence = self.aggregator(r_v, torch.cat([mean, torch.log1p(weight)], 1))
@@ -1333,8 +1368,11 @@ class DensePhysNet(TensorDictModuleBase):
             conf = torch.ones_like(evidence)
         else:
             conf = F.softplus(self.confidence(evidence)) + _MIN_CONFIDENCE
+        if mask is not None:
+            conf = conf * mask.to(conf.dtype)
         weight = weight + conf
-        mean = mean + conf / weight * (evidence - mean)
+        # a cell no step has fed yet (weight 0, masked) keeps its mean: 0 / eps, not 0 / 0
+        mean = mean + conf / weight.clamp_min(_MIN_CONFIDENCE) * (evidence - mean)
         return mean, torch.cat([mean, weight], 1)
 
     def _observed_motion(self, flow, reset, x, expected=None) -> list[torch.Tensor]:
