@@ -160,20 +160,25 @@ def test_evidence_share_of_a_memory_that_weighs_every_step_alike_is_the_plain_me
 
 
 
-def test_evidence_share_of_the_uniform_memory_is_the_plain_means():
-    """evidence_confidence="uniform" has no confidence layer to read: every step weighs 1, so with no
-    predicted motion the share is the plain mean's and the confidence 1 on every cell."""
-    from densephys.analysis.diagnostics import evidence_share_by_region
-
+def _still_uniform_net(**changes) -> DensePhysNet:
+    """An evidence memory of uniform confidence whose predicted flow is zero (its last conv zeroed), so nothing moves."""
     torch.manual_seed(0)
-    net = DensePhysNet(dataclasses.replace(CFG, memory="evidence", evidence_confidence="uniform",
-                                           push_input=True)).eval()
+    net = DensePhysNet(dataclasses.replace(CFG, memory="evidence", evidence_confidence="uniform", push_input=True,
+                                           **changes)).eval()
     with torch.no_grad():
         last = [m for m in net.motion_predictor.modules() if isinstance(m, torch.nn.Conv2d)][-1]
         last.weight.zero_()
         if last.bias is not None:
             last.bias.zero_()
-    share = evidence_share_by_region(net, _sequences(), batch_size=2)
+    return net
+
+
+def test_evidence_share_of_the_uniform_memory_is_the_plain_means():
+    """evidence_confidence="uniform" has no confidence layer to read: every step weighs 1, so with no
+    predicted motion the share is the plain mean's and the confidence 1 on every cell."""
+    from densephys.analysis.diagnostics import evidence_share_by_region
+
+    share = evidence_share_by_region(_still_uniform_net(), _sequences(), batch_size=2)
     for region in ("object", "background"):
         assert share[region] == pytest.approx(share["plain_mean"], abs=1e-5)
         assert share["confidence"][region] == pytest.approx([1.0] * T)
@@ -185,14 +190,7 @@ def test_evidence_share_by_kind_counts_only_the_channels_a_step_feeds():
     from densephys.actions import COLLIDE, NUM_TYPES, PUSH_INDICES
     from densephys.analysis.diagnostics import evidence_share_by_region
 
-    torch.manual_seed(0)
-    net = DensePhysNet(dataclasses.replace(CFG, memory="evidence", evidence_confidence="uniform", push_input=True,
-                                           evidence_by_kind=True)).eval()
-    with torch.no_grad():
-        last = [m for m in net.motion_predictor.modules() if isinstance(m, torch.nn.Conv2d)][-1]
-        last.weight.zero_()
-        if last.bias is not None:
-            last.bias.zero_()
+    net = _still_uniform_net(evidence_by_kind=True)
     seq = _sequences()
     action = torch.zeros_like(seq.action)
     action[..., PUSH_INDICES[:NUM_TYPES][COLLIDE]] = 1.0

@@ -584,17 +584,14 @@ def test_evidence_by_kind_step_mode_equals_sequence_mode(train):
     td = _inputs((2, 4))
     td[keys.IS_INIT][:, 0] = True
     td[keys.ACTION_VECTOR] = _kind_vectors([SLIDE, COLLIDE, SLOW_PUSH, COLLIDE])
-    net_seq = copy.deepcopy(net)
-    with net_seq.set_recurrent_mode(True):
-        seq = net_seq(td.clone())
-    ref = _run_steps(net, td)
-    for k in OUT_FIELDS:
-        torch.testing.assert_close(seq[k], ref[k], msg=lambda m, k=k: f"{k}: {m}")
+    _assert_sequence_equals_steps(net, td)
     # the kind matters: the same inputs with every action a slide give another R_p from step 2 on
     td2 = td.clone()
     td2[keys.ACTION_VECTOR] = _kind_vectors([SLIDE] * 4)
-    with copy.deepcopy(net).set_recurrent_mode(True) as other:
+    with torch.no_grad(), copy.deepcopy(net).eval().set_recurrent_mode(True) as other:
         alt = other(td2)
+    with torch.no_grad(), copy.deepcopy(net).eval().set_recurrent_mode(True) as same:
+        seq = same(td.clone())
     torch.testing.assert_close(alt[keys.R_P][:, :2], seq[keys.R_P][:, :2])
     assert not torch.allclose(alt[keys.R_P][:, 2], seq[keys.R_P][:, 2])
 
