@@ -542,18 +542,21 @@ def _kind_vectors(kinds: list[int]) -> torch.Tensor:
     return vec
 
 
-def test_evidence_by_kind_feeds_each_half_only_after_its_kind(monkeypatch):
+@pytest.mark.parametrize("shared", [0, 2])
+def test_evidence_by_kind_feeds_each_half_only_after_its_kind(monkeypatch, shared):
     """evidence_by_kind: the first step feeds both halves; after a slide (the action of step 0) only
     the first half takes step 1's evidence, after a collision (step 1's action) only the second half
-    takes step 2's; each half is the confidence-weighted mean of the steps it took, W their count."""
+    takes step 2's; each half is the confidence-weighted mean of the steps it took, W their count.
+    The ``evidence_shared_channels`` first channels take every step."""
     import densephys.models.densephysnet as dpn
     from densephys.actions import COLLIDE, SLIDE
 
     monkeypatch.setattr(dpn, "forward_splat", lambda features, flow: features)
-    cfg = dataclasses.replace(TINY, memory="evidence", evidence_by_kind=True, evidence_confidence="uniform",
-                              downsample=2, norm="group", push_input=True)
+    cfg = dataclasses.replace(TINY, memory="evidence", evidence_by_kind=True, evidence_shared_channels=shared,
+                              evidence_confidence="uniform", downsample=2, norm="group", push_input=True)
     net = DensePhysNet(cfg).eval()
-    c, half = cfg.channels, cfg.channels // 2
+    c = cfg.channels
+    parts = (slice(0, shared), slice(shared, shared + (c - shared) // 2), slice(shared + (c - shared) // 2, c))
     evidence = [torch.randn(2, c, H // 2, W // 2) for _ in range(3)]
     calls = iter(evidence)
     monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: next(calls))
@@ -563,15 +566,17 @@ def test_evidence_by_kind_feeds_each_half_only_after_its_kind(monkeypatch):
     with torch.no_grad(), net.set_recurrent_mode(True):
         out = net(td)
     e0, e1, e2 = evidence
-    push = [e0, (e0 + e1) / 2, (e0 + e1) / 2]  # the first half: steps 0 and 1
-    struck = [e0, e0, (e0 + e2) / 2]  # the second half: steps 0 and 2
-    counts = [(1, 1), (2, 1), (2, 2)]
-    for t in range(3):
-        torch.testing.assert_close(out[keys.R_P][:, t, :half], push[t][:, :half])
-        torch.testing.assert_close(out[keys.R_P][:, t, half:], struck[t][:, half:])
-        weight = out[keys.NEXT, keys.MODEL_STATE][:, t, c:2 * c]
-        torch.testing.assert_close(weight[:, :half], torch.full_like(weight[:, :half], float(counts[t][0])))
-        torch.testing.assert_close(weight[:, half:], torch.full_like(weight[:, half:], float(counts[t][1])))
+    means = {  # per part: the mean at steps 0, 1, 2 and the count of the steps fed
+        0: ([e0, (e0 + e1) / 2, (e0 + e1 + e2) / 3], [1, 2, 3]),  # shared: every step
+        1: ([e0, (e0 + e1) / 2, (e0 + e1) / 2], [1, 2, 2]),  # after a push: steps 0 and 1
+        2: ([e0, e0, (e0 + e2) / 2], [1, 1, 2]),  # after a collision: steps 0 and 2
+    }
+    for part, (mean, count) in means.items():
+        ch = parts[part]
+        for t in range(3):
+            torch.testing.assert_close(out[keys.R_P][:, t, ch], mean[t][:, ch])
+            weight = out[keys.NEXT, keys.MODEL_STATE][:, t, c:2 * c][:, ch]
+            torch.testing.assert_close(weight, torch.full_like(weight, float(count[t])))
 
 
 @pytest.mark.parametrize("train", [False, True])
@@ -600,12 +605,18 @@ def test_evidence_by_kind_step_mode_equals_sequence_mode(train):
     ({"memory": "warp_mean", "push_input": True}, "evidence_by_kind=True splits .* got memory='warp_mean'"),
     ({"memory": "evidence"}, "evidence_by_kind=True splits .* push_input=False, previous_action=False"),
     ({"memory": "evidence", "push_input": True, "channels": 7}, "evidence_by_kind=True splits .* channels=7"),
+    ({"memory": "evidence", "push_input": True, "evidence_shared_channels": 3},
+     "even number of split channels .* evidence_shared_channels=3"),
+    ({"memory": "evidence", "push_input": True, "evidence_shared_channels": 8},
+     r"evidence_shared_channels must be an int in \[0, channels=8\), got 8"),
 ])
 def test_evidence_by_kind_is_validated(changes, match):
     with pytest.raises(ValueError, match=match):
         dataclasses.replace(TINY, evidence_by_kind=True, **changes)
     with pytest.raises(ValueError, match="evidence_by_kind must be a bool, got 'yes'"):
         dataclasses.replace(TINY, memory="evidence", push_input=True, evidence_by_kind="yes")
+    with pytest.raises(ValueError, match="evidence_shared_channels=2 .* needs evidence_by_kind=True"):
+        dataclasses.replace(TINY, memory="evidence", push_input=True, evidence_shared_channels=2)
 
 
 @pytest.mark.parametrize("changes, match", [

@@ -263,7 +263,10 @@ class DensePhysNetConfig:
             growing-confidence mean over all the steps dilutes it with the collisions' (the
             ``uni`` and ``obs`` levers traded friction for mass, docs/notebook.md). Reads the last
             action's type from the state, so it needs ``push_input`` or ``previous_action``, and
-            an even number of channels.
+            an even number of split channels.
+        evidence_shared_channels: with ``evidence_by_kind``, this many of the first channels are fed
+            at every step as without it, and only the others are split in halves by kind (0:
+            all of them are split).
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -318,6 +321,7 @@ class DensePhysNetConfig:
     memory_motion: Literal["predicted", "observed"] = "predicted"
     evidence_confidence: Literal["learned", "uniform"] = "learned"
     evidence_by_kind: bool = False
+    evidence_shared_channels: int = 0
     predictor_view: bool = False
     predictor_depth: bool = False
     flow_head: Literal["bilinear", "subpixel"] = "bilinear"
@@ -430,12 +434,7 @@ class DensePhysNetConfig:
         if self.evidence_confidence == "uniform" and self.memory != "evidence":
             raise ValueError("DensePhysNetConfig.evidence_confidence='uniform' weighs the evidence memory's steps: "
                              f"it needs memory='evidence', got memory={self.memory!r}")
-        if self.evidence_by_kind and (self.memory != "evidence" or not self.carries_action or self.channels % 2):
-            raise ValueError(
-                "DensePhysNetConfig.evidence_by_kind=True splits the evidence memory's channels by the last "
-                "interaction's kind: it needs memory='evidence', push_input or previous_action (the last action "
-                f"in the state) and an even channels, got memory={self.memory!r}, push_input={self.push_input!r}, "
-                f"previous_action={self.previous_action!r}, channels={self.channels!r}")
+        self._check_evidence_by_kind()
         if self.observed_length and not self.observed_flow:
             raise ValueError("DensePhysNetConfig.observed_length=True is the length of the observed motion: it needs "
                              "observed_flow=True, got observed_flow=False")
@@ -448,6 +447,23 @@ class DensePhysNetConfig:
             raise ValueError(
                 f"DensePhysNetConfig.channels_last must be a bool, got {self.channels_last!r}"
             )
+
+    def _check_evidence_by_kind(self) -> None:
+        shared = self.evidence_shared_channels
+        if isinstance(shared, bool) or not isinstance(shared, int) or not 0 <= shared < self.channels:
+            raise ValueError(f"DensePhysNetConfig.evidence_shared_channels must be an int in [0, channels="
+                             f"{self.channels}), got {shared!r}")
+        if shared and not self.evidence_by_kind:
+            raise ValueError(f"DensePhysNetConfig.evidence_shared_channels={shared} keeps channels out of "
+                             "evidence_by_kind's split: it needs evidence_by_kind=True")
+        if self.evidence_by_kind and (self.memory != "evidence" or not self.carries_action
+                                      or (self.channels - shared) % 2):
+            raise ValueError(
+                "DensePhysNetConfig.evidence_by_kind=True splits the evidence memory's channels by the last "
+                "interaction's kind: it needs memory='evidence', push_input or previous_action (the last action "
+                f"in the state) and an even number of split channels (channels - evidence_shared_channels), got "
+                f"memory={self.memory!r}, push_input={self.push_input!r}, previous_action={self.previous_action!r}, "
+                f"channels={self.channels!r}, evidence_shared_channels={shared!r}")
 
     def feature_size(self, height: int | None = None, width: int | None = None) -> tuple[int, int]:
         """Feature-map size ``(H', W')`` for an image of ``height x width`` (default: image_size)."""
@@ -1345,15 +1361,19 @@ class DensePhysNet(TensorDictModuleBase):
 
     def evidence_mask(self, carried: torch.Tensor | None) -> torch.Tensor | None:
         """``evidence_by_kind``: ``[N, C, 1, 1]`` 1 on the channels that take this step's evidence
-        (the first half after a push, the second after a collision, both when no interaction
-        came before), 0 on the others; None without ``evidence_by_kind``."""
-        if not self.config.evidence_by_kind:
+        (the ``evidence_shared_channels`` first at every step; of the others, the first half after a
+        push, the second after a collision, both when no interaction came before), 0 on the
+        others; None without ``evidence_by_kind``."""
+        cfg = self.config
+        if not cfg.evidence_by_kind:
             return None
         kind = carried[:, list(PUSH_INDICES[:NUM_TYPES])].float()  # [N, types] the one-hot type
         collide = kind[:, COLLIDE]
         none = 1 - kind.sum(1)  # no interaction yet
-        half = self.config.channels // 2
-        mask = torch.cat([(1 - collide).unsqueeze(1).expand(-1, half), (collide + none).unsqueeze(1).expand(-1, half)], 1)
+        shared, half = cfg.evidence_shared_channels, (cfg.channels - cfg.evidence_shared_channels) // 2
+        mask = torch.cat([torch.ones_like(collide).unsqueeze(1).expand(-1, shared),
+                          (1 - collide).unsqueeze(1).expand(-1, half),
+                          (collide + none).unsqueeze(1).expand(-1, half)], 1)
         return mask.clamp(0, 1)[:, :, None, None]
 
     def _accumulate(self, r_v: torch.Tensor, memory: torch.Tensor,
