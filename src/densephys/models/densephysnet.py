@@ -258,12 +258,12 @@ class DensePhysNetConfig:
             dominate; the uniform one cannot weigh a step more than another.
         evidence_by_kind: the ``"evidence"`` memory's channels in two halves (not in the paper):
             the first half takes evidence only after a push (slide or slow push), the second only
-            after a collision; the first step of a sequence (no interaction yet) feeds both. A
-            slide's length given its speed tells the friction and is held in one step; a plain or
-            growing-confidence mean over all the steps dilutes it with the collisions' (the
-            ``uni`` and ``obs`` levers traded friction for mass, docs/notebook.md). Reads the last
-            action's type from the state, so it needs ``push_input`` or ``previous_action``, and
-            an even number of split channels.
+            after a collision; the first step of a sequence (no interaction yet) feeds both. In the
+            default memory a slide overwrites the mass a collision showed (read 0.5-2.0 bins worse
+            after a slide). Measured at 2 seeds (docs/notebook.md, lever ``kind``): mass D_err
+            7.30 -> 6.60, friction 7.24 -> 7.69; not the default. Reads the last action's type from
+            the state, so it needs ``push_input`` or ``previous_action``, and an even number of
+            split channels.
         evidence_shared_channels: with ``evidence_by_kind``, this many of the first channels are fed
             at every step as without it, and only the others are split in halves by kind (0:
             all of them are split).
