@@ -579,12 +579,13 @@ def test_evidence_by_kind_feeds_each_half_only_after_its_kind(monkeypatch, share
             torch.testing.assert_close(weight, torch.full_like(weight, float(count[t])))
 
 
-@pytest.mark.parametrize("train", [False, True])
-def test_evidence_by_kind_step_mode_equals_sequence_mode(train):
+@pytest.mark.parametrize("train, split", [(False, {}), (True, {}),
+                                           (True, {"evidence_kinds": "speed", "evidence_shared_channels": 3})])
+def test_evidence_by_kind_step_mode_equals_sequence_mode(train, split):
     from densephys.actions import COLLIDE, SLIDE, SLOW_PUSH
 
     net = _make_net(dataclasses.replace(TINY, memory="evidence", evidence_by_kind=True, downsample=2,
-                                        observed_flow=True, push_input=True))
+                                        observed_flow=True, push_input=True, **split))
     net.train(train)
     td = _inputs((2, 4))
     td[keys.IS_INIT][:, 0] = True
@@ -606,7 +607,11 @@ def test_evidence_by_kind_step_mode_equals_sequence_mode(train):
     ({"memory": "evidence"}, "evidence_by_kind=True splits .* push_input=False, previous_action=False"),
     ({"memory": "evidence", "push_input": True, "channels": 7}, "evidence_by_kind=True splits .* channels=7"),
     ({"memory": "evidence", "push_input": True, "evidence_shared_channels": 3},
-     "even number of split channels .* evidence_shared_channels=3"),
+     r"divisible by 2 \(evidence_kinds='type'\).* evidence_shared_channels=3"),
+    ({"memory": "evidence", "push_input": True, "evidence_kinds": "speed"},
+     r"divisible by 5 \(evidence_kinds='speed'\).* channels=8, evidence_shared_channels=0"),
+    ({"memory": "evidence", "push_input": True, "evidence_kinds": "action"},
+     "evidence_kinds must be 'type' or 'speed', got 'action'"),
     ({"memory": "evidence", "push_input": True, "evidence_shared_channels": 8},
      r"evidence_shared_channels must be an int in \[0, channels=8\), got 8"),
 ])
@@ -617,6 +622,52 @@ def test_evidence_by_kind_is_validated(changes, match):
         dataclasses.replace(TINY, memory="evidence", push_input=True, evidence_by_kind="yes")
     with pytest.raises(ValueError, match="evidence_shared_channels=2 .* needs evidence_by_kind=True"):
         dataclasses.replace(TINY, memory="evidence", push_input=True, evidence_shared_channels=2)
+    with pytest.raises(ValueError, match="evidence_kinds='speed' .* needs evidence_by_kind=True"):
+        dataclasses.replace(TINY, memory="evidence", push_input=True, evidence_kinds="speed")
+
+
+def test_evidence_kinds_speed_feeds_each_slide_speed_and_the_collisions_apart(monkeypatch):
+    """evidence_kinds="speed" (8 channels, 3 shared: one channel per group): step 0 feeds every group;
+    a slide at speed s feeds only group s, a collision only the last group, a slow push only the
+    shared channels; each group is the mean of the steps it took."""
+    import densephys.models.densephysnet as dpn
+    from densephys.actions import COLLIDE, NUM_SPEEDS, NUM_TYPES, PUSH_INDICES, SLIDE, SLOW_PUSH
+
+    monkeypatch.setattr(dpn, "forward_splat", lambda features, flow: features)
+    cfg = dataclasses.replace(TINY, memory="evidence", evidence_by_kind=True, evidence_kinds="speed",
+                              evidence_shared_channels=3, evidence_confidence="uniform", downsample=2,
+                              norm="group", push_input=True)
+    net = DensePhysNet(cfg).eval()
+    c, steps = cfg.channels, 6
+    evidence = [torch.randn(2, c, H // 2, W // 2) for _ in range(steps)]
+    calls = iter(evidence)
+    monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: next(calls))
+    actions = [(SLIDE, 1), (COLLIDE, None), (SLIDE, 3), (SLOW_PUSH, None), (SLIDE, 1), (COLLIDE, None)]
+    vec = torch.zeros(2, steps, ACTION_VECTOR_DIM)
+    for t, (kind, speed) in enumerate(actions):
+        vec[:, t, PUSH_INDICES[kind]] = 1.0
+        if speed is not None:
+            vec[:, t, PUSH_INDICES[NUM_TYPES + speed]] = 1.0
+    td = _inputs((2, steps))
+    td[keys.IS_INIT][:, 0] = True
+    td[keys.ACTION_VECTOR] = vec
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        out = net(td)
+    # step t's evidence is fed after action t - 1: which steps each channel took, up to step 5
+    fed = {ch: [0] for ch in range(c)}
+    for t, (kind, speed) in enumerate(actions[:-1], start=1):
+        for ch in range(3):
+            fed[ch].append(t)  # shared
+        if kind == SLIDE:
+            fed[3 + speed].append(t)
+        elif kind == COLLIDE:
+            fed[3 + NUM_SPEEDS].append(t)
+    assert fed[3] == [0] and fed[4] == [0, 1, 5] and fed[6] == [0, 3] and fed[7] == [0, 2]
+    for ch, steps_fed in fed.items():
+        mean = torch.stack([evidence[t][:, ch] for t in steps_fed]).mean(0)
+        torch.testing.assert_close(out[keys.R_P][:, -1, ch], mean)
+        weight = out[keys.NEXT, keys.MODEL_STATE][:, -1, c + ch]
+        torch.testing.assert_close(weight, torch.full_like(weight, float(len(steps_fed))))
 
 
 @pytest.mark.parametrize("changes, match", [

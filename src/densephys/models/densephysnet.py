@@ -100,7 +100,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from densephys import keys
-from densephys.actions import ACTION_VECTOR_DIM, COLLIDE, NUM_TYPES, PUSH_INDICES
+from densephys.actions import ACTION_VECTOR_DIM, COLLIDE, NUM_SPEEDS, NUM_TYPES, PUSH_INDICES
 
 __all__ = [
     "DensePhysNet",
@@ -267,6 +267,13 @@ class DensePhysNetConfig:
         evidence_shared_channels: with ``evidence_by_kind``, this many of the first channels are fed
             at every step as without it, and only the others are split in halves by kind (0:
             all of them are split).
+        evidence_kinds: with ``evidence_by_kind``, what a kind is: ``"type"`` (two groups, pushes and
+            collisions) or ``"speed"`` (``NUM_SPEEDS + 1`` groups: the slides at each speed, and
+            the collisions; a slow push, which has no speed, feeds only the shared channels). With
+            ``"speed"`` the split channels hold what the exact-motion oracle reads, each kind's
+            motion apart: pooling the slides' speeds costs the oracle 2.0 friction bins
+            (``python -m densephys.oracle``, speed-blind row). Needs ``channels -
+            evidence_shared_channels`` divisible by the number of groups.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -322,6 +329,7 @@ class DensePhysNetConfig:
     evidence_confidence: Literal["learned", "uniform"] = "learned"
     evidence_by_kind: bool = False
     evidence_shared_channels: int = 0
+    evidence_kinds: Literal["type", "speed"] = "type"
     predictor_view: bool = False
     predictor_depth: bool = False
     flow_head: Literal["bilinear", "subpixel"] = "bilinear"
@@ -448,22 +456,32 @@ class DensePhysNetConfig:
                 f"DensePhysNetConfig.channels_last must be a bool, got {self.channels_last!r}"
             )
 
+    @property
+    def evidence_groups(self) -> int:
+        """How many groups ``evidence_by_kind`` splits the non-shared channels into."""
+        return NUM_SPEEDS + 1 if self.evidence_kinds == "speed" else 2
+
     def _check_evidence_by_kind(self) -> None:
         shared = self.evidence_shared_channels
         if isinstance(shared, bool) or not isinstance(shared, int) or not 0 <= shared < self.channels:
             raise ValueError(f"DensePhysNetConfig.evidence_shared_channels must be an int in [0, channels="
                              f"{self.channels}), got {shared!r}")
-        if shared and not self.evidence_by_kind:
-            raise ValueError(f"DensePhysNetConfig.evidence_shared_channels={shared} keeps channels out of "
-                             "evidence_by_kind's split: it needs evidence_by_kind=True")
+        if self.evidence_kinds not in ("type", "speed"):
+            raise ValueError(f"DensePhysNetConfig.evidence_kinds must be 'type' or 'speed', got {self.evidence_kinds!r}")
+        for name, off in (("evidence_shared_channels", 0), ("evidence_kinds", "type")):
+            if getattr(self, name) != off and not self.evidence_by_kind:
+                raise ValueError(f"DensePhysNetConfig.{name}={getattr(self, name)!r} shapes evidence_by_kind's "
+                                 "split: it needs evidence_by_kind=True")
+        groups = self.evidence_groups
         if self.evidence_by_kind and (self.memory != "evidence" or not self.carries_action
-                                      or (self.channels - shared) % 2):
+                                      or (self.channels - shared) % groups):
             raise ValueError(
                 "DensePhysNetConfig.evidence_by_kind=True splits the evidence memory's channels by the last "
                 "interaction's kind: it needs memory='evidence', push_input or previous_action (the last action "
-                f"in the state) and an even number of split channels (channels - evidence_shared_channels), got "
-                f"memory={self.memory!r}, push_input={self.push_input!r}, previous_action={self.previous_action!r}, "
-                f"channels={self.channels!r}, evidence_shared_channels={shared!r}")
+                f"in the state) and split channels (channels - evidence_shared_channels) divisible by {groups} "
+                f"(evidence_kinds={self.evidence_kinds!r}), got memory={self.memory!r}, push_input="
+                f"{self.push_input!r}, previous_action={self.previous_action!r}, channels={self.channels!r}, "
+                f"evidence_shared_channels={shared!r}")
 
     def feature_size(self, height: int | None = None, width: int | None = None) -> tuple[int, int]:
         """Feature-map size ``(H', W')`` for an image of ``height x width`` (default: image_size)."""
@@ -1361,19 +1379,24 @@ class DensePhysNet(TensorDictModuleBase):
 
     def evidence_mask(self, carried: torch.Tensor | None) -> torch.Tensor | None:
         """``evidence_by_kind``: ``[N, C, 1, 1]`` 1 on the channels that take this step's evidence
-        (the ``evidence_shared_channels`` first at every step; of the others, the first half after a
-        push, the second after a collision, both when no interaction came before), 0 on the
-        others; None without ``evidence_by_kind``."""
+        (the ``evidence_shared_channels`` first at every step; of the others, with ``evidence_kinds=
+        "type"`` the first half after a push, the second after a collision; with ``"speed"`` one
+        group per slide speed, then the collisions' group), every channel when no interaction came
+        before, 0 on the others; None without ``evidence_by_kind``."""
         cfg = self.config
         if not cfg.evidence_by_kind:
             return None
-        kind = carried[:, list(PUSH_INDICES[:NUM_TYPES])].float()  # [N, types] the one-hot type
-        collide = kind[:, COLLIDE]
-        none = 1 - kind.sum(1)  # no interaction yet
-        shared, half = cfg.evidence_shared_channels, (cfg.channels - cfg.evidence_shared_channels) // 2
-        mask = torch.cat([torch.ones_like(collide).unsqueeze(1).expand(-1, shared),
-                          (1 - collide).unsqueeze(1).expand(-1, half),
-                          (collide + none).unsqueeze(1).expand(-1, half)], 1)
+        push = carried[:, list(PUSH_INDICES)].float()  # [N, types + speeds] the one-hot type and speed
+        kind = push[:, :NUM_TYPES]
+        collide = kind[:, COLLIDE:COLLIDE + 1]
+        none = 1 - kind.sum(1, keepdim=True)  # no interaction yet
+        if cfg.evidence_kinds == "speed":  # the speed one-hot is set on slides only
+            groups = torch.cat([push[:, NUM_TYPES:], collide], 1)
+        else:
+            groups = torch.cat([1 - collide - none, collide], 1)
+        shared, size = cfg.evidence_shared_channels, (cfg.channels - cfg.evidence_shared_channels) // cfg.evidence_groups
+        mask = torch.cat([torch.ones_like(collide).expand(-1, shared),
+                          (groups + none).repeat_interleave(size, 1)], 1)
         return mask.clamp(0, 1)[:, :, None, None]
 
     def _accumulate(self, r_v: torch.Tensor, memory: torch.Tensor,
