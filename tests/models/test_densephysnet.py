@@ -1502,3 +1502,52 @@ def test_the_subpixel_head_keeps_step_equals_sequence_and_candidates_equal_steps
 def test_a_flow_head_that_does_not_exist_is_refused_by_name():
     with pytest.raises(ValueError, match=r"flow_head must be one of \('bilinear', 'subpixel'\), got 'bicubic'"):
         dataclasses.replace(SUBPIXEL, flow_head="bicubic")
+
+
+def test_evidence_average_is_the_running_mean_of_the_evidence_mean(monkeypatch):
+    """evidence_average (uniform confidence): A_t is the mean of the evidence of steps 0..t, and
+    R_p = S_t the mean of A_0..A_t; the state's count channel is the step number."""
+    import densephys.models.densephysnet as dpn
+
+    monkeypatch.setattr(dpn, "forward_splat", lambda features, flow: features)
+    cfg = dataclasses.replace(TINY, memory="evidence", evidence_average=True, evidence_confidence="uniform",
+                              downsample=2, norm="group")
+    net = DensePhysNet(cfg).eval()
+    c, steps = cfg.channels, 4
+    evidence = [torch.randn(2, c, H // 2, W // 2) for _ in range(steps)]
+    calls = iter(evidence)
+    monkeypatch.setattr(net.aggregator, "forward", lambda r_v, memory: next(calls))
+    td = _inputs((2, steps))
+    td[keys.IS_INIT][:, 0] = True
+    with torch.no_grad(), net.set_recurrent_mode(True):
+        out = net(td)
+    means = [torch.stack(evidence[:t + 1]).mean(0) for t in range(steps)]
+    state = out[keys.NEXT, keys.MODEL_STATE]
+    assert state.shape[2] == 3 * c + 1
+    for t in range(steps):
+        torch.testing.assert_close(out[keys.R_P][:, t], torch.stack(means[:t + 1]).mean(0))
+        torch.testing.assert_close(state[:, t, :c], means[t])  # A_t, read by the evidence
+        torch.testing.assert_close(state[:, t, 3 * c], torch.full_like(state[:, t, 3 * c], float(t + 1)))
+
+
+@pytest.mark.parametrize("motion", ["predicted", "observed"])
+def test_evidence_average_step_mode_equals_sequence_mode_and_keeps_the_count(motion):
+    """Step = sequence; the step count is not moved with the objects (it stays t + 1 on every cell)
+    whichever flow moves the memory."""
+    net = _make_net(dataclasses.replace(TINY, memory="evidence", evidence_average=True, downsample=2,
+                                        observed_flow=True, memory_motion=motion))
+    td = _inputs((2, 3))
+    td[keys.IS_INIT][:, 0] = True
+    _assert_sequence_equals_steps(net, td)
+    with torch.no_grad(), copy.deepcopy(net).eval().set_recurrent_mode(True) as seq_net:
+        state = seq_net(td.clone())[keys.NEXT, keys.MODEL_STATE]
+    c = TINY.channels
+    for t in range(3):
+        torch.testing.assert_close(state[:, t, 3 * c], torch.full_like(state[:, t, 3 * c], float(t + 1)))
+
+
+def test_evidence_average_is_validated():
+    with pytest.raises(ValueError, match="evidence_average=True averages .* needs memory='evidence', got memory='warp_mean'"):
+        dataclasses.replace(TINY, memory="warp_mean", evidence_average=True)
+    with pytest.raises(ValueError, match="evidence_average must be a bool, got 1"):
+        dataclasses.replace(TINY, memory="evidence", evidence_average=1)

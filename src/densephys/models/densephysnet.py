@@ -274,6 +274,12 @@ class DensePhysNetConfig:
             motion apart: pooling the slides' speeds costs the oracle 2.0 friction bins
             (``python -m densephys.oracle``, speed-blind row). Needs ``channels -
             evidence_shared_channels`` divisible by the number of groups.
+        evidence_average: with ``memory="evidence"``, R_p is the running mean over the steps of the
+            evidence memory's mean ``A_t`` (``S_t = S_{t-1} + (A_t - S_{t-1}) / (t + 1)``, moved with the
+            objects as ``A`` is), and the predictor reads it; the evidence still reads ``A`` (not in
+            the paper). It is the probe's "steps averaged" read-out made part of the network: every
+            run so far reads 0.3-0.7 ridge bins better from R_p averaged over the steps than from
+            its last step.
         gate_reads_memory: the aggregator's gate also reads the memory, ``S(g(R_v) + h(M))``
             with ``h`` a 1x1 conv (not in the paper, whose gate reads ``R_v`` alone): as a GRU's
             update gate, it can then keep the memory where the memory holds something, instead
@@ -330,6 +336,7 @@ class DensePhysNetConfig:
     evidence_by_kind: bool = False
     evidence_shared_channels: int = 0
     evidence_kinds: Literal["type", "speed"] = "type"
+    evidence_average: bool = False
     predictor_view: bool = False
     predictor_depth: bool = False
     flow_head: Literal["bilinear", "subpixel"] = "bilinear"
@@ -413,7 +420,7 @@ class DensePhysNetConfig:
                     or not math.isfinite(value) or value < 0):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a finite number >= 0, got {value!r}")
         for name in ("previous_depth", "observed_flow", "observed_length", "expected_flow", "previous_action", "push_input",
-                     "predictor_view", "predictor_depth", "gate_reads_memory", "evidence_by_kind"):
+                     "predictor_view", "predictor_depth", "gate_reads_memory", "evidence_by_kind", "evidence_average"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DensePhysNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.push_input and self.action_dim != ACTION_VECTOR_DIM:
@@ -443,6 +450,9 @@ class DensePhysNetConfig:
             raise ValueError("DensePhysNetConfig.evidence_confidence='uniform' weighs the evidence memory's steps: "
                              f"it needs memory='evidence', got memory={self.memory!r}")
         self._check_evidence_by_kind()
+        if self.evidence_average and self.memory != "evidence":
+            raise ValueError("DensePhysNetConfig.evidence_average=True averages the evidence memory's mean over the "
+                             f"steps: it needs memory='evidence', got memory={self.memory!r}")
         if self.observed_length and not self.observed_flow:
             raise ValueError("DensePhysNetConfig.observed_length=True is the length of the observed motion: it needs "
                              "observed_flow=True, got observed_flow=False")
@@ -976,8 +986,8 @@ class DensePhysNet(TensorDictModuleBase):
             norm=cfg.norm,
             groups=cfg.norm_groups,
         )
-        self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, self.memory_channels,
-                                     cfg.gate_reads_memory)
+        read = 2 * c if cfg.memory == "evidence" else self.memory_channels  # the evidence reads [A, log1p W]
+        self.aggregator = Aggregator(c, cfg.num_res_blocks, cfg.norm, cfg.norm_groups, read, cfg.gate_reads_memory)
         self.confidence = (nn.Conv2d(c, c, 1) if cfg.memory == "evidence" and cfg.evidence_confidence == "learned"
                            else None)
         self.property_head = None
@@ -1160,9 +1170,18 @@ class DensePhysNet(TensorDictModuleBase):
     @property
     def memory_channels(self) -> int:
         """Channels of the memory part of the state: ``2C`` with ``memory="warp_both"`` or
-        ``"evidence"``, ``2C + 1`` with ``"warp_mean"`` (the step count last), else ``C``."""
-        memory = self.config.memory
-        return self.config.channels * (1 if memory in ("paper", "warp") else 2) + (memory == "warp_mean")
+        ``"evidence"``, ``2C + 1`` with ``"warp_mean"`` (the step count last), ``3C + 1`` with
+        ``"evidence"`` and ``evidence_average`` (``[A, W, S, count]``), else ``C``."""
+        memory, c = self.config.memory, self.config.channels
+        if memory == "evidence" and self.config.evidence_average:
+            return 3 * c + 1
+        return c * (1 if memory in ("paper", "warp") else 2) + (memory == "warp_mean")
+
+    @property
+    def moved_channels(self) -> int:
+        """The memory channels that move with the objects: all but a step count at the end."""
+        cfg = self.config
+        return self.memory_channels - int(cfg.memory == "warp_mean" or (cfg.memory == "evidence" and cfg.evidence_average))
 
     def make_tensordict_primer(self, height: int | None = None, width: int | None = None):
         """A torchrl ``TensorDictPrimer`` for ``keys.MODEL_STATE`` (zeros, ``[C, H', W']``).
@@ -1238,9 +1257,11 @@ class DensePhysNet(TensorDictModuleBase):
         elif self.config.memory == "warp_mean":
             r_m, count = self.running_mean(memory, r_p)
             next_state = torch.cat([forward_splat(torch.cat([r_m, r_a.to(r_p.dtype)], 1), flow_feat), count], 1)
-        elif self.config.memory == "evidence":  # ``memory`` is [A_t, W_t] here (see _physical); A_t is R_p
+        elif self.config.memory == "evidence":  # ``memory`` is [A_t, W_t(, S_t, t)] here (see _physical); R_p is A_t (S_t)
             r_m = r_p
-            next_state = move(memory)
+            k = self.moved_channels
+            next_state = torch.cat([move(memory[:, :k]), memory[:, k:].to(r_p.dtype)], 1) if k < memory.shape[1] \
+                else move(memory)
         else:
             next_state = r_a
         packed = []
@@ -1339,7 +1360,9 @@ class DensePhysNet(TensorDictModuleBase):
         c, d2 = self.memory_channels, cfg.downsample**2
         memory, inputs = state[:, :c], [x]
         if cfg.memory_motion == "observed" and observed_flow is not None:  # this step's observed motion moves it
-            memory = forward_splat(memory, feature_flow(observed_flow.to(p.device), memory.shape[-2:])).to(state.dtype)
+            k = self.moved_channels
+            moved = forward_splat(memory[:, :k], feature_flow(observed_flow.to(p.device), memory.shape[-2:]))
+            memory = torch.cat([moved.to(state.dtype), memory[:, k:]], 1)
         carried = self.carried_action(state)  # [N, action_dim] the last action, or None
         if cfg.previous_depth:
             inputs.append(F.pixel_shuffle(state[:, c:c + d2], cfg.downsample).to(x.dtype))  # [N, 1, H, W]
@@ -1366,6 +1389,11 @@ class DensePhysNet(TensorDictModuleBase):
         if cfg.memory != "evidence":
             return r_v, self.aggregator(r_v, memory), x, memory
         mean, state = self._accumulate(r_v, memory, self.evidence_mask(carried))
+        if cfg.evidence_average:  # R_p = S_t, the running mean of A over the steps
+            c = cfg.channels
+            count = memory[:, 3 * c:3 * c + 1].clamp_min(0) + 1  # this step's number, 1 after a reset
+            average = memory[:, 2 * c:3 * c] + (mean - memory[:, 2 * c:3 * c]) / count
+            return r_v, average, x, torch.cat([state, average, count], 1)
         return r_v, mean, x, state
 
     def carried_action(self, state: torch.Tensor) -> torch.Tensor | None:
