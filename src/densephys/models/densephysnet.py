@@ -1388,13 +1388,8 @@ class DensePhysNet(TensorDictModuleBase):
             r_v = r_v * (1 + gamma[:, :, None, None]) + beta[:, :, None, None]
         if cfg.memory != "evidence":
             return r_v, self.aggregator(r_v, memory), x, memory
-        mean, state = self._accumulate(r_v, memory, self.evidence_mask(carried))
-        if cfg.evidence_average:  # R_p = S_t, the running mean of A over the steps
-            c = cfg.channels
-            count = memory[:, 3 * c:3 * c + 1].clamp_min(0) + 1  # this step's number, 1 after a reset
-            average = memory[:, 2 * c:3 * c] + (mean - memory[:, 2 * c:3 * c]) / count
-            return r_v, average, x, torch.cat([state, average, count], 1)
-        return r_v, mean, x, state
+        r_p, state = self._accumulate(r_v, memory, self.evidence_mask(carried))
+        return r_v, r_p, x, state
 
     def carried_action(self, state: torch.Tensor) -> torch.Tensor | None:
         """``[N, action_dim]`` the last action, as the state ``[N, *state_shape]`` carries it
@@ -1431,7 +1426,8 @@ class DensePhysNet(TensorDictModuleBase):
                     mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """The ``"evidence"`` memory's update: this step's evidence, weighed by its confidence (1 with
         ``evidence_confidence="uniform"``; times ``mask``, :meth:`evidence_mask`), into the mean ``A``
-        and weight ``W`` of ``memory`` ``[N, 2C, H', W']``; returns ``(R_p = A_t, [A_t, W_t])``."""
+        and weight ``W`` of ``memory`` ``[N, 2C, H', W']``; returns ``(R_p = A_t, [A_t, W_t])``, or with
+        ``evidence_average`` (``memory`` ``[N, 3C + 1, H', W']``) ``(R_p = S_t, [A_t, W_t, S_t, t + 1])``."""
         c = self.config.channels
         mean, weight = memory[:, :c], memory[:, c:2 * c].clamp_min(0)
         evidence = self.aggregator(r_v, torch.cat([mean, torch.log1p(weight)], 1))
@@ -1444,7 +1440,12 @@ class DensePhysNet(TensorDictModuleBase):
         weight = weight + conf
         # a cell no step has fed yet (weight 0, masked) keeps its mean: 0 / eps, not 0 / 0
         mean = mean + conf / weight.clamp_min(_MIN_CONFIDENCE) * (evidence - mean)
-        return mean, torch.cat([mean, weight], 1)
+        if not self.config.evidence_average:
+            return mean, torch.cat([mean, weight], 1)
+        # evidence_average: R_p = S_t, the running mean of A over the steps
+        count = memory[:, 3 * c:3 * c + 1].clamp_min(0) + 1  # this step's number, 1 after a reset
+        average = memory[:, 2 * c:3 * c] + (mean - memory[:, 2 * c:3 * c]) / count
+        return average, torch.cat([mean, weight, average, count], 1)
 
     def _observed_motion(self, flow, reset, x, expected=None) -> list[torch.Tensor]:
         """The encoder's observed-flow channels ``[N, 2, H, W]`` in ``x``'s dtype (see
