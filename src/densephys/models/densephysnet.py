@@ -269,11 +269,11 @@ class DensePhysNetConfig:
             all of them are split).
         evidence_kinds: with ``evidence_by_kind``, what a kind is: ``"type"`` (two groups, pushes and
             collisions) or ``"speed"`` (``NUM_SPEEDS + 1`` groups: the slides at each speed, and
-            the collisions; a slow push, which has no speed, feeds only the shared channels). With
-            ``"speed"`` the split channels hold what the exact-motion oracle reads, each kind's
-            motion apart: pooling the slides' speeds costs the oracle 2.0 friction bins
-            (``python -m densephys.oracle``, speed-blind row). Needs ``channels -
-            evidence_shared_channels`` divisible by the number of groups.
+            the collisions; a slow push, which has no speed, feeds only the shared channels), each
+            kind's motion apart as the exact-motion oracle reads it (pooling the slides' speeds costs
+            the oracle 2.0 friction bins). Measured at 2 seeds (lever ``kindspeed``): friction 8.02
+            against ``"type"``'s 7.69, mass 6.88; the finer the split, the worse friction; not the
+            default. Needs ``channels - evidence_shared_channels`` divisible by the number of groups.
         evidence_average: with ``memory="evidence"``, R_p is the running mean over the steps of the
             evidence memory's mean ``A_t`` (``S_t = S_{t-1} + (A_t - S_{t-1}) / (t + 1)``, moved with the
             objects as ``A`` is), and the predictor reads it; the evidence still reads ``A`` (not in
