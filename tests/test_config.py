@@ -72,6 +72,29 @@ def test_every_model_field_comes_from_its_dataclass_and_is_typed():
         compose("config", ["model.channels=abc"])
 
 
+# The paper's network at the cpu scale's sizes: the overrides the README and docs/design.md name.
+PAPER_AT_CPU_SIZE = ["model.memory=paper", "model.observed_flow=false", "model.push_input=false",
+                     "model.flow_head=bilinear", "model.evidence_by_kind=false"]
+
+
+def test_the_papers_network_is_one_override_away_from_the_cpu_default():
+    """Every field the cpu scale sets beyond sizes goes back to the dataclass's (the paper's) value."""
+    import dataclasses
+
+    from densephys.compose import compose
+    from densephys.config import model_config_from
+    from densephys.models import DensePhysNetConfig, build_model
+
+    paper = DensePhysNetConfig()
+    sizes = {"channels", "num_res_blocks", "downsample", "norm", "channels_last", "image_size"}
+    default = compose("config", ["scale=cpu"]).model
+    changed = [f.name for f in dataclasses.fields(paper) if f.name not in sizes and default[f.name] != getattr(paper, f.name)]
+    assert {"memory", "observed_flow", "push_input", "flow_head", "evidence_by_kind"} <= set(changed)
+    node = compose("config", ["scale=cpu", *PAPER_AT_CPU_SIZE]).model
+    assert [f.name for f in dataclasses.fields(paper) if f.name not in sizes and node[f.name] != getattr(paper, f.name)] == []
+    build_model("densephysnet", model_config_from(node))  # a valid config
+
+
 def test_amp_modes():
     from densephys.compose import compose
     from densephys.config import ConfigError, train_config_from

@@ -7,3 +7,5 @@ predictor_channels: [8, 8, 8]
 memory: evidence           # the cpu default's memory and inputs (conf/model_scale/densephysnet_cpu.yaml),
 observed_flow: true        # so that the tests run its code path
 push_input: true
+flow_head: subpixel
+evidence_by_kind: true
