@@ -499,7 +499,8 @@ def test_probe_c_sweep_reads_the_memory_mean_of_the_last_step(smoke_run):
     sweep = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(sweep)
     torch.set_num_threads(2)
-    run(_compose(_overrides(smoke_run, "warp-mean", "model.memory=warp_mean", "model.push_input=false")))
+    run(_compose(_overrides(smoke_run, "warp-mean", "model.memory=warp_mean", "model.push_input=false",
+                            "model.evidence_by_kind=false")))
     folder = smoke_run["run_dir"] / "warp-mean"  # the previous default's memory, which --memory-mean reads
     cfg = OmegaConf.create(json.loads((folder / "metrics.json").read_text())["config"])
     model = load_trained_model(folder)

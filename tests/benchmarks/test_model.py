@@ -65,7 +65,7 @@ def test_layers_cover_every_conv_shape_of_the_model():
     shapes = layer_shapes(mcfg, 32)
     names = [s[0] for s in shapes]
     assert names[0].startswith("encoder") and any(n.startswith("residual") for n in names)
-    assert names[-1].endswith("->2")
+    assert names[-1].endswith(f"->{2 * mcfg.flow_cells}") and mcfg.flow_cells == 4  # the smoke scale's sub-pixel head
     rows = bench_layers("smoke", torch.device("cpu"), iters=1)
     assert [r["layer"] for r in rows] == names and all(r["gflops"] > 0 for r in rows)
     # the layers' MACs, each times its count, are the model's but for the action MLP and the

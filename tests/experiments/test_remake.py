@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # without the push input): its slide + collide records are kept in results/cpu/before-2026-12-23 (the
 # decoding experiment's records of the new default replaced them) and it re-makes with that model.
 # Drop both once the ablation is re-run on today's default.
-ABLATION_MODEL = ["model.memory=warp_mean", "model.push_input=false"]
+ABLATION_MODEL = ["model.memory=warp_mean", "model.push_input=false", "model.flow_head=bilinear", "model.evidence_by_kind=false"]
 PREVIOUS_RECORDS = ROOT / "results" / "cpu" / "before-2026-12-23" / "runs"
 
 

@@ -81,13 +81,20 @@ def test_the_loss_weight_is_what_the_object_weighted_loss_divides_by():
 
 def _model_config(**over):
     """The smoke scale's DensePhysNet (its YAML read directly: hydra's composition costs seconds
-    in every spawned process) with GroupNorm, at 32x32."""
+    in every spawned process) with GroupNorm, at 32x32, its memory moved by the observed flow.
+
+    Moved by its own predicted flow (the default), the memory makes two SGD steps on these synthetic
+    sequences ill-conditioned: a 1e-6 relative noise on the initial parameters changes the fourth
+    loss by ~1e-3 (2026-12-25, with the sub-pixel head and the evidence by kind), so one process
+    splitting its batch in two parts, mathematically the same step, differs from the whole batch by
+    as much, and the rounding of the all-reduce is enough to fail the comparison. Moved by the
+    observed flow (data, not parameters), the same noise changes the losses by < 1e-6."""
     from omegaconf import OmegaConf
 
     from densephys.models import DensePhysNetConfig
 
     sizes = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "model_scale" / "densephysnet_smoke.yaml"))
-    return DensePhysNetConfig(**{**sizes, "norm": "group", "image_size": (32, 32), **over})
+    return DensePhysNetConfig(**{**sizes, "norm": "group", "image_size": (32, 32), "memory_motion": "observed", **over})
 
 
 def _sequences(n: int, steps: int = 3, res: int = 32):

@@ -353,7 +353,7 @@ def layer_shapes(mcfg, res: int) -> list[tuple[str, int, int, int, int, int, boo
     layers += [(f"gate 1x1 {c}->{c}", c, c, 1, 1, hf, True)] * (3 if mcfg.gate_reads_memory else 2)
     layers += [(f"residual 3x3 {c}->{c}", c, c, 3, 1, hf, True)] * (2 * mcfg.num_res_blocks)
     c_in = c
-    for c_out in (*mcfg.predictor_channels, 2):
+    for c_out in (*mcfg.predictor_channels, 2 * mcfg.flow_cells):  # the flow head: 2 per cell, 2 per pixel (sub-pixel)
         layers.append((f"predictor 3x3 {c_in}->{c_out}", c_in, c_out, 3, 1, hf, True))
         c_in = c_out
     counts: dict[tuple, int] = {}
