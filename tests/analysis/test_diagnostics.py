@@ -201,6 +201,23 @@ def test_evidence_share_by_kind_counts_only_the_channels_a_step_feeds():
         assert share["confidence"][region] == pytest.approx([1.0] + [0.5] * (T - 1))
 
 
+def test_evidence_share_by_kind_is_defined_where_the_weight_moved_away():
+    """evidence_by_kind with every interaction a push and the memory moved by the observed flow: the
+    square leaves cells whose weight went with it, where the collision half is neither fed nor holds
+    weight; its share there is 0 (not 0 / 0), so every step's share is a number in [0, 1]."""
+    from densephys.actions import NUM_TYPES, PUSH_INDICES
+    from densephys.analysis.diagnostics import evidence_share_by_region
+
+    net = _still_uniform_net(evidence_by_kind=True, memory_motion="observed")
+    seq = _moving_square()
+    action = torch.zeros_like(seq.action)
+    action[..., PUSH_INDICES[:NUM_TYPES][0]] = 1.0  # a push every step
+    share = evidence_share_by_region(net, dataclasses.replace(seq, action=action), batch_size=2)
+    for region in ("object", "background"):
+        assert all(0.0 <= v <= 1.0 for v in share[region]), (region, share[region])
+    assert share["object"][0] == pytest.approx(1.0)
+
+
 def _moving_square(shift: int = 2) -> Sequences:
     """One 6x6 square per sequence moving ``shift`` input pixels right per step, with the observed
     flow of each step (the motion into it) on the square's previous position."""

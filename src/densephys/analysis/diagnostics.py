@@ -166,7 +166,9 @@ def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> di
                 before = forward_splat(before, feature_flow(td[keys.FLOW][:, t], before.shape[-2:]))
             before = torch.where(td[keys.IS_INIT][:, t].view(-1, 1, 1, 1), torch.zeros_like(before),
                                  before.clamp_min(0))
-            values = {"share": (conf / (before + conf)).mean(1), "confidence": conf.mean(1), "before": before.mean(1)}
+            # a channel this step does not feed (evidence_by_kind) on a cell whose weight moved away: 0 / 0 -> share 0
+            share = conf / (before + conf).clamp_min(torch.finfo(conf.dtype).tiny)
+            values = {"share": share.mean(1), "confidence": conf.mean(1), "before": before.mean(1)}
             obj = mask_to_rep_resolution(seg[:, t] > 0, *conf.shape[-2:])
             for name, m in zip(regions, (obj, ~obj)):
                 for q, v in values.items():
