@@ -86,12 +86,16 @@ def test_the_papers_network_is_one_override_away_from_the_cpu_default():
     from densephys.models import DensePhysNetConfig, build_model
 
     paper = DensePhysNetConfig()
-    sizes = {"channels", "num_res_blocks", "downsample", "norm", "channels_last", "image_size"}
-    default = compose("config", ["scale=cpu"]).model
-    changed = [f.name for f in dataclasses.fields(paper) if f.name not in sizes and default[f.name] != getattr(paper, f.name)]
-    assert {"memory", "observed_flow", "push_input", "flow_head", "evidence_by_kind"} <= set(changed)
+    # the sizes, and the norm and memory format the cpu scale keeps for speed (conf/model_scale/densephysnet_cpu.yaml)
+    kept = {"channels", "num_res_blocks", "downsample", "norm", "channels_last", "image_size"}
+
+    def not_the_papers(node) -> set[str]:
+        return {f.name for f in dataclasses.fields(paper) if f.name not in kept and node[f.name] != getattr(paper, f.name)}
+
+    assert {"memory", "observed_flow", "push_input", "flow_head", "evidence_by_kind"} <= not_the_papers(
+        compose("config", ["scale=cpu"]).model)
     node = compose("config", ["scale=cpu", *PAPER_AT_CPU_SIZE]).model
-    assert [f.name for f in dataclasses.fields(paper) if f.name not in sizes and node[f.name] != getattr(paper, f.name)] == []
+    assert not_the_papers(node) == set()
     build_model("densephysnet", model_config_from(node))  # a valid config
 
 
