@@ -19,7 +19,9 @@ from densephys import io as dio
 from densephys.io import atomic_write, console, json_default, read_json, write_json
 from densephys.training.folders import (CHECKPOINT, LOCK, NON_SEMANTIC_KEYS, CheckpointError, RunInUseError,
                                         config_differences, format_differences, load_checkpoint,
-                                        previous_checkpoint, run_folder, save_checkpoint)
+                                        previous_checkpoint, run_folder, save_checkpoint, schema_defaults)
+from densephys.config import TrainConfig
+from densephys.models import DensePhysNetConfig
 
 
 # --------------------------------------------------------------------------------------------
@@ -212,6 +214,28 @@ def test_config_differences_on_nested_dicts_is_exactly_the_changed_semantic_leav
     ]
     # the same configs compare equal, whatever their key order
     assert config_differences(stored, dict(reversed(list(stored.items())))) == []
+
+
+def test_a_key_added_after_a_run_was_trained_differs_only_where_asked_off_its_default():
+    # a run stored before model.flow_head / train.lr_schedule existed ran with their dataclass defaults
+    stored = {"model": {"name": "densephysnet", "channels": 32}, "train": {"lr": 1e-3}}
+    at_defaults = {"model": {"name": "densephysnet", "channels": 32, "flow_head": "bilinear"},
+                   "train": {"lr": 1e-3, "lr_schedule": TrainConfig().lr_schedule}}
+    assert config_differences(stored, at_defaults) == []
+    asked = {"model": {"name": "densephysnet", "channels": 32, "flow_head": "subpixel"},
+             "train": {"lr": 1e-3, "lr_schedule": "cosine" if TrainConfig().lr_schedule != "cosine" else "none"}}
+    assert config_differences(stored, asked) == [
+        ("model.flow_head", "bilinear", "subpixel"),
+        ("train.lr_schedule", TrainConfig().lr_schedule, asked["train"]["lr_schedule"])]
+    # a key without a known default (an unregistered model's field) still keeps its old rule: skipped
+    assert config_differences({"model": {"name": "mine"}}, {"model": {"name": "mine", "new": 1}}) == []
+
+
+def test_schema_defaults_are_the_dataclass_defaults_of_the_named_model():
+    d = schema_defaults({"model": {"name": "densephysnet"}})
+    assert d["model.flow_head"] == DensePhysNetConfig.flow_head == "bilinear"
+    assert d["model.memory"] == "paper" and d["train.lr"] == TrainConfig().lr
+    assert not any(k.startswith("model.") for k in schema_defaults({"model": {"name": "not-registered"}}))
 
 
 def test_config_differences_ignore_is_by_dotted_prefix_not_by_string_prefix():

@@ -21,7 +21,7 @@ from densephys.io import atomic_write
 
 __all__ = [
     "CHECKPOINT", "METRICS", "HISTORY", "LOCK", "ConfigError", "RunInUseError", "NON_SEMANTIC_KEYS",
-    "config_differences", "format_differences", "run_folder", "save_checkpoint", "load_checkpoint",
+    "config_differences", "format_differences", "schema_defaults", "run_folder", "save_checkpoint", "load_checkpoint",
     "CheckpointError", "previous_checkpoint", "load_trained_model", "acquire_run_lock", "release_run_lock",
 ]
 
@@ -90,18 +90,57 @@ def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
 def config_differences(stored: dict, requested: dict, ignore: tuple[str, ...] = ()) -> list[tuple[str, Any, Any]]:
     """``(key, stored value, requested value)`` for every semantic key where two resolved configs differ.
 
-    Keys under :data:`NON_SEMANTIC_KEYS` and ``ignore`` (dotted prefixes) are skipped, and so
-    are keys only one side has: a key added to the configs after a run was trained is taken to
-    keep its old behaviour by default (a model of another name is caught by its name).
+    Keys under :data:`NON_SEMANTIC_KEYS` and ``ignore`` (dotted prefixes) are skipped. A key only
+    ``requested`` has was added to the configs after the stored run was trained, which then ran
+    with the key's old behaviour, its dataclass default (:func:`schema_defaults`): it differs
+    where the requested value is not that default (shown as the stored value). A key only
+    ``stored`` has (removed since) is skipped, and so is an added key without a known default.
     """
     skip = NON_SEMANTIC_KEYS + tuple(ignore)
     a, b = _flatten(stored), _flatten(requested)
+    defaults = schema_defaults(requested)
     out = []
-    for key in sorted(set(a) & set(b)):
+    for key in sorted(set(b) & (set(a) | set(defaults))):
         if any(key == s or key.startswith(s + ".") for s in skip):
             continue
-        if a[key] != b[key]:
-            out.append((key, a[key], b[key]))
+        old = a[key] if key in a else defaults[key]
+        if _comparable(old) != _comparable(b[key]):
+            out.append((key, old, b[key]))
+    return out
+
+
+def _comparable(value: Any) -> Any:
+    """Tuples as lists (a dataclass default beside a resolved config's list)."""
+    if isinstance(value, (list, tuple)):
+        return [_comparable(v) for v in value]
+    return value
+
+
+def schema_defaults(config: dict) -> dict[str, Any]:
+    """The dataclass default of every field of a resolved run config's ``train``, ``probe``,
+    ``env.task`` and ``model`` nodes (the model of ``model.name``), flattened to dotted keys: the
+    value a run trained before the field existed ran with. Required fields (no default) and a
+    model name that is not registered are left out."""
+    import dataclasses
+
+    from densephys.envs.config import TaskConfig
+    from densephys.models import MODELS
+
+    nodes: dict[str, type] = {"train": TrainConfig, "probe": ProbeConfig, "env.task": TaskConfig}
+    name = (config.get("model") or {}).get("name") if isinstance(config.get("model"), dict) else None
+    if name in MODELS:
+        nodes["model"] = MODELS[name].config_cls
+    out: dict[str, Any] = {}
+    for prefix, cls in nodes.items():
+        for f in dataclasses.fields(cls):
+            if f.default is not dataclasses.MISSING:
+                value = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                value = f.default_factory()
+            else:
+                continue
+            out.update(_flatten(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value,
+                                f"{prefix}.{f.name}."))
     return out
 
 
