@@ -715,3 +715,17 @@ def test_the_per_epoch_probe_changes_nothing_the_run_trains(smoke_run):
         assert torch.equal(on["model"][k], v), k
     assert "probe" in on["history"]["val"][-1] and "probe" not in off["history"]["val"][-1]
     assert config_differences(on["config"], off["config"]) == []
+
+
+def test_diagnose_runs_on_the_smoke_run_with_the_accumulation_lines(smoke_run, capsys):
+    """The diagnose app end to end on a trained run (the smoke default's evidence memory), with the
+    accumulation lines, which re-run the memory exactly."""
+    from densephys.diagnose import main as diagnose
+
+    folder = smoke_run["folder"]
+    assert diagnose([f"run={folder}", "sequences=2", "fit_sequences=2", "threads=1", "accumulation=true"]) == 0
+    out = capsys.readouterr().out
+    assert "re-run on its own evidence" in out and "observed_pooled" in out
+    res = json.loads((folder / "diagnostics.json").read_text())
+    assert res["accumulation"]["reproduced"] < 1e-4
+    assert len(res["accumulation"]["friction"]["model"]) == 3

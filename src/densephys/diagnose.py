@@ -1,5 +1,5 @@
 """Diagnose a trained run's memory: ``python -m densephys.diagnose run=<run folder> [split=test]
-[sequences=200] [batch_size=50] [threads=2]``.
+[sequences=200] [batch_size=50] [threads=2] [accumulation=false] [fit_sequences=500]``.
 
 Prints, and writes to ``<run folder>/diagnostics.json``, the three measurements of
 :mod:`densephys.analysis.diagnostics` on the first ``sequences`` sequences of the run's ``split``
@@ -7,7 +7,11 @@ Prints, and writes to ``<run folder>/diagnostics.json``, the three measurements 
 background cells per step, the change of the last step's flow when another sequence's memory is
 swapped in, and the validation loss split into the objects' interior, a 2-px ring and the
 background, also with each object's mean flow made exact; for the supervised bound
-(``model.property_head_weight > 0``) also its head's cross-entropy and D_err per step.
+(``model.property_head_weight > 0``) also its head's cross-entropy and D_err per step. With
+``accumulation=true`` (an evidence memory only; ~1 min per 100 sequences at one thread) also
+:func:`densephys.analysis.accumulation.evidence_accumulation`: the memory's update re-run on its own
+evidence with the observed motion, uniform weights and object-pooled evidence, each line's ridge
+bin error per step, fit on the first ``fit_sequences`` train-split sequences.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ class DiagnoseConfig:
     sequences: int = 200
     batch_size: int = 50
     threads: int = 2
+    accumulation: bool = False
+    fit_sequences: int = 500
 
 
 def parse(args: list[str]) -> DiagnoseConfig:
@@ -35,9 +41,10 @@ def parse(args: list[str]) -> DiagnoseConfig:
     out = parse_options(DiagnoseConfig, args)
     if out.split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {out.split!r}")
-    for name in ("sequences", "batch_size", "threads"):
-        if getattr(out, name) < 1 + (name == "sequences"):
-            raise ValueError(f"{name} must be >= {1 + (name == 'sequences')}, got {getattr(out, name)!r}")
+    for name in ("sequences", "batch_size", "threads", "fit_sequences"):
+        least = 1 + (name in ("sequences", "fit_sequences"))
+        if getattr(out, name) < least:
+            raise ValueError(f"{name} must be >= {least}, got {getattr(out, name)!r}")
     return out
 
 
@@ -74,6 +81,16 @@ def _print_results(res: dict, steps: int) -> None:
           f"({100 * split['translation_share']:.0f}% of the loss is the objects' mean motion)")
     if "property_head" in res:
         _print_property_head(res["property_head"])
+    if "accumulation" in res:
+        _print_accumulation(res["accumulation"])
+
+
+def _print_accumulation(acc: dict) -> None:
+    print(f"the memory's update re-run on its own evidence (reproduces R_p to {acc['reproduced']:.1e}); "
+          "object 0's object-mean ridge bin error per step:")
+    for name in ("friction", "mass"):
+        for line in acc["lines"]:
+            print(f"  {name:8s} {line:16s} " + " ".join(f"{v:.2f}" for v in acc[name][line]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,6 +126,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: run={folder}: model {type(model).__name__} has no memory gate to diagnose (DensePhysNet only)",
               file=sys.stderr)
         return 2
+    if dcfg.accumulation and (model.config.memory != "evidence" or model.config.evidence_average):
+        print(f"error: accumulation=true re-runs the evidence memory's update: run={folder} has memory="
+              f"{model.config.memory!r}, evidence_average={model.config.evidence_average!r} (needs 'evidence', False)",
+              file=sys.stderr)
+        return 2
     torch.set_num_threads(dcfg.threads)
     cfg = OmegaConf.create(load_checkpoint(folder / "checkpoint.pt")["config"])
     data = load_sequences(dataset_path(cfg, dcfg.split), dcfg.sequences)
@@ -121,6 +143,11 @@ def main(argv: list[str] | None = None) -> int:
         res["property_head"] = property_head_by_step(model, data, dcfg.batch_size)
     if model.config.memory == "evidence":
         res["evidence_share"] = evidence_share_by_region(model, data, dcfg.batch_size)
+    if dcfg.accumulation:
+        from densephys.analysis.accumulation import evidence_accumulation
+
+        fit = load_sequences(dataset_path(cfg, "train"), dcfg.fit_sequences)
+        res["accumulation"] = evidence_accumulation(model, fit, data, dcfg.batch_size)
     write_json(folder / "diagnostics.json", res)
     _print_results(res, data.steps)
     print(f"written: {folder / 'diagnostics.json'}")

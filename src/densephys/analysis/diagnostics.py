@@ -102,10 +102,10 @@ def gate_by_region(model, data: Sequences, batch_size: int = 50, slot: int | Non
     return {k: (sums[k] / np.maximum(counts[k], 1)).tolist() for k in sums}
 
 
-def _confidences(model, td) -> tuple[list[torch.Tensor], list]:
+def _confidences(model, td) -> tuple[list[torch.Tensor], list, list]:
     """The ``"evidence"`` memory's confidence ``c_t`` of every step of ``td`` (ones with
-    ``evidence_confidence="uniform"``; times the step's channel mask with ``evidence_by_kind``) and
-    the state each step read."""
+    ``evidence_confidence="uniform"``; times the step's channel mask with ``evidence_by_kind``), the
+    state each step read and each step's output."""
     from densephys.models.densephysnet import _MIN_CONFIDENCE
 
     logits: list[torch.Tensor] = []
@@ -124,7 +124,7 @@ def _confidences(model, td) -> tuple[list[torch.Tensor], list]:
     if model.config.evidence_by_kind:  # the channels this step's kind does not feed weigh 0
         confs = [conf if state is None else conf * model.evidence_mask(model.carried_action(state.float()))
                  for conf, state in zip(confs, states)]
-    return confs, states
+    return confs, states, outs
 
 
 @torch.no_grad()
@@ -158,7 +158,7 @@ def evidence_share_by_region(model, data: Sequences, batch_size: int = 50) -> di
     counts = {r: np.zeros(data.steps) for r in regions}
     for idx in iterate_batches(len(data), batch_size, shuffle=False):
         td = data.model_input(idx)
-        confs, states = _confidences(model, td)
+        confs, states, _ = _confidences(model, td)
         seg = td[keys.SEGMENTATION]
         for t, (conf, state) in enumerate(zip(confs, states)):
             before = torch.zeros_like(conf) if state is None else state[:, c:2 * c].float()

@@ -1,0 +1,143 @@
+"""Does the ``"evidence"`` memory keep what its own evidence shows? Its rule re-run on its evidence.
+
+A trained evidence memory writes, at every step, its evidence ``E_t`` with a confidence ``c_t``
+into a confidence-weighted mean that moves with the objects (``densephys.models.densephysnet``).
+:func:`evidence_accumulation` records each step's ``E_t`` and ``c_t`` (the channel mask of
+``evidence_by_kind`` included) and the motion that moved the memory, runs the memory's update again
+on them, exactly (the ``model`` line reproduces R_p: ``reproduced`` is the largest difference), and
+then with one thing changed at a time:
+
+- ``observed``: the memory moved by each interaction's observed flow instead of the model's own
+  motion (its predicted flow, unless ``memory_motion="observed"`` already);
+- ``observed_uniform``: and every step fed weighs alike (``c_t`` = the channel mask);
+- ``observed_pooled``: and each step's evidence on the object replaced by its mean over the
+  object's cells (what a memory that kept one code per object would hold);
+- ``evidence``: that step's evidence alone, no memory.
+
+Each line is read as the probe's ridge check reads R_p, but on the object's mean over its feature
+cells (object slot 0, 32 features): a ridge regression of each property's bin per step, fit on
+``train`` sequences and scored on ``test`` (:func:`densephys.analysis.probes.ridge_bin_errors`).
+A line below ``model`` says the memory's rule loses what its own evidence holds, by that much;
+no training is involved, so it bounds what that change of the rule could give the trained
+evidence (a network trained with the change may write other evidence).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from densephys import keys
+from densephys.analysis.diagnostics import _check_model, _confidences
+from densephys.analysis.probes import mask_to_rep_resolution, ridge_bin_errors
+from densephys.data.sequences import Sequences, iterate_batches
+
+__all__ = ["evidence_accumulation", "ACCUMULATION_LINES"]
+
+ACCUMULATION_LINES = ("model", "observed", "observed_uniform", "observed_pooled", "evidence")
+"""The lines of :func:`evidence_accumulation`, in its output's order."""
+
+
+def _object_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``[N, C]`` the mean of ``x`` ``[N, C, h, w]`` over ``mask`` ``[N, 1, h, w]`` (0 where empty)."""
+    return (x * mask).sum((2, 3)) / mask.sum((2, 3)).clamp_min(1)
+
+
+def _recorded(model, td) -> tuple[list, list, list, list]:
+    """Run ``model`` over ``td``: per step its evidence, confidence (masked), R_p and the motion
+    (``[N, 2, h, w]`` feature pixels) that moved its memory into that step (None at step 0)."""
+    from densephys.models.densephysnet import feature_flow
+
+    evidence, motions = [], []
+    hook = model.aggregator.register_forward_hook(lambda m, i, o: evidence.append(o.float()))
+    own_motion = model._motion
+
+    def motion(*args, **kwargs):  # the model's predicted motion at feature resolution, as step() moves by it
+        out = own_motion(*args, **kwargs)
+        motions.append(out[1].detach().float())
+        return out
+
+    model._motion = motion
+    try:
+        confs, _, outs = _confidences(model, td)
+    finally:
+        hook.remove()
+        del model._motion
+    r_p = [o.r_p.float() for o in outs]
+    hw = r_p[0].shape[-2:]
+    observed = [None] + [feature_flow(td[keys.FLOW][:, t], hw) for t in range(1, len(outs))]
+    own = observed if model.config.memory_motion == "observed" else [None] + motions[:-1]
+    return evidence, confs, r_p, [own, observed]
+
+
+def _accumulate(evidence, confs, motions, masks, line: str) -> list[torch.Tensor]:
+    """The evidence memory's update re-run with ``line``'s change; its mean ``A_t`` per step."""
+    from densephys.models.densephysnet import _MIN_CONFIDENCE, forward_splat
+
+    out, mean, weight = [], None, None
+    for t, (e, c) in enumerate(zip(evidence, confs)):
+        if line == "observed_uniform":
+            c = (c > 0).to(c.dtype)
+        if line == "observed_pooled":
+            e = torch.where(masks[t] > 0, _object_mean(e, masks[t])[:, :, None, None], e)
+        if mean is None or motions[t] is None:
+            mean, weight = torch.zeros_like(e), torch.zeros_like(c)
+        else:
+            moved = forward_splat(torch.cat([mean, weight], 1), motions[t])
+            mean, weight = moved.split(e.shape[1], 1)
+            weight = weight.clamp_min(0)
+        weight = weight + c
+        mean = mean + c / weight.clamp_min(_MIN_CONFIDENCE) * (e - mean)
+        out.append(mean)
+    return out
+
+
+@torch.no_grad()
+def _features(model, data: Sequences, batch_size: int) -> tuple[dict[str, np.ndarray], float]:
+    """``{line: [N, T, C]}`` object-mean features of every line, and the largest difference of the
+    re-run ``model`` line from the model's own R_p."""
+    feats: dict[str, list] = {line: [] for line in ACCUMULATION_LINES}
+    worst = 0.0
+    for idx in iterate_batches(len(data), batch_size, shuffle=False):
+        td = data.model_input(idx)
+        evidence, confs, r_p, (own, observed) = _recorded(model, td)
+        masks = [mask_to_rep_resolution(td[keys.SEGMENTATION][:, t] == 1, *r_p[0].shape[-2:]).float()[:, None]
+                 for t in range(len(r_p))]
+        # a new sequence starts at step 0 of every batch row (the sequences are whole)
+        again = _accumulate(evidence, confs, own, masks, "model")
+        worst = max(worst, max(float((a - r).abs().max()) for a, r in zip(again, r_p)))
+        lines = {"model": r_p, "evidence": evidence,
+                 **{line: _accumulate(evidence, confs, observed, masks, line)
+                    for line in ("observed", "observed_uniform", "observed_pooled")}}
+        for line, maps in lines.items():
+            feats[line].append(torch.stack([_object_mean(m, k) for m, k in zip(maps, masks)], 1).numpy())
+    return {line: np.concatenate(v) for line, v in feats.items()}, worst
+
+
+def evidence_accumulation(model, train: Sequences, test: Sequences, batch_size: int = 50,
+                          num_bins: int = 30) -> dict[str, Any]:
+    """Object slot 0's ridge bin error per step of each line of the module docs.
+
+    Returns ``{"friction": {line: [T]}, "mass": {line: [T]}, "reproduced": float, "lines": [...]}``
+    (``evidence`` and the ``observed*`` lines at step 0 are the same memory as ``model``'s).
+    """
+    _check_model(model)
+    cfg = model.config
+    if cfg.memory != "evidence" or cfg.evidence_average:
+        raise ValueError("evidence_accumulation re-runs the evidence memory's update: it needs model.memory='evidence' "
+                         f"and evidence_average=False, got memory={cfg.memory!r}, evidence_average={cfg.evidence_average!r}")
+    if train.steps != test.steps:
+        raise ValueError(f"train and test sequences must have as many steps, got {train.steps} and {test.steps}")
+    model.eval()
+    ftr, _ = _features(model, train, batch_size)
+    fte, worst = _features(model, test, batch_size)
+    out: dict[str, Any] = {"reproduced": worst, "lines": list(ACCUMULATION_LINES)}
+    for name, ytr, yte in (("friction", train.friction_bin[:, 0], test.friction_bin[:, 0]),
+                           ("mass", train.mass_bin[:, 0], test.mass_bin[:, 0])):
+        ytr, yte = ytr.numpy(), yte.numpy()
+        out[name] = {line: [float(ridge_bin_errors(ftr[line][:, t], ytr, fte[line][:, t], yte, num_bins).mean())
+                            for t in range(test.steps)] for line in ACCUMULATION_LINES}
+    return out
