@@ -134,3 +134,25 @@ def test_an_observer_that_knows_friction_reads_it_exactly_from_the_start(env):
                   learned={}, known_friction=True)
     d = np.array(rec["readings"]["ideal"]["d_err"])
     assert (d[:, 0] == 0).all() and d[0, 1] > 5  # friction known at every step; mass still uniform at k = 0
+
+
+def test_the_downstream_gap_pairs_each_object_and_averages_the_learned_seeds():
+    from densephys.experiments.exploration import downstream_gap
+
+    def trial(info, rand3, rand7, learned=None):
+        d = [{"task": "novel", "reader": "ideal", "exploration": "information", "k": 3, "error_m": info},
+             {"task": "novel", "reader": "ideal", "exploration": "random", "k": 3, "error_m": rand3},
+             {"task": "novel", "reader": "ideal", "exploration": "random", "k": 7, "error_m": rand7},
+             {"task": "slide", "reader": "ideal", "exploration": "information", "k": 3, "error_m": 9.0}]
+        for seed, (a, b) in enumerate(learned or []):
+            d += [{"task": "novel", "reader": seed, "exploration": "information", "k": 3, "error_m": a},
+                  {"task": "novel", "reader": seed, "exploration": "random", "k": 7, "error_m": b}]
+        return {"downstream": d}
+
+    trials = [trial(0.010, 0.5, 0.012, [(0.02, 0.01), (0.04, 0.01)]), trial(0.014, 0.5, 0.010, [(0.01, 0.01), (0.01, 0.01)])]
+    g = downstream_gap(trials, "ideal")  # against the most random interactions (7), not 3; slides left out
+    assert g["n"] == 2 and (g["k_information"], g["k_random"]) == (3, 7)
+    assert g["mean"] == pytest.approx(0.001) and g["se"] == pytest.approx(0.003)  # diffs -0.002, +0.004
+    learned = downstream_gap(trials, "learned")  # seeds averaged within a trial: +0.02, 0
+    assert learned["mean"] == pytest.approx(0.01) and learned["se"] == pytest.approx(0.01)
+    assert downstream_gap([{"downstream": None}], "ideal") is None

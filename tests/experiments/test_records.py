@@ -123,3 +123,23 @@ def test_code_hash_ignores_documentation_and_training_code(tmp_path):
     assert records._semantic_source(b'def f():\n    "doc"\n    return 1\n') == \
         records._semantic_source(b"def f():  # note\n    return 1\n")
     assert records._semantic_source(b"def f():\n    return 1\n") != records._semantic_source(b"def f():\n    return 2\n")
+
+
+def test_no_code_a_trial_runs_imports_a_module_the_code_hash_leaves_out():
+    """An excluded module must not be one a trial can run: no module the hash covers imports the
+    excluded analysis and app modules (else editing them would leave a stale cache valid)."""
+    import ast
+    import importlib
+
+    from densephys.experiments import records
+
+    root = Path(importlib.import_module("densephys").__file__).resolve().parent
+    excluded = {"densephys.analysis.diagnostics", "densephys.analysis.accumulation", "densephys.diagnose"}
+    for f in root.rglob("*.py"):
+        rel = f.relative_to(root).as_posix()
+        if rel.startswith(records._TRIAL_CODE_EXCLUDED):
+            continue
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            assert not set(names) & excluded, f"{rel} imports {set(names) & excluded}"

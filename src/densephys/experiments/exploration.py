@@ -377,6 +377,29 @@ def _downstream_rows(trials: list[dict]) -> list[dict]:
     return rows
 
 
+def downstream_gap(trials: list[dict], reader: str, task: str = "novel") -> dict | None:
+    """Paired over the trials: the distance to the target after the information-seeking interactions
+    minus that after the most random ones, of ``reader`` (``"ideal"`` or ``"learned"``, whose seeds
+    are averaged within a trial), in metres: ``{"mean", "se" (None for one trial), "n", "k_information",
+    "k_random"}``, or None when the trials hold no such pair."""
+    diffs, ks = [], None
+    for t in trials:
+        got: dict[tuple, list] = {}
+        for d in t.get("downstream") or []:
+            if d.get("task", "novel") == task and ("ideal" if d["reader"] == "ideal" else "learned") == reader:
+                got.setdefault((d["exploration"], d["k"]), []).append(d["error_m"])
+        info = [k for k in got if k[0] == "information"]
+        rand = sorted(k for k in got if k[0] == "random")
+        if info and rand:
+            ks = (info[0][1], rand[-1][1])
+            diffs.append(np.mean(got[info[0]]) - np.mean(got[rand[-1]]))
+    if not diffs:
+        return None
+    g = np.array(diffs)
+    return {"mean": float(g.mean()), "se": float(g.std(ddof=1) / np.sqrt(len(g))) if len(g) > 1 else None,
+            "n": len(g), "k_information": ks[0], "k_random": ks[1]}
+
+
 def tabulate(trials: list[dict], seeds: list[int]) -> dict:
     """Every row (:data:`ROWS`), the paired gaps the targets judge, the downstream rows."""
     steps = len(trials[0]["random"]["poses"]) - 1
@@ -387,6 +410,7 @@ def tabulate(trials: list[dict], seeds: list[int]) -> dict:
             "learned_reads_information_gap": paired_gap(trials, "learned_reads_information", "learned_random", at, seeds),
             "ideal_gap": paired_gap(trials, "information", "random", at, seeds),
             "downstream": _downstream_rows(trials),
+            "downstream_gap": {r: downstream_gap(trials, r) for r in ("ideal", "learned")},
             "left_workspace": {k: int(sum(bool(t[k]["left_workspace"]) for t in trials)) for k in ("random", "information")}}
 
 
@@ -443,10 +467,16 @@ def _targets(t: dict) -> list[str]:
         info = next((d for (r, e, _), d in down.items() if r == reader and e == "information"), None)
         rand = sorted((d for (r, e, _), d in down.items() if r == reader and e == "random"), key=lambda d: d["k"])
         if info and rand:
+            gap = (t.get("downstream_gap") or {}).get(reader)
+            paired = "" if gap is None else (
+                f"; paired over {gap['n']} objects {1000 * gap['mean']:+.2f} mm" + (
+                    "" if gap["se"] is None else f" ± {1000 * gap['se']:.2f}, "
+                    + ("worse by more than 2 SE" if gap["mean"] > 2 * gap["se"] else "within 2 SE"
+                       if gap["mean"] > -2 * gap["se"] else "better by more than 2 SE")))
             out.append(f"- novel task, {'ideal observer' if reader == 'ideal' else 'R_p'}: after {info['k']} "
-                       f"information-seeking interactions {info['error_m']:.4f} m, no worse than after {rand[-1]['k']} "
-                       f"random ones ({rand[-1]['error_m']:.4f} m): " + ("**yes**" if info["error_m"] <= rand[-1]["error_m"]
-                                                                       else "**no**"))
+                       f"information-seeking interactions {1000 * info['error_m']:.2f} mm, no worse than after "
+                       f"{rand[-1]['k']} random ones ({1000 * rand[-1]['error_m']:.2f} mm{paired}): "
+                       + ("**yes**" if info["error_m"] <= rand[-1]["error_m"] else "**no**"))
     return out
 
 

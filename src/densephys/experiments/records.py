@@ -35,12 +35,13 @@ __all__ = ["TrialCache", "trial_cache", "read_record", "write_record", "record_p
            "run_product", "keep_product"]
 
 
-# What a cached trial's result cannot depend on: training, collection, benchmarks and the apps. A trial
+# What a cached trial's result cannot depend on: training, collection, benchmarks, the apps and the
+# diagnostics of a trained memory (read by the diagnose app alone). A trial
 # evaluates a trained run (its folder, id and step are in the key) through the envs, policies, models,
 # probes and experiments, so a change to these leaves its cache valid.
 _TRIAL_CODE_EXCLUDED = ("training/", "benchmarks/", "train.py", "collect.py", "bench.py", "diagnose.py",
                         "oracle.py", "sim2real.py", "evaluate.py", "data/collect.py", "data/export.py",
-                        "data/importer.py", "data/integrity.py")
+                        "data/importer.py", "data/integrity.py", "analysis/diagnostics.py", "analysis/accumulation.py")
 
 
 def _semantic_source(src: bytes) -> str:
