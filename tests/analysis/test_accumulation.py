@@ -39,6 +39,7 @@ def test_uniform_weights_change_nothing_for_a_memory_that_weighs_steps_alike():
     net = _still_uniform_net(memory_motion="observed")
     feats, _ = _features(net, _moving_square(), batch_size=2)
     assert feats["observed_uniform"] == pytest.approx(feats["model"], abs=1e-5)
+    assert feats["uniform"] == pytest.approx(feats["model"], abs=1e-5)
 
 
 def test_evidence_accumulation_reports_every_line_per_step_and_refuses_other_memories():

@@ -7,6 +7,7 @@ into a confidence-weighted mean that moves with the objects (``densephys.models.
 on them, exactly (the ``model`` line reproduces R_p: ``reproduced`` is the largest difference), and
 then with one thing changed at a time:
 
+- ``uniform``: the model's own motion, but every step fed weighs alike (``c_t`` = the channel mask);
 - ``observed``: the memory moved by each interaction's observed flow instead of the model's own
   motion (its predicted flow, unless ``memory_motion="observed"`` already);
 - ``observed_uniform``: and every step fed weighs alike (``c_t`` = the channel mask);
@@ -37,7 +38,7 @@ from densephys.data.sequences import Sequences, iterate_batches
 
 __all__ = ["evidence_accumulation", "ACCUMULATION_LINES"]
 
-ACCUMULATION_LINES = ("model", "observed", "observed_uniform", "observed_pooled", "evidence")
+ACCUMULATION_LINES = ("model", "uniform", "observed", "observed_uniform", "observed_pooled", "evidence")
 """The lines of :func:`evidence_accumulation`, in its output's order."""
 
 
@@ -79,7 +80,7 @@ def _accumulate(evidence, confs, motions, masks, line: str) -> list[torch.Tensor
 
     out, mean, weight = [], None, None
     for t, (e, c) in enumerate(zip(evidence, confs)):
-        if line == "observed_uniform":
+        if line in ("uniform", "observed_uniform"):
             c = (c > 0).to(c.dtype)
         if line == "observed_pooled":
             e = torch.where(masks[t] > 0, _object_mean(e, masks[t])[:, :, None, None], e)
@@ -109,7 +110,7 @@ def _features(model, data: Sequences, batch_size: int) -> tuple[dict[str, np.nda
         # a new sequence starts at step 0 of every batch row (the sequences are whole)
         again = _accumulate(evidence, confs, own, masks, "model")
         worst = max(worst, max(float((a - r).abs().max()) for a, r in zip(again, r_p)))
-        lines = {"model": r_p, "evidence": evidence,
+        lines = {"model": r_p, "evidence": evidence, "uniform": _accumulate(evidence, confs, own, masks, "uniform"),
                  **{line: _accumulate(evidence, confs, observed, masks, line)
                     for line in ("observed", "observed_uniform", "observed_pooled")}}
         for line, maps in lines.items():
