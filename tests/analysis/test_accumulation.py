@@ -50,3 +50,19 @@ def test_evidence_accumulation_reports_every_line_per_step_and_refuses_other_mem
         assert all(len(v) == T for v in out[prop].values())
     with pytest.raises(ValueError, match="memory='evidence'.*warp_mean"):
         evidence_accumulation(DensePhysNet(CFG).eval(), _sequences(0), _sequences(1))
+
+
+def test_kept_evidence_writes_the_line_as_r_p_beside_the_models_own():
+    from densephys import keys
+    from densephys.analysis.accumulation import KeptEvidence
+
+    data = _moving_square()
+    net = _evidence_net(memory_motion="observed")
+    td = KeptEvidence(net, "observed")(data.model_input(torch.arange(len(data))))
+    assert td[keys.R_P].shape == td[keys.R_V].shape and td[keys.R_P].shape[1] == T
+    assert torch.allclose(td[keys.R_P], td[keys.R_V], atol=1e-5)  # the model moves by what was seen already
+    other = KeptEvidence(_evidence_net(), "observed_uniform")(data.model_input(torch.arange(len(data))))
+    assert not torch.allclose(other[keys.R_P], other[keys.R_V], atol=1e-3)
+    assert other[keys.PRED_FLOW].shape == (len(data), T, 2, *data.resolution)
+    with pytest.raises(ValueError, match="line must be one of"):
+        KeptEvidence(net, "evidence")

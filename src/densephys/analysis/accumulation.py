@@ -36,7 +36,7 @@ from densephys.analysis.diagnostics import _check_model, _confidences
 from densephys.analysis.probes import mask_to_rep_resolution, ridge_bin_errors
 from densephys.data.sequences import Sequences, iterate_batches
 
-__all__ = ["evidence_accumulation", "ACCUMULATION_LINES"]
+__all__ = ["evidence_accumulation", "KeptEvidence", "ACCUMULATION_LINES"]
 
 ACCUMULATION_LINES = ("model", "uniform", "observed", "observed_uniform", "observed_pooled", "evidence")
 """The lines of :func:`evidence_accumulation`, in its output's order."""
@@ -48,8 +48,9 @@ def _object_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def _recorded(model, td) -> tuple[list, list, list, list]:
-    """Run ``model`` over ``td``: per step its evidence, confidence (masked), R_p and the motion
-    (``[N, 2, h, w]`` feature pixels) that moved its memory into that step (None at step 0)."""
+    """Run ``model`` over ``td``: per step its evidence, confidence (masked), output (R_p, flow) and
+    the motions (``[N, 2, h, w]`` feature pixels; None at step 0) that moved its memory into that
+    step (its own) and that the observed flow gives."""
     from densephys.models.densephysnet import feature_flow
 
     evidence, motions = [], []
@@ -67,11 +68,10 @@ def _recorded(model, td) -> tuple[list, list, list, list]:
     finally:
         hook.remove()
         del model._motion
-    r_p = [o.r_p.float() for o in outs]
-    hw = r_p[0].shape[-2:]
+    hw = outs[0].r_p.shape[-2:]
     observed = [None] + [feature_flow(td[keys.FLOW][:, t], hw) for t in range(1, len(outs))]
     own = observed if model.config.memory_motion == "observed" else [None] + motions[:-1]
-    return evidence, confs, r_p, [own, observed]
+    return evidence, confs, outs, [own, observed]
 
 
 def _accumulate(evidence, confs, motions, masks, line: str) -> list[torch.Tensor]:
@@ -104,7 +104,8 @@ def _features(model, data: Sequences, batch_size: int) -> tuple[dict[str, np.nda
     worst = 0.0
     for idx in iterate_batches(len(data), batch_size, shuffle=False):
         td = data.model_input(idx)
-        evidence, confs, r_p, (own, observed) = _recorded(model, td)
+        evidence, confs, outs, (own, observed) = _recorded(model, td)
+        r_p = [o.r_p.float() for o in outs]
         masks = [mask_to_rep_resolution(td[keys.SEGMENTATION][:, t] == 1, *r_p[0].shape[-2:]).float()[:, None]
                  for t in range(len(r_p))]
         # a new sequence starts at step 0 of every batch row (the sequences are whole)
@@ -142,3 +143,40 @@ def evidence_accumulation(model, train: Sequences, test: Sequences, batch_size: 
         out[name] = {line: [float(ridge_bin_errors(ftr[line][:, t], ytr, fte[line][:, t], yte, num_bins).mean())
                             for t in range(test.steps)] for line in ACCUMULATION_LINES}
     return out
+
+
+class KeptEvidence(torch.nn.Module):
+    """A trained evidence-memory DensePhysNet read through one re-run line of the module docs:
+    a recurrent tensordict module (as :func:`densephys.training.validation.extract_representations`
+    reads one) writing that line's maps as ``keys.R_P``, the model's own R_p as ``keys.R_V`` (so
+    that one probe decodes both on the same fit) and its predicted flow. Read-only: the line's
+    maps never reach the model's prediction. ``scripts/probe_kept_evidence.py`` probes a run so."""
+
+    def __init__(self, model, line: str = "observed_uniform"):
+        super().__init__()
+        if line not in ACCUMULATION_LINES or line in ("model", "evidence"):
+            raise ValueError(f"line must be one of {[x for x in ACCUMULATION_LINES if x not in ('model', 'evidence')]}, "
+                             f"got {line!r}")
+        cfg = model.config
+        if cfg.memory != "evidence" or cfg.evidence_average:
+            raise ValueError("KeptEvidence re-runs the evidence memory's update: it needs model.memory='evidence' and "
+                             f"evidence_average=False, got memory={cfg.memory!r}, evidence_average={cfg.evidence_average!r}")
+        self.model, self.line = model, line
+
+    def set_recurrent_mode(self, mode: bool = True):
+        import contextlib
+
+        return contextlib.nullcontext()
+
+    @torch.no_grad()
+    def forward(self, td):
+        evidence, confs, outs, (own, observed) = _recorded(self.model, td)
+        r_p = [o.r_p.float() for o in outs]
+        masks = [mask_to_rep_resolution(td[keys.SEGMENTATION][:, t] == 1, *r_p[0].shape[-2:]).float()[:, None]
+                 for t in range(len(r_p))]
+        motions = own if self.line == "uniform" else observed
+        kept = _accumulate(evidence, confs, motions, masks, self.line)
+        td.set(keys.R_P, torch.stack(kept, 1))
+        td.set(keys.R_V, torch.stack(r_p, 1))
+        td.set(keys.PRED_FLOW, torch.stack([o.flow.float() for o in outs], 1))
+        return td
