@@ -126,11 +126,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: run={folder}: model {type(model).__name__} has no memory gate to diagnose (DensePhysNet only)",
               file=sys.stderr)
         return 2
-    if dcfg.accumulation and (model.config.memory != "evidence" or model.config.evidence_average):
-        print(f"error: accumulation=true re-runs the evidence memory's update: run={folder} has memory="
-              f"{model.config.memory!r}, evidence_average={model.config.evidence_average!r} (needs 'evidence', False)",
-              file=sys.stderr)
-        return 2
+    if dcfg.accumulation:
+        from densephys.analysis.accumulation import check_evidence_memory
+
+        try:
+            check_evidence_memory(model)
+        except ValueError as e:
+            print(f"error: accumulation=true, run={folder}: {e}", file=sys.stderr)
+            return 2
     torch.set_num_threads(dcfg.threads)
     cfg = OmegaConf.create(load_checkpoint(folder / "checkpoint.pt")["config"])
     data = load_sequences(dataset_path(cfg, dcfg.split), dcfg.sequences)

@@ -48,7 +48,7 @@ def test_evidence_accumulation_reports_every_line_per_step_and_refuses_other_mem
     for prop in ("friction", "mass"):
         assert set(out[prop]) == set(ACCUMULATION_LINES)
         assert all(len(v) == T for v in out[prop].values())
-    with pytest.raises(ValueError, match="memory='evidence'.*warp_mean"):
+    with pytest.raises(ValueError, match="memory=.evidence.*warp_mean"):
         evidence_accumulation(DensePhysNet(CFG).eval(), _sequences(0), _sequences(1))
 
 

@@ -36,10 +36,19 @@ from densephys.analysis.diagnostics import _check_model, _confidences
 from densephys.analysis.probes import mask_to_rep_resolution, ridge_bin_errors
 from densephys.data.sequences import Sequences, iterate_batches
 
-__all__ = ["evidence_accumulation", "KeptEvidence", "ACCUMULATION_LINES"]
+__all__ = ["evidence_accumulation", "check_evidence_memory", "KeptEvidence", "ACCUMULATION_LINES"]
 
 ACCUMULATION_LINES = ("model", "uniform", "observed", "observed_uniform", "observed_pooled", "evidence")
 """The lines of :func:`evidence_accumulation`, in its output's order."""
+
+
+def check_evidence_memory(model) -> None:
+    """Refuse (``ValueError``, naming the fields) a model whose memory this module cannot re-run."""
+    _check_model(model)
+    cfg = model.config
+    if cfg.memory != "evidence" or cfg.evidence_average:
+        raise ValueError("re-running the evidence memory's update needs model.memory='evidence' and "
+                         f"evidence_average=False, got memory={cfg.memory!r}, evidence_average={cfg.evidence_average!r}")
 
 
 def _object_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -74,6 +83,21 @@ def _recorded(model, td) -> tuple[list, list, list, list]:
     return evidence, confs, outs, [own, observed]
 
 
+def _lines(model, td, lines, rerun: bool = False) -> tuple[dict, list, list, list | None]:
+    """``({line: per-step maps}, object-0 masks at feature resolution, the model's step outputs, the
+    update re-run unchanged (with ``rerun``, else None))`` of ``td``'s batch: ``model`` is R_p as the
+    model has it, ``evidence`` each step's evidence, every other line the update re-run (``uniform``
+    with the model's own motion, the ``observed*`` lines with the observed flow)."""
+    evidence, confs, outs, (own, observed) = _recorded(model, td)
+    r_p = [o.r_p.float() for o in outs]
+    masks = [mask_to_rep_resolution(td[keys.SEGMENTATION][:, t] == 1, *r_p[0].shape[-2:]).float()[:, None]
+             for t in range(len(r_p))]
+    given = {"model": r_p, "evidence": evidence}
+    maps = {line: given[line] if line in given else
+            _accumulate(evidence, confs, own if line == "uniform" else observed, masks, line) for line in lines}
+    return maps, masks, outs, _accumulate(evidence, confs, own, masks, "model") if rerun else None
+
+
 def _accumulate(evidence, confs, motions, masks, line: str) -> list[torch.Tensor]:
     """The evidence memory's update re-run with ``line``'s change; its mean ``A_t`` per step."""
     from densephys.models.densephysnet import _MIN_CONFIDENCE, forward_splat
@@ -103,19 +127,11 @@ def _features(model, data: Sequences, batch_size: int) -> tuple[dict[str, np.nda
     feats: dict[str, list] = {line: [] for line in ACCUMULATION_LINES}
     worst = 0.0
     for idx in iterate_batches(len(data), batch_size, shuffle=False):
-        td = data.model_input(idx)
-        evidence, confs, outs, (own, observed) = _recorded(model, td)
-        r_p = [o.r_p.float() for o in outs]
-        masks = [mask_to_rep_resolution(td[keys.SEGMENTATION][:, t] == 1, *r_p[0].shape[-2:]).float()[:, None]
-                 for t in range(len(r_p))]
         # a new sequence starts at step 0 of every batch row (the sequences are whole)
-        again = _accumulate(evidence, confs, own, masks, "model")
-        worst = max(worst, max(float((a - r).abs().max()) for a, r in zip(again, r_p)))
-        lines = {"model": r_p, "evidence": evidence, "uniform": _accumulate(evidence, confs, own, masks, "uniform"),
-                 **{line: _accumulate(evidence, confs, observed, masks, line)
-                    for line in ("observed", "observed_uniform", "observed_pooled")}}
-        for line, maps in lines.items():
-            feats[line].append(torch.stack([_object_mean(m, k) for m, k in zip(maps, masks)], 1).numpy())
+        lines, masks, _, again = _lines(model, data.model_input(idx), ACCUMULATION_LINES, rerun=True)
+        worst = max(worst, max(float((a - r).abs().max()) for a, r in zip(again, lines["model"])))
+        for line in ACCUMULATION_LINES:
+            feats[line].append(torch.stack([_object_mean(m, k) for m, k in zip(lines[line], masks)], 1).numpy())
     return {line: np.concatenate(v) for line, v in feats.items()}, worst
 
 
@@ -126,11 +142,7 @@ def evidence_accumulation(model, train: Sequences, test: Sequences, batch_size: 
     Returns ``{"friction": {line: [T]}, "mass": {line: [T]}, "reproduced": float, "lines": [...]}``
     (``evidence`` and the ``observed*`` lines at step 0 are the same memory as ``model``'s).
     """
-    _check_model(model)
-    cfg = model.config
-    if cfg.memory != "evidence" or cfg.evidence_average:
-        raise ValueError("evidence_accumulation re-runs the evidence memory's update: it needs model.memory='evidence' "
-                         f"and evidence_average=False, got memory={cfg.memory!r}, evidence_average={cfg.evidence_average!r}")
+    check_evidence_memory(model)
     if train.steps != test.steps:
         raise ValueError(f"train and test sequences must have as many steps, got {train.steps} and {test.steps}")
     model.eval()
@@ -157,10 +169,7 @@ class KeptEvidence(torch.nn.Module):
         if line not in ACCUMULATION_LINES or line in ("model", "evidence"):
             raise ValueError(f"line must be one of {[x for x in ACCUMULATION_LINES if x not in ('model', 'evidence')]}, "
                              f"got {line!r}")
-        cfg = model.config
-        if cfg.memory != "evidence" or cfg.evidence_average:
-            raise ValueError("KeptEvidence re-runs the evidence memory's update: it needs model.memory='evidence' and "
-                             f"evidence_average=False, got memory={cfg.memory!r}, evidence_average={cfg.evidence_average!r}")
+        check_evidence_memory(model)
         self.model, self.line = model, line
 
     def set_recurrent_mode(self, mode: bool = True):
@@ -170,13 +179,8 @@ class KeptEvidence(torch.nn.Module):
 
     @torch.no_grad()
     def forward(self, td):
-        evidence, confs, outs, (own, observed) = _recorded(self.model, td)
-        r_p = [o.r_p.float() for o in outs]
-        masks = [mask_to_rep_resolution(td[keys.SEGMENTATION][:, t] == 1, *r_p[0].shape[-2:]).float()[:, None]
-                 for t in range(len(r_p))]
-        motions = own if self.line == "uniform" else observed
-        kept = _accumulate(evidence, confs, motions, masks, self.line)
-        td.set(keys.R_P, torch.stack(kept, 1))
-        td.set(keys.R_V, torch.stack(r_p, 1))
+        lines, _, outs, _ = _lines(self.model, td, (self.line,))
+        td.set(keys.R_P, torch.stack(lines[self.line], 1))
+        td.set(keys.R_V, torch.stack([o.r_p.float() for o in outs], 1))
         td.set(keys.PRED_FLOW, torch.stack([o.flow.float() for o in outs], 1))
         return td
