@@ -93,6 +93,17 @@ def _print_accumulation(acc: dict) -> None:
             print(f"  {name:8s} {line:16s} " + " ".join(f"{v:.2f}" for v in acc[name][line]))
 
 
+def _cannot_accumulate(model) -> str | None:
+    """Why ``accumulation=true`` cannot re-run this model's memory, or None."""
+    from densephys.analysis.accumulation import check_evidence_memory
+
+    try:
+        check_evidence_memory(model)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
@@ -126,14 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: run={folder}: model {type(model).__name__} has no memory gate to diagnose (DensePhysNet only)",
               file=sys.stderr)
         return 2
-    if dcfg.accumulation:
-        from densephys.analysis.accumulation import check_evidence_memory
-
-        try:
-            check_evidence_memory(model)
-        except ValueError as e:
-            print(f"error: accumulation=true, run={folder}: {e}", file=sys.stderr)
-            return 2
+    if dcfg.accumulation and (why := _cannot_accumulate(model)):
+        print(f"error: accumulation=true, run={folder}: {why}", file=sys.stderr)
+        return 2
     torch.set_num_threads(dcfg.threads)
     cfg = OmegaConf.create(load_checkpoint(folder / "checkpoint.pt")["config"])
     data = load_sequences(dataset_path(cfg, dcfg.split), dcfg.sequences)

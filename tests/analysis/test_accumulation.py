@@ -66,3 +66,10 @@ def test_kept_evidence_writes_the_line_as_r_p_beside_the_models_own():
     assert other[keys.PRED_FLOW].shape == (len(data), T, 2, *data.resolution)
     with pytest.raises(ValueError, match="line must be one of"):
         KeptEvidence(net, "evidence")
+
+
+def test_diagnose_says_why_it_cannot_re_run_a_memory_that_is_not_the_evidence_one():
+    from densephys.diagnose import _cannot_accumulate
+
+    assert "memory='warp_mean'" in _cannot_accumulate(DensePhysNet(CFG).eval())
+    assert _cannot_accumulate(_evidence_net()) is None
